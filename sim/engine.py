@@ -1,0 +1,390 @@
+"""Batched mass-spring simulator: B designs of one truss advanced together, no Python loop over
+designs, beams or nodes.
+
+Model. Joints are point masses (`physics.node_masses`). Every beam is an axial spring with a
+dashpot; an active beam's rest length moves toward its channel's commanded length (extended
+when the channel is pressurised, contracted when vented) at the actuator speed, so it never
+jumps. Gravity acts on every joint; a light linear drag stands for air and joint friction.
+The ground is the plane z = 0: contact is a velocity-level constraint (a joint may not sink),
+the normal impulse is whatever stops it, and Coulomb friction removes tangential velocity up to
+mu times that impulse, so a joint sticks while the push is below mu N and slides at
+(F - mu N) / m above it. Integration is symplectic Euler at a step below the stability bound
+that `sim.physics.stable_time_step` computes.
+
+Layout. State is stored node-major with designs last, `(V, 6, B)` = position and velocity
+stacked, so one gather over beam ends yields both length and rate, and per-design parameters
+(friction, stiffness, speed, mass) broadcast along the last axis. Public accessors return
+`(B, V, 3)` arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.physics import Physics, default_time_step, node_masses, stable_time_step
+from sim.truss import Truss
+
+
+class SimulationError(ValueError):
+    """Bad arguments to the simulator (shapes, channels, a time step beyond the stable bound)."""
+
+
+@dataclass(frozen=True)
+class Variation:
+    """Per-design multipliers of the nominal physics, each scalar or shape (B,). 1 = nominal."""
+
+    friction: np.ndarray | float = 1.0
+    stiffness: np.ndarray | float = 1.0
+    speed: np.ndarray | float = 1.0
+    mass: np.ndarray | float = 1.0
+
+
+def contracted_lengths(truss: Truss, contraction: np.ndarray | None) -> np.ndarray:
+    """Vented length of every beam, (B, E) or (E,): the build length, or longer when a beam's
+    contraction setting c (1..levels) stops it early: max(build, extended - c * per_level).
+    Passive beams keep their build length whatever their setting."""
+    build = truss.build_lengths
+    if contraction is None:
+        return build.copy()
+    c = np.asarray(contraction)
+    a = truss.actuator
+    if c.shape[-1] != truss.n_beams:
+        raise SimulationError(
+            f"contraction: expected {truss.n_beams} settings per design, got {c.shape[-1]}"
+        )
+    if c.min() < 1 or c.max() > a.contraction_levels:
+        raise SimulationError(f"contraction: settings must be in 1..{a.contraction_levels}")
+    stop = a.extended_length_m - c * a.contraction_per_level_m
+    return np.where(truss.passive, build, np.maximum(build, stop))
+
+
+class Simulator:
+    """B designs of one truss: channel maps, valve states and optional physics variations."""
+
+    def __init__(
+        self,
+        truss: Truss,
+        channels: np.ndarray,
+        physics: Physics | None = None,
+        contraction: np.ndarray | None = None,
+        variation: Variation | None = None,
+        dtype: type = np.float64,
+        time_step: float | None = None,
+    ) -> None:
+        self.truss = truss
+        self.physics = p = (physics or Physics()).with_overrides(truss.physics)
+        self.dtype = np.dtype(dtype)
+        ch = np.asarray(channels)
+        if ch.ndim == 1:
+            ch = ch[None]
+        if ch.ndim != 2 or ch.shape[1] != truss.n_beams:
+            raise SimulationError(
+                f"channels: expected shape (B, {truss.n_beams}), got {np.shape(channels)}"
+            )
+        act = ~truss.passive
+        bad = act & ((ch < 0) | (ch >= truss.n_channels))
+        if bad.any():
+            b, e = np.argwhere(bad)[0]
+            raise SimulationError(
+                f"channels[{b}][{e}]: channel {ch[b, e]} out of range 0..{truss.n_channels - 1}"
+            )
+        self.B = B = ch.shape[0]
+        self.channels = np.where(act, ch, 0).astype(np.int64)
+        var = variation or Variation()
+
+        def per_design(x: np.ndarray | float, name: str) -> np.ndarray:
+            a = np.asarray(x, dtype=np.float64)
+            if a.ndim == 0:
+                return np.full(B, float(a))
+            if a.shape != (B,):
+                raise SimulationError(
+                    f"variation.{name}: expected a scalar or shape ({B},), got {a.shape}"
+                )
+            if (a <= 0).any():
+                raise SimulationError(f"variation.{name}: multipliers must be positive")
+            return a
+
+        fr, ks, sp, ms = (
+            per_design(getattr(var, n), n) for n in ("friction", "stiffness", "speed", "mass")
+        )
+        self.masses = node_masses(truss.n_nodes, truss.beams, p)[:, None] * ms[None, :]  # (V, B)
+        worst = Physics(**{**p.__dict__, "stiffness_n_per_m": p.stiffness_n_per_m * ks.max()})
+        self.stability_bound = stable_time_step(
+            truss.n_nodes, truss.beams, node_masses(truss.n_nodes, truss.beams, p) * ms.min(), worst
+        )
+        dt = time_step or p.time_step_s or default_time_step(self.stability_bound)
+        if dt > self.stability_bound:
+            raise SimulationError(
+                f"time step {dt:g} s exceeds the stability bound {self.stability_bound:g} s "
+                "computed from stiffness and mass"
+            )
+        self.dt = float(dt)
+        f = self.dtype.type
+        self._k = (p.stiffness_n_per_m * ks).astype(self.dtype)  # (B,)
+        self._c_dt = f(p.axial_damping_n_s_per_m / dt)
+        self._step_len = (truss.actuator.speed_m_per_s * sp * dt).astype(self.dtype)  # (B,)
+        self._mu = fr * p.friction  # (B,)
+        self._mu = self._mu.astype(self.dtype)
+        self._dtm = (dt / self.masses)[:, None, :].astype(self.dtype)  # (V, 1, B)
+        self._damp = f(1.0 - p.drag_per_s * dt)
+        self._gdt = f(p.gravity_m_per_s2 * dt)
+        self._inv_dt = f(1.0 / dt)
+        self._dt = f(dt)
+
+        E, V = truss.n_beams, truss.n_nodes
+        self._ends = np.concatenate([truss.beams[:, 0], truss.beams[:, 1]])  # (2E,)
+        # Half-edges sorted by node: node forces are segment sums over this gather.
+        he_node = np.concatenate([truss.beams[:, 0], truss.beams[:, 1]])
+        he_beam = np.concatenate([np.arange(E), np.arange(E)])
+        he_sign = np.concatenate([np.ones(E), -np.ones(E)])
+        order = np.argsort(he_node, kind="stable")
+        self._he_beam = he_beam[order]
+        self._he_sign = he_sign[order][:, None, None].astype(self.dtype)
+        self._he_start = np.searchsorted(he_node[order], np.arange(V))
+
+        off = contracted_lengths(truss, contraction)
+        off = np.broadcast_to(off, (B, E)).T  # (E, B)
+        on = np.where(truss.passive[:, None], off, truss.actuator.extended_length_m)
+        self._len_off = np.ascontiguousarray(off, dtype=self.dtype)
+        self._len_on = np.ascontiguousarray(on, dtype=self.dtype)
+        self._cols = np.arange(B)
+
+        self.x = np.zeros((V, 3, B), dtype=self.dtype)
+        self.v = np.zeros((V, 3, B), dtype=self.dtype)
+        self._len_prev = np.zeros((E, B), dtype=self.dtype)
+        self.track_contacts = True  # keep friction impulses for contact_forces (2 extra ops)
+        self.rest = np.zeros((E, B), dtype=self.dtype)
+        self.target = np.zeros((E, B), dtype=self.dtype)
+        self.valves = np.zeros((B, truss.n_channels), dtype=bool)
+        self.external_force = None  # (V, 3, B) newtons, or None
+        self.z_min = np.zeros((V, B), dtype=self.dtype)
+        self.time = 0.0
+        self.steps = 0
+        self._buf = {
+            "ends": np.zeros((2 * E, 3, B), self.dtype),
+            "diff": np.zeros((E, 3, B), self.dtype),
+            "eb": np.zeros((4, E, B), self.dtype),
+            "fv": np.zeros((E, 3, B), self.dtype),
+            "he": np.zeros((2 * E, 3, B), self.dtype),
+            "force": np.zeros((V, 3, B), self.dtype),
+            "vb": np.zeros((4, V, B), self.dtype),
+            "vt": np.zeros((V, 2, B), self.dtype),
+        }
+        self.reset()
+
+    # ----------------------------------------------------------------- state
+    def reset(self, positions: np.ndarray | None = None, rest: np.ndarray | None = None) -> None:
+        """Put every design at `positions` (B, V, 3) or (V, 3) (default: build geometry) at rest,
+        all valves vented and every beam at its vented length (or at `rest` (B, E))."""
+        pos = self.truss.nodes if positions is None else np.asarray(positions, dtype=np.float64)
+        pos = np.broadcast_to(pos, (self.B, self.truss.n_nodes, 3))
+        self.x[:] = pos.transpose(1, 2, 0)
+        self.v[:] = 0.0
+        self.rest[:] = self._len_off if rest is None else np.asarray(rest).T
+        self.valves[:] = False
+        self.target[:] = self._len_off
+        self.z_min[:] = self.x[:, 2]
+        self._len_prev[:] = self.lengths().T
+        self.time = 0.0
+        self.steps = 0
+
+    def set_valves(self, valves: np.ndarray) -> None:
+        """Command valve states (B, C) bool (or (C,) for all designs); beams then move toward
+        their commanded lengths at the actuator speed."""
+        v = np.asarray(valves, dtype=bool)
+        v = np.broadcast_to(v, (self.B, self.truss.n_channels)) if v.ndim == 1 else v
+        if v.shape != (self.B, self.truss.n_channels):
+            raise SimulationError(
+                f"valves: expected shape ({self.B}, {self.truss.n_channels}), got {v.shape}"
+            )
+        self.valves[:] = v
+        bits = v[self._cols[None, :], self.channels.T]  # (E, B)
+        np.copyto(self.target, np.where(bits, self._len_on, self._len_off))
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Joint positions (B, V, 3) in metres (a copy)."""
+        return self.x.transpose(2, 0, 1).astype(np.float64)
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """Joint velocities (B, V, 3) in m/s (a copy)."""
+        return self.v.transpose(2, 0, 1).astype(np.float64)
+
+    @property
+    def rest_lengths(self) -> np.ndarray:
+        """Current rest length of every beam (B, E) in metres (a copy)."""
+        return self.rest.T.astype(np.float64)
+
+    def lengths(self) -> np.ndarray:
+        """Current length of every beam (B, E) in metres."""
+        x = self.x
+        d = x[self.truss.beams[:, 1]] - x[self.truss.beams[:, 0]]
+        return np.sqrt((d * d).sum(axis=1)).T.astype(np.float64)
+
+    def contact_forces(self) -> np.ndarray:
+        """Ground reaction on every joint during the last step (B, V, 3) in newtons: normal
+        (z) and friction (x, y)."""
+        b = self._buf
+        out = np.zeros((self.truss.n_nodes, 3, self.B))
+        out[:, 2] = b["vb"][0] * self.masses / self.dt
+        out[:, :2] = b["vt"] * (self.masses / self.dt)[:, None, :]
+        return out.transpose(2, 0, 1)
+
+    def energy(self) -> np.ndarray:
+        """Mechanical energy per design (B,) in joules: kinetic + elastic + gravitational."""
+        p = self.physics
+        v = self.v.astype(np.float64)
+        kinetic = 0.5 * (self.masses * (v * v).sum(axis=1)).sum(axis=0)
+        stretch = self.lengths().T - self.rest.astype(np.float64)
+        elastic = 0.5 * (self._k.astype(np.float64) * (stretch * stretch)).sum(axis=0)
+        potential = (self.masses * p.gravity_m_per_s2 * self.x[:, 2]).sum(axis=0)
+        return kinetic + elastic + potential
+
+    # ------------------------------------------------------------- stepping
+    def advance(self, n_steps: int) -> None:
+        """Advance every design by n_steps time steps with the current valve states."""
+        for _ in range(int(n_steps)):
+            self._step()
+        self.steps += int(n_steps)
+        self.time = self.steps * self.dt
+
+    def run(self, seconds: float) -> None:
+        """Advance by `seconds` (rounded to whole steps)."""
+        self.advance(round(seconds / self.dt))
+
+    def _step(self) -> None:
+        b = self._buf
+        x, v = self.x, self.v
+        E = self.truss.n_beams
+        # Beam vectors: one gather of both ends, one subtraction.
+        np.take(x, self._ends, axis=0, out=b["ends"])
+        d = b["diff"]
+        np.subtract(b["ends"][E:], b["ends"][:E], out=d)
+        length, ext, tmp, q = b["eb"]
+        np.einsum("ekb,ekb->eb", d, d, out=length)
+        np.sqrt(length, out=length)
+        # Actuators move their rest length toward the target at a finite speed.
+        np.subtract(self.target, self.rest, out=tmp)
+        np.minimum(tmp, self._step_len, out=tmp)
+        np.maximum(tmp, -self._step_len, out=tmp)
+        self.rest += tmp
+        # Axial force per unit length q = (k (L - r) + c dL/dt) / L. Under symplectic Euler
+        # x_n - x_(n-1) = dt v_n exactly, so the length change over the last step is the rate.
+        np.subtract(length, self.rest, out=ext)
+        np.multiply(ext, self._k, out=ext)
+        np.subtract(length, self._len_prev, out=tmp)
+        tmp *= self._c_dt
+        ext += tmp
+        np.divide(ext, length, out=q)
+        np.copyto(self._len_prev, length)
+        np.multiply(d, q[:, None, :], out=b["fv"])
+        # Node forces: signed segment sums over half-edges sorted by node.
+        np.take(b["fv"], self._he_beam, axis=0, out=b["he"])
+        b["he"] *= self._he_sign
+        force = b["force"]
+        np.add.reduceat(b["he"], self._he_start, axis=0, out=force)
+        if self.external_force is not None:
+            force += self.external_force
+        v *= self._damp
+        force *= self._dtm
+        v += force
+        v[:, 2] -= self._gdt
+        # Ground: no joint may sink below z = 0 during this step; dn is the normal impulse / m.
+        z, vz = x[:, 2], v[:, 2]
+        dn, lim, speed, ratio = b["vb"]
+        np.multiply(z, -self._inv_dt, out=lim)
+        np.maximum(vz, lim, out=lim)
+        np.subtract(lim, vz, out=dn)
+        np.copyto(vz, lim)
+        # Coulomb friction: remove tangential velocity up to mu * dn (all of it while sticking).
+        vt = v[:, :2]
+        if self.track_contacts:
+            np.copyto(b["vt"], vt)
+        np.hypot(vt[:, 0], vt[:, 1], out=speed)
+        np.multiply(dn, self._mu, out=ratio)
+        speed += 1e-30
+        np.divide(ratio, speed, out=ratio)
+        np.subtract(1.0, ratio, out=ratio)
+        np.maximum(ratio, 0.0, out=ratio)
+        vt *= ratio[:, None, :]
+        if self.track_contacts:
+            np.subtract(vt, b["vt"], out=b["vt"])
+        # Positions.
+        np.multiply(v, self._dt, out=force)
+        x += force
+        np.minimum(self.z_min, z, out=self.z_min)
+
+
+@dataclass
+class Trajectory:
+    """A recorded rollout: `positions[t, b]` is design b's joints (V, 3) at `times[t]`."""
+
+    times: np.ndarray  # (T,) s
+    positions: np.ndarray  # (T, B, V, 3) m
+    valves: np.ndarray  # (T, B, C) bool, the valve state during the interval ending at times[t]
+    z_min: np.ndarray  # (B, V) lowest height each joint reached, m
+
+    @property
+    def final(self) -> np.ndarray:
+        """Joint positions at the end (B, V, 3)."""
+        return self.positions[-1]
+
+
+def rollout(
+    sim: Simulator,
+    patterns: np.ndarray,
+    seconds: float,
+    step_seconds: float | None = None,
+    record_every_s: float | None = None,
+) -> Trajectory:
+    """Play valve patterns (B, S, C) bool, looping, for `seconds` from the simulator's current
+    state; each pattern row is held for `step_seconds` (default: the truss's). Records the state
+    every `record_every_s` (default: once per pattern row) and at the start."""
+    pat = np.asarray(patterns, dtype=bool)
+    if pat.ndim == 2:
+        pat = np.broadcast_to(pat, (sim.B, *pat.shape))
+    if pat.ndim != 3 or pat.shape[0] != sim.B or pat.shape[2] != sim.truss.n_channels:
+        raise SimulationError(
+            f"patterns: expected shape ({sim.B}, steps, {sim.truss.n_channels}), got {np.shape(patterns)}"
+        )
+    step_s = step_seconds or sim.truss.step_seconds
+    rec_s = record_every_s or step_s
+    sub = max(1, round(rec_s / sim.dt))
+    per_row = max(1, round(step_s / sim.dt))
+    total = round(seconds / sim.dt)
+    times, frames, valves = [0.0], [sim.positions], [sim.valves.copy()]
+    sim.z_min[:] = sim.x[:, 2]
+    done = 0
+    while done < total:
+        row = (done // per_row) % pat.shape[1]
+        sim.set_valves(pat[:, row])
+        n = min(sub - done % sub, per_row - done % per_row, total - done)
+        sim.advance(n)
+        done += n
+        if done % sub == 0 or done == total:
+            times.append(done * sim.dt)
+            frames.append(sim.positions)
+            valves.append(sim.valves.copy())
+    return Trajectory(
+        times=np.array(times),
+        positions=np.stack(frames),
+        valves=np.stack(valves),
+        z_min=sim.z_min.T.astype(np.float64),
+    )
+
+
+_SETTLED: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def settled_start(truss: Truss, physics: Physics | None = None, seconds: float = 3.0) -> np.ndarray:
+    """Joint positions (V, 3) of the truss standing still under gravity, all valves vented.
+    Cached per truss and physics: every rollout of the GA starts from the same pose."""
+    key = (truss.hash, physics, seconds)
+    if key not in _SETTLED:
+        sim = Simulator(truss, np.zeros((1, truss.n_beams), dtype=np.int64), physics)
+        sim.run(seconds)
+        _SETTLED[key] = (sim.positions[0], sim.velocities[0])
+    return _SETTLED[key][0].copy()
