@@ -348,7 +348,8 @@ def rollout(
         pat = np.broadcast_to(pat, (sim.B, *pat.shape))
     if pat.ndim != 3 or pat.shape[0] != sim.B or pat.shape[2] != sim.truss.n_channels:
         raise SimulationError(
-            f"patterns: expected shape ({sim.B}, steps, {sim.truss.n_channels}), got {np.shape(patterns)}"
+            f"patterns: expected shape ({sim.B}, steps, {sim.truss.n_channels}), "
+            f"got {np.shape(patterns)}"
         )
     step_s = step_seconds or sim.truss.step_seconds
     rec_s = record_every_s or step_s

@@ -27,9 +27,10 @@ class Physics:
     stiffness_n_per_m: float = 1.0e4
     # Axial dashpot of a beam (seal friction, air). Gives a beam mode ~20 % of critical damping.
     axial_damping_n_s_per_m: float = 5.0
-XX
-    # that momentum comes from the ground's friction, not from the air.
-    drag_per_s: float = 0.5
+    # Linear drag on every joint, 1/s: air plus the joints' rotational friction, lumped. The
+    # authors used 10/s (0.99 per 1 ms step). 3/s settles a dropped table within ~2.5 s and
+    # costs under 1 % of its weight at actuator speed (9 kg x 3/s x 0.024 m/s = 0.65 N).
+    drag_per_s: float = 3.0
     # Coulomb friction of the feet on the floor (printed feet on a wooden floor; the authors: 0.8).
     friction: float = 0.8
     # Time step. None = the largest "nice" step below 0.6 of the stability bound.

@@ -246,8 +246,9 @@ def truss_from_dict(d: Any, where: str = "truss") -> Truss:
     act = Actuator(
         extended_length_m=_num(a.get("extended_length_m", Actuator.extended_length_m),
                                f"{where}: actuator.extended_length_m", positive=True),
-        contraction_per_level_m=_num(a.get("contraction_per_level_m", Actuator.contraction_per_level_m),
-                                     f"{where}: actuator.contraction_per_level_m", positive=True),
+        contraction_per_level_m=_num(
+            a.get("contraction_per_level_m", Actuator.contraction_per_level_m),
+            f"{where}: actuator.contraction_per_level_m", positive=True),
         contraction_levels=_int(a.get("contraction_levels", Actuator.contraction_levels),
                                 f"{where}: actuator.contraction_levels"),
         speed_m_per_s=_num(a.get("speed_m_per_s", Actuator.speed_m_per_s),
@@ -350,7 +351,7 @@ def truss_from_dict(d: Any, where: str = "truss") -> Truss:
         if k not in Physics.__dataclass_fields__:
             _fail(
                 where,
-                f"physics.{k}: unknown parameter (known: {', '.join(Physics.__dataclass_fields__)})",
+                f"physics.{k}: unknown parameter (known: {', '.join(Physics.names())})",
             )
         _num(v, f"{where}: physics.{k}")
 
