@@ -1,0 +1,194 @@
+#include "device.h"
+
+static void put_u16(uint8_t *p, uint16_t v)
+{
+    p[0] = (uint8_t)v;
+    p[1] = (uint8_t)(v >> 8);
+}
+
+static void put_u32(uint8_t *p, uint32_t v)
+{
+    put_u16(p, (uint16_t)v);
+    put_u16(p + 2, (uint16_t)(v >> 16));
+}
+
+uint8_t tp_reset_cause_from_mcusr(uint8_t mcusr)
+{
+    if (mcusr & 0x08u)
+        return TP_RESET_WATCHDOG;
+    if (mcusr & 0x04u)
+        return TP_RESET_BROWN_OUT;
+    if (mcusr & 0x02u)
+        return TP_RESET_EXTERNAL;
+    if (mcusr & 0x01u)
+        return TP_RESET_POWER_ON;
+    return TP_RESET_UNKNOWN;
+}
+
+void tp_device_init(tp_device_t *d, uint8_t reset_cause, uint8_t mcusr)
+{
+    uint8_t *p = (uint8_t *)d;
+    for (size_t i = 0; i < sizeof(*d); i++)
+        p[i] = 0;
+    tp_framer_reset(&d->framer);
+    d->deadman_ms = TP_DEADMAN_DEFAULT_MS;
+    d->reset_cause = reset_cause;
+    d->mcusr = mcusr;
+    if (reset_cause == TP_RESET_WATCHDOG)
+        d->faults = TP_FAULT_WATCHDOG;
+}
+
+void tp_device_note_overrun(tp_device_t *d, uint16_t n)
+{
+    d->counters.overruns = (uint16_t)(d->counters.overruns + n);
+}
+
+static void vent_and_latch(tp_device_t *d, uint8_t fault)
+{
+    d->mask = 0;
+    d->faults |= fault;
+    d->deadman_armed = 0;
+}
+
+uint8_t tp_device_tick(tp_device_t *d, uint32_t now_ms)
+{
+    /* Strictly greater: arrival is only known to the millisecond, so trip no earlier than the
+     * full timeout and at most one tick after it. */
+    if (d->deadman_armed && (uint32_t)(now_ms - d->last_valid_ms) > d->deadman_ms) {
+        vent_and_latch(d, TP_FAULT_DEADMAN);
+        return 1;
+    }
+    return 0;
+}
+
+static size_t reply_error(tp_device_t *d, const tp_frame_t *f, uint8_t code, uint8_t detail,
+                          uint8_t *out, size_t cap)
+{
+    uint8_t p[TP_ERROR_LEN] = {f->type, code, detail};
+    d->counters.rejected++;
+    return tp_frame_build(f->seq, TP_ERROR, p, sizeof p, out, cap);
+}
+
+static size_t reply_ack(const tp_device_t *d, const tp_frame_t *f, uint8_t *out, size_t cap)
+{
+    uint8_t p[TP_ACK_LEN] = {f->type, d->mask, d->faults};
+    return tp_frame_build(f->seq, TP_ACK, p, sizeof p, out, cap);
+}
+
+static uint8_t expected_len(uint8_t type)
+{
+    switch (type) {
+    case TP_SET_VALVES:
+        return TP_SET_VALVES_LEN;
+    case TP_CONFIG:
+        return TP_CONFIG_LEN;
+    case TP_WDT_TEST:
+        return TP_WDT_TEST_LEN;
+    default:
+        return 0;
+    }
+}
+
+static size_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms, uint8_t *out,
+                       size_t cap)
+{
+    uint8_t p[TP_STATUS_INFO_LEN];
+    if (f->version != TP_PROTOCOL_VERSION)
+        return reply_error(d, f, TP_E_BAD_VERSION, TP_PROTOCOL_VERSION, out, cap);
+    if (f->type == 0 || f->type > TP_WDT_TEST)
+        return reply_error(d, f, TP_E_UNKNOWN_TYPE, 0, out, cap);
+    uint8_t want = expected_len(f->type);
+    if (f->payload_len != want)
+        return reply_error(d, f, TP_E_BAD_LENGTH, want, out, cap);
+
+    switch (f->type) {
+    case TP_SET_VALVES: {
+        uint8_t m = f->payload[0];
+        if (TP_CHANNELS < 8u && (m >> TP_CHANNELS) != 0)
+            return reply_error(d, f, TP_E_OUT_OF_RANGE, TP_CHANNELS, out, cap);
+        if (d->faults && m != 0)
+            return reply_error(d, f, TP_E_FAULT_LATCHED, d->faults, out, cap);
+        d->mask = m;
+        break;
+    }
+    case TP_CONFIG: {
+        uint16_t ms = (uint16_t)(f->payload[0] | ((uint16_t)f->payload[1] << 8));
+        if (ms < TP_DEADMAN_MIN_MS || ms > TP_DEADMAN_MAX_MS)
+            return reply_error(d, f, TP_E_OUT_OF_RANGE, 0, out, cap);
+        d->deadman_ms = ms;
+        break;
+    }
+    case TP_WDT_TEST:
+        if ((uint16_t)(f->payload[0] | ((uint16_t)f->payload[1] << 8)) != TP_WDT_TEST_MAGIC)
+            return reply_error(d, f, TP_E_BAD_MAGIC, 0, out, cap);
+        d->mask = 0;
+        d->stall_requested = 1;
+        break;
+    case TP_ESTOP:
+        vent_and_latch(d, TP_FAULT_ESTOP);
+        break;
+    case TP_CLEAR:
+        d->faults = 0;
+        d->mask = 0;
+        break;
+    default: /* HELLO, STATUS: no state change */
+        break;
+    }
+
+    /* Accepted: feeds the deadman (armed unless a fault holds the valves vented). */
+    d->last_valid_ms = now_ms;
+    d->deadman_armed = d->faults == 0;
+
+    if (f->type == TP_HELLO) {
+        p[0] = TP_PROTOCOL_VERSION;
+        p[1] = TP_FW_MAJOR;
+        p[2] = TP_FW_MINOR;
+        p[3] = TP_BOARD_UNO;
+        p[4] = TP_CHANNELS;
+        put_u16(p + 5, d->deadman_ms);
+        p[7] = d->reset_cause;
+        p[8] = d->mcusr;
+        put_u32(p + 9, TP_DEFINITION_HASH);
+        return tp_frame_build(f->seq, TP_HELLO_INFO, p, TP_HELLO_INFO_LEN, out, cap);
+    }
+    if (f->type == TP_STATUS) {
+        p[0] = d->mask;
+        p[1] = d->faults;
+        put_u32(p + 2, now_ms);
+        put_u16(p + 6, d->deadman_ms);
+        put_u16(p + 8, d->counters.rx_frames);
+        put_u16(p + 10, d->counters.crc_errors);
+        put_u16(p + 12, d->counters.framing_errors);
+        put_u16(p + 14, d->counters.overruns);
+        put_u16(p + 16, d->counters.rejected);
+        return tp_frame_build(f->seq, TP_STATUS_INFO, p, TP_STATUS_INFO_LEN, out, cap);
+    }
+    return reply_ack(d, f, out, cap);
+}
+
+size_t tp_device_rx_byte(tp_device_t *d, uint8_t byte, uint32_t now_ms, uint8_t *out,
+                         size_t out_cap)
+{
+    uint8_t raw[TP_MAX_RAW];
+    tp_frame_t f;
+    tp_framer_event_t ev = tp_framer_push(&d->framer, byte);
+    if (ev == TP_FRAMER_OVERSIZE) {
+        d->counters.framing_errors++;
+        return 0;
+    }
+    if (ev != TP_FRAMER_FRAME)
+        return 0;
+    switch (tp_frame_parse(d->framer.buf, d->framer.len, raw, &f)) {
+    case TP_PARSE_OK:
+        d->counters.rx_frames++;
+        if (out_cap < TP_MAX_WIRE)
+            return 0;
+        return dispatch(d, &f, now_ms, out, out_cap);
+    case TP_PARSE_CRC:
+        d->counters.crc_errors++;
+        return 0;
+    default:
+        d->counters.framing_errors++;
+        return 0;
+    }
+}
