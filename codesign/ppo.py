@@ -28,7 +28,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -297,7 +297,6 @@ class UpdateStats:
     explained_variance: float
     sps: float
     """Env steps per second of this update (rollout plus optimisation)."""
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def mean_return(self) -> float:

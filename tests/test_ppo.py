@@ -7,6 +7,7 @@ import io
 import math
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +15,14 @@ import pytest
 torch = pytest.importorskip("torch")
 gym = pytest.importorskip("gymnasium")
 
-from codesign.ppo import Agent, PPOConfig, RunningMeanStd, Trainer, compute_gae  # noqa: E402
+from codesign.ppo import (  # noqa: E402
+    Agent,
+    PPOConfig,
+    RunningMeanStd,
+    Trainer,
+    UpdateStats,
+    compute_gae,
+)
 from codesign.vecenv import GymVecEnv, StatefulVecEnv, VecEnv, derive_env_seeds  # noqa: E402
 
 
@@ -56,7 +64,7 @@ def test_ppo_learns_cartpole_within_500k_steps() -> None:
     trainer = Trainer(cartpole_vec(cfg.num_envs), cfg)
     finished = 0
 
-    def reached(stats: object) -> bool:
+    def reached(stats: UpdateStats) -> bool:
         nonlocal finished
         finished += stats.episode_returns.size
         return finished >= cfg.return_window and stats.recent_return >= 400.0
@@ -82,7 +90,7 @@ TINY_CONFIG = PPOConfig(
 )
 
 
-def comparable(stats: object) -> tuple:
+def comparable(stats: UpdateStats) -> tuple:
     """The deterministic fields of an UpdateStats (everything but timing)."""
     return (
         stats.update,
@@ -97,7 +105,7 @@ def comparable(stats: object) -> tuple:
     )
 
 
-def test_checkpoint_resume_is_exact(tmp_path: object) -> None:
+def test_checkpoint_resume_is_exact(tmp_path: Path) -> None:
     # CartPole truncated at 20 steps so that the tiny run crosses truncations and terminations.
     straight = Trainer(cartpole_vec(2, max_episode_steps=20), TINY_CONFIG)
     full = straight.train(6)
@@ -122,7 +130,41 @@ def test_checkpoint_resume_is_exact(tmp_path: object) -> None:
         resumed.train(1)
 
 
-def test_load_refuses_other_config(tmp_path: object) -> None:
+class StatelessVecEnv:
+    """A VecEnv without get_state/set_state (forwards to a GymVecEnv)."""
+
+    def __init__(self, inner: GymVecEnv) -> None:
+        self.inner = inner
+        self.num_envs = inner.num_envs
+        self.single_observation_space = inner.single_observation_space
+        self.single_action_space = inner.single_action_space
+
+    def reset(self, seed: int | None = None) -> tuple:
+        return self.inner.reset(seed)
+
+    def step(self, actions: np.ndarray) -> tuple:
+        return self.inner.step(actions)
+
+
+def test_resume_without_env_state_resets_env(tmp_path: Path) -> None:
+    env = StatelessVecEnv(cartpole_vec(2))
+    assert isinstance(env, VecEnv) and not isinstance(env, StatefulVecEnv)
+    first = Trainer(env, TINY_CONFIG)
+    first.train(2)
+    first.save(tmp_path / "run.pt")
+    resumed = Trainer(StatelessVecEnv(cartpole_vec(2)), TINY_CONFIG)
+    resumed.load(tmp_path / "run.pt")
+    assert resumed.update == 2
+    for key, value in first.agent.state_dict().items():
+        if not key.startswith("obs_norm"):
+            assert torch.equal(value, resumed.agent.state_dict()[key]), key
+    assert resumed.agent.obs_norm.count.item() == pytest.approx(
+        first.agent.obs_norm.count.item() + 2, abs=1e-3
+    )
+    assert len(resumed.train(1)) == 1
+
+
+def test_load_refuses_other_config(tmp_path: Path) -> None:
     trainer = Trainer(cartpole_vec(2), TINY_CONFIG)
     trainer.save(tmp_path / "a.pt")
     other = Trainer(cartpole_vec(2), PPOConfig(**{**TINY_CONFIG.__dict__, "gamma": 0.9}))
