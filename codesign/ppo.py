@@ -410,12 +410,10 @@ class Trainer:
             obs_norm = agent.obs_norm(self.next_obs)
             with torch.no_grad():
                 action, logprob, value = agent.sample(obs_norm, self.sample_gen)
-            obs_buf[step], actions[step], logprobs[step], values[step] = (
-                obs_norm,
-                action,
-                logprob,
-                value,
-            )
+            obs_buf[step] = obs_norm
+            actions[step] = action
+            logprobs[step] = logprob
+            values[step] = value
             obs, reward, term, trunc, info = env.step(action.numpy())
             rewards[step] = torch.as_tensor(np.asarray(reward, dtype=np.float32))
             terminated[step] = torch.as_tensor(np.asarray(term, dtype=bool))
