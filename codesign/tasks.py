@@ -1,0 +1,255 @@
+"""Motion tasks: named objective functions of a simulated trajectory, in physical units.
+
+A `Task` turns a `Trajectory` (positions (T, B, V, 3) of B designs) into physical measures
+(metres, degrees) and one maximised objective per design. Every task shares one set of body
+measures (`body_measures`) so reports and the RL reward read the same numbers:
+
+- heading: yaw of the body group from a 2-D best-fit (Kabsch) rotation of its joints' (x, y)
+  against the start pose, unwrapped over the recorded frames (left turns positive);
+- forward/lateral: displacement of the body's centroid along/across the truss's front, where
+  the front is the file's `front` turned by the start pose's yaw against the build geometry;
+- tilt: angle of the tabletop's best-fit 3-D rotation from the start pose applied to the
+  vertical (the standing table's tabletop is level, so this is its tilt to the horizontal);
+- height: mean height of the tabletop joints, and its drop as metres and as a fraction;
+- cheating: `clearance_m` is the lowest any non-leg joint came during the rollout
+  (`Trajectory.z_min`); below `CONTACT_M` the body touched the ground. `fallen` is that, or the
+  body tipped over by more than `FALLEN_TILT_DEG`. A fallen design scores `-fall_penalty`,
+  worse than any honest score, so no objective can be won by falling or collapsing.
+
+Register a new task with `register_task(Task(...))`; the GA looks tasks up by name only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.engine import Trajectory
+from sim.truss import Truss
+
+CONTACT_M = 1e-3  # a non-leg joint lower than this touched the ground
+FALLEN_TILT_DEG = 75.0  # a body tipped further than this has fallen over
+TOP_GROUPS = ("tabletop", "top", "body")  # first of these with >= 3 joints is "the top"
+
+Measures = dict[str, np.ndarray]
+
+
+def _group_or_all(truss: Truss, names: tuple[str, ...], min_nodes: int) -> np.ndarray:
+    """Node indices of the first named group with at least `min_nodes` joints, else all."""
+    for g in names:
+        if g in truss.groups and len(truss.groups[g]) >= min_nodes:
+            return truss.group(g)
+    return np.arange(truss.n_nodes)
+
+
+def body_nodes(truss: Truss) -> np.ndarray:
+    """Joints whose pose is the truss's pose: the `body` group (all joints if absent)."""
+    return _group_or_all(truss, ("body",), 2)
+
+
+def top_nodes(truss: Truss) -> np.ndarray:
+    """Joints of the tabletop (or `top`, or `body`) for height and tilt."""
+    return _group_or_all(truss, TOP_GROUPS, 3)
+
+
+def non_leg_nodes(truss: Truss) -> np.ndarray:
+    """Joints that must never touch the ground (empty when the truss names no legs)."""
+    legs = truss.leg_nodes
+    if len(legs) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.setdiff1d(np.arange(truss.n_nodes), legs)
+
+
+def yaw_deg(ref_xy: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Best-fit planar rotation (degrees, counter-clockwise) taking ref (..., N, 2) to xy."""
+    a = ref_xy - ref_xy.mean(axis=-2, keepdims=True)
+    b = xy - xy.mean(axis=-2, keepdims=True)
+    cross = (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]).sum(axis=-1)
+    dot = (a * b).sum(axis=(-1, -2))
+    return np.degrees(np.arctan2(cross, dot))
+
+
+def best_fit_rotation(ref: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) best taking centred ref (..., N, 3) onto pts (Kabsch)."""
+    a = ref - ref.mean(axis=-2, keepdims=True)
+    b = pts - pts.mean(axis=-2, keepdims=True)
+    h = np.swapaxes(a, -1, -2) @ b
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ np.swapaxes(u, -1, -2)))
+    fix = np.ones(h.shape[:-1])
+    fix[..., -1] = d
+    return np.swapaxes(vt, -1, -2) @ (fix[..., :, None] * np.swapaxes(u, -1, -2))
+
+
+def tilt_of(ref: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Angle (degrees) by which the best-fit rotation from ref to pts tips the vertical."""
+    r = best_fit_rotation(ref, pts)
+    return np.degrees(np.arctan2(np.hypot(r[..., 0, 2], r[..., 1, 2]), r[..., 2, 2]))
+
+
+def body_measures(truss: Truss, traj: Trajectory) -> Measures:
+    """Physical measures (B,) of every design's rollout, shared by all tasks."""
+    pos = np.asarray(traj.positions, dtype=np.float64)  # (T, B, V, 3)
+    start, end = pos[0], pos[-1]
+    body, top = body_nodes(truss), top_nodes(truss)
+
+    # Heading per frame against the start, unwrapped so a long turn is not folded back.
+    per_frame = yaw_deg(start[None, :, body, :2], pos[:, :, body, :2])  # (T, B)
+    heading = np.degrees(np.unwrap(np.radians(per_frame), axis=0))[-1]
+
+    build_yaw = yaw_deg(truss.nodes[body, :2], start[:, body, :2])  # (B,)
+    th = np.radians(build_yaw)
+    fx, fy = truss.front[0], truss.front[1]
+    front = np.stack([fx * np.cos(th) - fy * np.sin(th), fx * np.sin(th) + fy * np.cos(th)], -1)
+    left = np.stack([-front[:, 1], front[:, 0]], -1)
+    disp = end[:, body, :2].mean(axis=1) - start[:, body, :2].mean(axis=1)
+    forward = (disp * front).sum(-1)
+    lateral = (disp * left).sum(-1)
+
+    h0 = start[:, top, 2].mean(axis=1)
+    h1 = end[:, top, 2].mean(axis=1)
+    tilt = tilt_of(start[:, top], end[:, top])
+    body_tilt = tilt_of(start[:, body], end[:, body]) if len(body) >= 3 else np.zeros_like(h0)
+
+    nonleg = non_leg_nodes(truss)
+    if len(nonleg):
+        clearance = np.asarray(traj.z_min, dtype=np.float64)[:, nonleg].min(axis=1)
+    else:
+        clearance = np.full(h0.shape, np.inf)
+    contact = clearance < CONTACT_M
+    fallen = contact | (body_tilt > FALLEN_TILT_DEG) | ~np.isfinite(end).all(axis=(1, 2))
+    return {
+        "forward_m": forward,
+        "lateral_m": lateral,
+        "heading_deg": heading,
+        "tilt_deg": tilt,
+        "height_m": h1,
+        "start_height_m": h0,
+        "drop_m": h0 - h1,
+        "drop_frac": (h0 - h1) / np.maximum(h0, 1e-9),
+        "body_tilt_deg": body_tilt,
+        "clearance_m": clearance,
+        "nonleg_contact": contact,
+        "fallen": fallen,
+        "duration_s": np.full(h0.shape, float(traj.times[-1] - traj.times[0])),
+    }
+
+
+@dataclass(frozen=True)
+class Task:
+    """A named motion task: rollout length, measures and a maximised objective.
+
+    `score(measures) -> (B,)` is the honest objective in `units`; `objective` replaces it by
+    `-fall_penalty` for designs that fell or touched the ground with a non-leg joint.
+    `extra(measures) -> dict` adds task-specific measures (errors to targets).
+    """
+
+    name: str
+    seconds: float
+    description: str
+    score: Callable[[Measures], np.ndarray]
+    units: str
+    fall_penalty: float
+    extra: Callable[[Measures], Measures] | None = field(default=None)
+
+    def measure(self, truss: Truss, traj: Trajectory) -> Measures:
+        """Physical measures (B,) per design, including this task's own errors and score."""
+        m = body_measures(truss, traj)
+        if self.extra is not None:
+            m.update(self.extra(m))
+        m["score"] = np.asarray(self.score(m), dtype=np.float64)
+        return m
+
+    def objective(self, truss: Truss, traj: Trajectory) -> np.ndarray:
+        """Maximised objective (B,) in `units`, `-fall_penalty` for fallen designs."""
+        m = self.measure(truss, traj)
+        return np.where(m["fallen"], -self.fall_penalty, m["score"])
+
+
+TASKS: dict[str, Task] = {}
+
+
+def register_task(task: Task, replace: bool = False) -> Task:
+    """Add a task to the registry (refusing to silently replace one with the same name)."""
+    if task.name in TASKS and not replace:
+        raise ValueError(f"task {task.name!r} is already registered")
+    TASKS[task.name] = task
+    return task
+
+
+def get_task(name: str) -> Task:
+    """Look a task up by name, with an error listing the known ones."""
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r} (known: {', '.join(sorted(TASKS))})")
+    return TASKS[name]
+
+
+HEADING_SLACK_DEG = 5.0  # heading drift allowed for free while walking forward
+HEADING_COST_M_PER_DEG = 0.01  # forward score lost per degree of drift beyond the slack
+LEVEL_SLACK_DEG = 3.0  # tabletop tilt allowed for free while lowering
+LEVEL_COST_M_PER_DEG = 0.01  # drop score lost per degree of tilt beyond the slack
+
+
+def _forward_score(m: Measures) -> np.ndarray:
+    drift = np.maximum(np.abs(m["heading_deg"]) - HEADING_SLACK_DEG, 0.0)
+    return m["forward_m"] - HEADING_COST_M_PER_DEG * drift
+
+
+def _lower_score(m: Measures) -> np.ndarray:
+    off_level = np.maximum(m["tilt_deg"] - LEVEL_SLACK_DEG, 0.0)
+    return m["drop_m"] - LEVEL_COST_M_PER_DEG * off_level
+
+
+def turn_task(target_deg: float = 90.0, name: str = "turn_left", seconds: float = 36.0) -> Task:
+    """Turn in place to `target_deg` (positive = left); objective = -|heading error| in deg."""
+    return Task(
+        name=name,
+        seconds=seconds,
+        description=f"turn {target_deg:g} degrees {'left' if target_deg >= 0 else 'right'}",
+        score=lambda m: -m["turn_error_deg"],
+        units="deg",
+        fall_penalty=360.0,
+        extra=lambda m: {"turn_error_deg": np.abs(m["heading_deg"] - target_deg)},
+    )
+
+
+def tilt_task(target_deg: float = 45.0, name: str = "tilt", seconds: float = 12.0) -> Task:
+    """Tilt the tabletop to `target_deg`; objective = -|tilt error| in degrees."""
+    return Task(
+        name=name,
+        seconds=seconds,
+        description=f"tilt the tabletop to {target_deg:g} degrees",
+        score=lambda m: -m["tilt_error_deg"],
+        units="deg",
+        fall_penalty=180.0,
+        extra=lambda m: {"tilt_error_deg": np.abs(m["tilt_deg"] - target_deg)},
+    )
+
+
+register_task(
+    Task(
+        name="forward",
+        seconds=24.0,
+        description="walk along the truss's front keeping its heading; score = metres forward "
+        f"minus {HEADING_COST_M_PER_DEG} m per degree of drift beyond {HEADING_SLACK_DEG:g}",
+        score=_forward_score,
+        units="m",
+        fall_penalty=1.0,
+        extra=lambda m: {"forward_m_per_min": m["forward_m"] * 60.0 / m["duration_s"]},
+    )
+)
+register_task(turn_task())
+register_task(
+    Task(
+        name="lower",
+        seconds=12.0,
+        description="lower the tabletop keeping it level; score = metres of drop minus "
+        f"{LEVEL_COST_M_PER_DEG} m per degree of tilt beyond {LEVEL_SLACK_DEG:g}",
+        score=_lower_score,
+        units="m",
+        fall_penalty=1.0,
+    )
+)
+register_task(tilt_task())

@@ -1,0 +1,168 @@
+"""Task objectives on hand-built trajectories: known motions give known physical measures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from codesign.tasks import (
+    TASKS,
+    Task,
+    body_measures,
+    get_task,
+    register_task,
+    top_nodes,
+    yaw_deg,
+)
+from sim.engine import Simulator, Trajectory, rollout, settled_start
+from sim.truss import load_truss
+
+TABLE = load_truss("examples/table.json")
+START = settled_start(TABLE)
+
+
+def _traj(frames: list[np.ndarray]) -> Trajectory:
+    """A trajectory of one or more designs from (B, V, 3) frames, z_min from the frames."""
+    pos = np.stack([np.asarray(f, dtype=np.float64) for f in frames])
+    return Trajectory(
+        times=np.linspace(0.0, 24.0, len(frames)),
+        positions=pos,
+        valves=np.zeros((len(frames), pos.shape[1], TABLE.n_channels), dtype=bool),
+        z_min=pos[..., 2].min(axis=0),
+    )
+
+
+def _rot_z(p: np.ndarray, deg: float) -> np.ndarray:
+    c = p.mean(axis=0)
+    t = np.radians(deg)
+    r = np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
+    return (p - c) @ r.T + c
+
+
+def test_registry_has_the_four_table_tasks() -> None:
+    assert {"forward", "turn_left", "lower", "tilt"} <= set(TASKS)
+    with pytest.raises(ValueError, match="unknown task"):
+        get_task("fly")
+    with pytest.raises(ValueError, match="already registered"):
+        register_task(get_task("forward"))
+
+
+def test_standing_still_scores_zero_forward_and_ninety_turn_error() -> None:
+    tr = _traj([START[None], START[None]])
+    m = get_task("forward").measure(TABLE, tr)
+    assert abs(m["forward_m"][0]) < 1e-9 and abs(m["heading_deg"][0]) < 1e-9
+    assert not m["fallen"][0]
+    assert get_task("turn_left").objective(TABLE, tr)[0] == pytest.approx(-90.0)
+    assert get_task("tilt").objective(TABLE, tr)[0] == pytest.approx(-45.0, abs=1e-6)
+
+
+def test_translated_one_metre_forward_scores_one_metre() -> None:
+    moved = START + np.array([1.0, 0.0, 0.0])
+    tr = _traj([START[None], (START + [0.5, 0, 0])[None], moved[None]])
+    m = get_task("forward").measure(TABLE, tr)
+    assert m["forward_m"][0] == pytest.approx(1.0, abs=1e-9)
+    assert m["lateral_m"][0] == pytest.approx(0.0, abs=1e-9)
+    assert get_task("forward").objective(TABLE, tr)[0] == pytest.approx(1.0, abs=1e-9)
+    assert m["forward_m_per_min"][0] == pytest.approx(2.5)
+
+
+def test_forward_is_along_the_start_heading_not_the_world_x() -> None:
+    turned = _rot_z(START, 90.0)  # start facing +y
+    tr = _traj([turned[None], (turned + [0.0, 0.3, 0.0])[None]])
+    m = body_measures(TABLE, tr)
+    assert m["forward_m"][0] == pytest.approx(0.3, abs=1e-9)
+
+
+def test_rotated_ninety_left_scores_zero_turn_error_and_drift_costs_forward() -> None:
+    frames = [_rot_z(START, a)[None] for a in (0.0, 30.0, 60.0, 90.0)]
+    tr = _traj(frames)
+    m = get_task("turn_left").measure(TABLE, tr)
+    assert m["heading_deg"][0] == pytest.approx(90.0, abs=1e-6)
+    assert get_task("turn_left").objective(TABLE, tr)[0] == pytest.approx(0.0, abs=1e-6)
+    assert get_task("forward").objective(TABLE, tr)[0] < -0.5
+
+
+def test_heading_unwraps_past_180_degrees() -> None:
+    frames = [_rot_z(START, a)[None] for a in np.arange(0.0, 271.0, 45.0)]
+    assert body_measures(TABLE, _traj(frames))["heading_deg"][0] == pytest.approx(270.0)
+
+
+def test_lowering_and_tilting_the_top() -> None:
+    top = top_nodes(TABLE)
+    low = START.copy()
+    low[top, 2] -= 0.1
+    tilted = START.copy()
+    c = tilted[top].mean(axis=0)
+    t = np.radians(45.0)
+    r = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+    tilted[top] = (tilted[top] - c) @ r.T + c
+    tr = _traj([np.stack([START, START]), np.stack([low, tilted])])
+    m = get_task("lower").measure(TABLE, tr)
+    assert m["drop_m"][0] == pytest.approx(0.1)
+    assert m["tilt_deg"][0] == pytest.approx(0.0, abs=1e-6)
+    assert m["tilt_deg"][1] == pytest.approx(45.0, abs=1e-6)
+    tilt = get_task("tilt").objective(TABLE, tr)
+    assert tilt[1] == pytest.approx(0.0, abs=1e-6) and tilt[0] == pytest.approx(-45.0, abs=1e-6)
+    assert get_task("lower").objective(TABLE, tr)[0] == pytest.approx(0.1)
+    assert get_task("lower").objective(TABLE, tr)[1] < 0.05
+
+
+def test_a_fallen_truss_scores_worst_on_every_task() -> None:
+    """Tip the table on its side and slide it 1 m forward: it must not win anything."""
+    c = START.mean(axis=0)
+    r = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], dtype=float)
+    side = (START - c) @ r.T + c
+    side[:, 2] -= side[:, 2].min()
+    side += [1.0, 0.0, 0.0]
+    honest = START.copy()
+    tr = _traj([np.stack([START, START]), np.stack([side, honest])])
+    m = body_measures(TABLE, tr)
+    assert m["fallen"][0] and m["body_tilt_deg"][0] > 80 and not m["fallen"][1]
+    for name in ("forward", "turn_left", "lower", "tilt"):
+        obj = get_task(name).objective(TABLE, tr)
+        assert obj[0] == -get_task(name).fall_penalty
+        assert obj[0] < obj[1], name
+
+
+def test_body_touching_the_ground_is_cheating_even_if_it_recovers() -> None:
+    low = START.copy()
+    low[0, 2] = 0.0005  # a body joint scraped the ground at some point
+    tr = _traj([START[None], low[None], (START + [0.5, 0, 0])[None]])
+    assert get_task("forward").objective(TABLE, tr)[0] == -1.0
+
+
+def test_custom_task_without_touching_the_ga() -> None:
+    task = Task(
+        name="_test_sidestep",
+        seconds=6.0,
+        description="sidestep left",
+        score=lambda m: m["lateral_m"],
+        units="m",
+        fall_penalty=1.0,
+    )
+    register_task(task)
+    try:
+        tr = _traj([START[None], (START + [0, 0.2, 0])[None]])
+        assert get_task("_test_sidestep").objective(TABLE, tr)[0] == pytest.approx(0.2)
+    finally:
+        TASKS.pop("_test_sidestep")
+
+
+def test_measures_on_a_real_batched_rollout() -> None:
+    """Objectives come back (B,) and finite, and a still truss stands honestly."""
+    sim = Simulator(TABLE, np.tile(np.arange(TABLE.n_beams) % 6, (3, 1)), dtype=np.float32)
+    sim.reset(START)
+    pat = np.zeros((3, 2, TABLE.n_channels), dtype=bool)
+    pat[1] = [[1, 0, 1, 0, 1, 0], [0, 1, 0, 1, 0, 1]]
+    pat[2] = True
+    tr = rollout(sim, pat, 6.0)
+    for name in ("forward", "turn_left", "lower", "tilt"):
+        obj = get_task(name).objective(TABLE, tr)
+        assert obj.shape == (3,) and np.isfinite(obj).all()
+    m = body_measures(TABLE, tr)
+    assert not m["fallen"][0] and abs(m["forward_m"][0]) < 1e-3
+
+
+def test_yaw_of_identical_points_is_zero() -> None:
+    p = np.random.default_rng(0).normal(size=(5, 2))
+    assert yaw_deg(p, p) == pytest.approx(0.0)
