@@ -58,9 +58,9 @@ $(HARNESS): sim/harness.c | $(OUT)
 $(VECTORS_H): protocol/vectors.json test/gen_vectors.py | $(OUT)
 	$(PYTHON) test/gen_vectors.py protocol/vectors.json $@
 
-$(UNIT): test/test_core.c $(VECTORS_H) $(CORE_SRC) $(CORE_HDR) | $(OUT)
+$(UNIT): test/test_core.c test/vec_types.h $(VECTORS_H) $(CORE_SRC) $(CORE_HDR) | $(OUT)
 	cc -std=c99 -g -O1 $(WARN) -fsanitize=address,undefined -fno-sanitize-recover=all \
-		-I$(OUT) -o $@ test/test_core.c $(CORE_SRC) -lcmocka
+		-I$(OUT) -Itest -o $@ test/test_core.c $(CORE_SRC) -lcmocka
 
 unit: $(UNIT)
 	$(UNIT)

@@ -80,8 +80,10 @@ def cobs_encode(data: bytes) -> bytes:
                 out.append(255)
                 out += block
                 block.clear()
-    out.append(len(block) + 1)
-    out += block
+    # A full 254-byte block that ends the input needs no closing code byte.
+    if not (data and data[-1] != 0 and not block):
+        out.append(len(block) + 1)
+        out += block
     return bytes(out)
 
 

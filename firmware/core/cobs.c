@@ -16,6 +16,8 @@ size_t tp_cobs_encode(const uint8_t *in, size_t len, uint8_t *out, size_t out_ca
         if (in[i] == 0 || code == 0xFF) {
             /* close the block: its code byte says how far the next zero (or block) is */
             out[code_at] = code;
+            if (in[i] != 0 && i + 1 == len)
+                return o; /* a full block that ends the input needs no closing code */
             code = 1;
             code_at = o++;
             if (code_at >= out_cap)
