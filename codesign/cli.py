@@ -38,9 +38,10 @@ def cli() -> None:
 
 
 def _register() -> None:
-    from codesign.commands import check
+    from codesign.commands import check, simulate
 
     cli.add_command(check.check)
+    cli.add_command(simulate.simulate)
 
 
 def main() -> None:

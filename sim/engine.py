@@ -264,7 +264,12 @@ class Simulator:
         d = b["diff"]
         np.subtract(b["ends"][E:], b["ends"][:E], out=d)
         length, ext, tmp, q = b["eb"]
-        np.einsum("ekb,ekb->eb", d, d, out=length)
+        # |d| from explicit products: the same rounding for every design, whatever B is.
+        np.multiply(d[:, 0], d[:, 0], out=length)
+        np.multiply(d[:, 1], d[:, 1], out=tmp)
+        length += tmp
+        np.multiply(d[:, 2], d[:, 2], out=tmp)
+        length += tmp
         np.sqrt(length, out=length)
         # Actuators move their rest length toward the target at a finite speed.
         np.subtract(self.target, self.rest, out=tmp)
