@@ -1,0 +1,221 @@
+"""The gene of one design, its channel-growing initialisation and its mutation (Appendix B).
+
+A `Gene` holds a channel for every orbit of the half graph (`codesign.symmetry`), one
+open-loop valve sequence per task (n_steps x n_channels bits, looped during a rollout) and,
+optionally, a contraction setting per orbit (1..levels, equal on both mirror beams). Every
+gene this module makes is buildable: each channel is one connected piece and the map is
+mirror-symmetric (`sim.symmetry.check_buildable` holds; the property tests check it).
+
+Choices where the paper's pseudo-code is loose:
+
+- Seeding loops over channels (the paper's `for gamma = 0 to n_e - 1` means n_gamma - 1):
+  a self-mirrored channel is seeded on a random self-mirrored beam, each mirror pair once on a
+  random orbit of two beams, which of the two channels lands on the representative chosen at
+  random. Every channel starts non-empty and stays so.
+- Growing picks a random unassigned orbit touching an assigned beam, then a random channel
+  among those of the beams it touches (a self-mirrored orbit only takes self-mirrored
+  channels). If only self-mirrored orbits without a self-mirrored neighbour remain the growth
+  is stuck; it restarts with fresh draws from the same generator, up to `max_tries` times.
+- Mutation lists every (orbit, neighbouring channel) move, shuffles it, and applies the first
+  move after which every touched channel is still one connected piece and no channel is empty
+  (the paper's loop has no exit once a move is found, and none when no move exists). When no
+  move exists the channels stay as they are and the sequences still mutate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from codesign.symmetry import HalfGraph
+from sim.symmetry import channel_pieces
+
+
+class GrowthError(RuntimeError):
+    """Channel growing could not assign every beam (the truss leaves no buildable layout)."""
+
+
+@dataclass(frozen=True)
+class GeneSpec:
+    """Shape of a gene: which tasks have a sequence, how long, whether contraction evolves."""
+
+    tasks: tuple[str, ...]
+    n_steps: int = 4
+    evolve_contraction: bool = False
+    channel_moves: int = 2  # most channel reassignments per mutation (at least 1)
+    p_channel_mutation: float = 0.5  # chance that a mutation moves channels at all
+    bit_flips: float = 1.5  # expected bit flips per mutated sequence
+
+
+@dataclass(eq=False)
+class Gene:
+    """One design: half-graph channels (H,), sequences (K, S, C) bool, contraction (H,) or None."""
+
+    half: np.ndarray
+    sequences: np.ndarray
+    contraction: np.ndarray | None = None
+
+    def copy(self) -> Gene:
+        return Gene(
+            self.half.copy(),
+            self.sequences.copy(),
+            None if self.contraction is None else self.contraction.copy(),
+        )
+
+    def key(self) -> bytes:
+        """Bytes identifying the gene (duplicate detection)."""
+        c = b"" if self.contraction is None else self.contraction.astype(np.int8).tobytes()
+        return self.half.astype(np.int8).tobytes() + np.packbits(self.sequences).tobytes() + c
+
+    def to_json(self) -> dict:
+        return {
+            "half": self.half.tolist(),
+            "sequences": self.sequences.astype(int).tolist(),
+            "contraction": None if self.contraction is None else self.contraction.tolist(),
+        }
+
+    @staticmethod
+    def from_json(d: dict) -> Gene:
+        c = d.get("contraction")
+        return Gene(
+            np.array(d["half"], dtype=np.int64),
+            np.array(d["sequences"], dtype=bool),
+            None if c is None else np.array(c, dtype=np.int64),
+        )
+
+
+def grow_channels(hg: HalfGraph, rng: np.random.Generator, max_tries: int = 100) -> np.ndarray:
+    """Random buildable half-graph assignment (H,) by channel growing."""
+    for _ in range(max_tries):
+        half = _grow_once(hg, rng)
+        if half is not None:
+            return half
+    raise GrowthError(
+        f"channel growing failed {max_tries} times on truss {hg.truss.name!r}: self-mirrored "
+        "beams cannot be reached by a self-mirrored channel"
+    )
+
+
+def _grow_once(hg: HalfGraph, rng: np.random.Generator) -> np.ndarray | None:
+    H = hg.n_orbits
+    half = np.full(H, -1, dtype=np.int64)
+    full = np.full(hg.truss.n_beams, -1, dtype=np.int64)
+    cm = hg.channel_mirror
+
+    def assign(o: int, c: int) -> None:
+        half[o] = c
+        full[hg.reps[o]] = c
+        full[hg.mates[o]] = c if hg.self_orbit[o] else cm[c]
+
+    self_free = list(np.flatnonzero(hg.self_orbit))
+    pair_free = list(np.flatnonzero(~hg.self_orbit))
+    if len(self_free) < len(hg.self_channels) or len(pair_free) < len(hg.pair_channels):
+        raise GrowthError(
+            f"truss {hg.truss.name!r} has {len(self_free)} self-mirrored and {len(pair_free)} "
+            f"mirrored beam orbits, too few to seed {len(hg.self_channels)} self-mirrored "
+            f"channels and {len(hg.pair_channels)} mirror pairs"
+        )
+    for c in hg.self_channels.tolist():
+        assign(int(self_free.pop(rng.integers(len(self_free)))), c)
+    for c in hg.pair_channels.tolist():
+        o = int(pair_free.pop(rng.integers(len(pair_free))))
+        assign(o, c if rng.random() < 0.5 else int(cm[c]))
+
+    while (half < 0).any():
+        options: list[tuple[int, np.ndarray]] = []
+        for o in np.flatnonzero(half < 0).tolist():
+            nb = full[hg.neighbours[hg.reps[o]]]
+            chans = np.unique(nb[nb >= 0])
+            if hg.self_orbit[o]:
+                chans = chans[cm[chans] == chans]
+            if len(chans):
+                options.append((o, chans))
+        if not options:
+            return None
+        o, chans = options[rng.integers(len(options))]
+        assign(o, int(chans[rng.integers(len(chans))]))
+    return half
+
+
+def random_sequences(spec: GeneSpec, n_channels: int, rng: np.random.Generator) -> np.ndarray:
+    """Random valve sequences (K, S, C) bool, each bit a fair coin."""
+    return rng.random((len(spec.tasks), spec.n_steps, n_channels)) < 0.5
+
+
+def random_gene(hg: HalfGraph, spec: GeneSpec, rng: np.random.Generator) -> Gene:
+    """A random buildable gene: grown channels, random sequences, random contraction."""
+    half = grow_channels(hg, rng)
+    seq = random_sequences(spec, hg.truss.n_channels, rng)
+    con = None
+    if spec.evolve_contraction:
+        con = rng.integers(1, hg.truss.actuator.contraction_levels + 1, size=hg.n_orbits)
+    return Gene(half, seq, con)
+
+
+def _move_keeps_buildable(hg: HalfGraph, full: np.ndarray, o: int, c_new: int) -> bool:
+    """Would reassigning orbit o to c_new keep every touched channel connected and non-empty?"""
+    cm = hg.channel_mirror
+    r, q = hg.reps[o], hg.mates[o]
+    c_old = full[r]
+    trial = full.copy()
+    trial[r] = c_new
+    trial[q] = c_new if hg.self_orbit[o] else cm[c_new]
+    for c in {int(c_old), int(cm[c_old]), int(c_new), int(cm[c_new])}:
+        if len(channel_pieces(hg.truss, trial, c)) != 1:
+            return False
+    return True
+
+
+def mutate_channels(
+    hg: HalfGraph, half: np.ndarray, rng: np.random.Generator, n_moves: int = 1
+) -> tuple[np.ndarray, int]:
+    """Reassign up to n_moves boundary orbits to a neighbouring channel, keeping the map
+    buildable; returns the new half assignment and the number of moves made."""
+    half = half.copy()
+    made = 0
+    for _ in range(n_moves):
+        full = hg.expand(half)
+        moves = []
+        for o in range(hg.n_orbits):
+            nb = full[hg.neighbours[hg.reps[o]]]
+            chans = np.unique(nb[(nb >= 0) & (nb != full[hg.reps[o]])])
+            if hg.self_orbit[o]:
+                chans = chans[hg.channel_mirror[chans] == chans]
+            moves.extend((o, int(c)) for c in chans)
+        if not moves:
+            break
+        for i in rng.permutation(len(moves)).tolist():
+            o, c = moves[i]
+            if _move_keeps_buildable(hg, full, o, c):
+                half[o] = c
+                made += 1
+                break
+        else:
+            break
+    return half, made
+
+
+def mutate_sequences(seq: np.ndarray, rate: float, rng: np.random.Generator) -> np.ndarray:
+    """Flip each bit with probability `rate`."""
+    return seq ^ (rng.random(seq.shape) < rate)
+
+
+def mutate(hg: HalfGraph, gene: Gene, spec: GeneSpec, rng: np.random.Generator) -> Gene:
+    """A mutated copy: maybe 1..channel_moves channel moves, sequence bit flips (about
+    `bit_flips` per task) and a +-1 step of one contraction setting; never an identical copy
+    unless nothing at all can change."""
+    child = gene.copy()
+    if rng.random() < spec.p_channel_mutation:
+        n = int(rng.integers(1, spec.channel_moves + 1))
+        child.half, _ = mutate_channels(hg, child.half, rng, n)
+    K, S, C = child.sequences.shape
+    child.sequences = mutate_sequences(child.sequences, spec.bit_flips / (S * C), rng)
+    if child.contraction is not None and rng.random() < 0.5:
+        o = int(rng.integers(hg.n_orbits))
+        levels = hg.truss.actuator.contraction_levels
+        child.contraction[o] = np.clip(child.contraction[o] + rng.choice([-1, 1]), 1, levels)
+    if child.key() == gene.key():
+        k, s, c = (int(rng.integers(n)) for n in (K, S, C))
+        child.sequences[k, s, c] ^= True
+    return child

@@ -1,0 +1,104 @@
+"""Every gene that exists is buildable: property tests over random genes and mutations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from codesign.gene import (
+    Gene,
+    GeneSpec,
+    grow_channels,
+    mutate,
+    mutate_channels,
+    random_gene,
+)
+from codesign.symmetry import half_graph
+from sim.symmetry import channel_pieces, channel_problems
+from sim.truss import load_truss
+
+TRUSSES = {n: load_truss(f"examples/{n}.json") for n in ("table", "small")}
+SPEC = GeneSpec(tasks=("forward", "turn_left", "lower", "tilt"), n_steps=4)
+
+
+def _assert_buildable(truss, half) -> None:
+    hg = half_graph(truss)
+    full = hg.expand(half)
+    assert channel_problems(truss, full) == []
+    for c in range(truss.n_channels):  # the GA never empties a channel
+        assert len(channel_pieces(truss, full, c)) == 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(name=st.sampled_from(sorted(TRUSSES)), seed=st.integers(0, 2**32 - 1))
+def test_grown_channels_are_connected_and_symmetric(name: str, seed: int) -> None:
+    truss = TRUSSES[name]
+    _assert_buildable(truss, grow_channels(half_graph(truss), np.random.default_rng(seed)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    name=st.sampled_from(sorted(TRUSSES)),
+    seed=st.integers(0, 2**32 - 1),
+    n_mutations=st.integers(1, 25),
+    contraction=st.booleans(),
+)
+def test_mutated_genes_stay_buildable(name, seed, n_mutations, contraction) -> None:
+    truss = TRUSSES[name]
+    hg = half_graph(truss)
+    spec = GeneSpec(tasks=SPEC.tasks, n_steps=3, evolve_contraction=contraction)
+    rng = np.random.default_rng(seed)
+    g = random_gene(hg, spec, rng)
+    for _ in range(n_mutations):
+        child = mutate(hg, g, spec, rng)
+        assert child.key() != g.key()
+        assert child.sequences.shape == (4, 3, truss.n_channels)
+        if contraction:
+            lv = truss.actuator.contraction_levels
+            assert child.contraction.min() >= 1 and child.contraction.max() <= lv
+        _assert_buildable(truss, child.half)
+        g = child
+
+
+def test_channel_mutation_moves_a_boundary_beam() -> None:
+    hg = half_graph(TRUSSES["table"])
+    rng = np.random.default_rng(1)
+    half = grow_channels(hg, rng)
+    moved, made = mutate_channels(hg, half, rng, n_moves=3)
+    assert made == 3
+    assert 1 <= int((moved != half).sum()) <= 3
+
+
+def test_mutation_does_not_touch_the_parent() -> None:
+    hg = half_graph(TRUSSES["small"])
+    rng = np.random.default_rng(2)
+    g = random_gene(hg, SPEC, rng)
+    before = g.key()
+    mutate(hg, g, SPEC, rng)
+    assert g.key() == before
+
+
+def test_same_seed_same_gene_and_json_round_trip() -> None:
+    hg = half_graph(TRUSSES["table"])
+    a = random_gene(hg, SPEC, np.random.default_rng(7))
+    b = random_gene(hg, SPEC, np.random.default_rng(7))
+    assert a.key() == b.key()
+    assert Gene.from_json(a.to_json()).key() == a.key()
+
+
+def test_self_mirrored_beams_take_self_mirrored_channels() -> None:
+    truss = TRUSSES["table"]
+    hg = half_graph(truss)
+    half = grow_channels(hg, np.random.default_rng(5))
+    assert set(half[hg.self_orbit].tolist()) <= set(truss.self_mirrored)
+
+
+@pytest.mark.parametrize("name", sorted(TRUSSES))
+def test_growth_reaches_every_channel(name: str) -> None:
+    truss = TRUSSES[name]
+    half = grow_channels(half_graph(truss), np.random.default_rng(0))
+    assert set(half_graph(truss).expand(half)[~truss.passive].tolist()) == set(
+        range(truss.n_channels)
+    )
