@@ -216,9 +216,7 @@ class Message:
         fmt = "<" + "".join(code for code, _ in cls.LAYOUT)
         size = struct.calcsize(fmt)
         if len(payload) != size:
-            raise MessageError(
-                f"{cls.__name__} payload is {len(payload)} bytes, expected {size}"
-            )
+            raise MessageError(f"{cls.__name__} payload is {len(payload)} bytes, expected {size}")
         return cls(*struct.unpack(fmt, payload))
 
 

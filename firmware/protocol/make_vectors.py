@@ -79,24 +79,55 @@ def broken_frames() -> list[dict]:
     body = bytes([1, 7, P.SetValves.TYPE, 0x0F])
     items = [
         ("crc_flipped", with_crc(body, P.crc16(body) ^ 0x0001), "crc", "last CRC bit flipped"),
-        ("payload_flipped", with_crc(bytes([1, 7, 2, 0x0E]), P.crc16(body)), "crc",
-         "payload 0x0F -> 0x0E, CRC of the original"),
-        ("crc_swapped", with_crc(body, int.from_bytes(P.crc16(body).to_bytes(2, "little"),
-                                                      "big")), "crc",
-         "CRC sent little-endian"),
-        ("truncated_crc", P.cobs_encode(body + P.crc16(body).to_bytes(2, "big")[:1]) + b"\x00",
-         "crc", "last CRC byte missing"),
-        ("truncated_short", P.cobs_encode(bytes([1, 7, 2, 0x0F])[:3]) + b"\x00", "framing",
-         "3 bytes: shorter than header + CRC"),
+        (
+            "payload_flipped",
+            with_crc(bytes([1, 7, 2, 0x0E]), P.crc16(body)),
+            "crc",
+            "payload 0x0F -> 0x0E, CRC of the original",
+        ),
+        (
+            "crc_swapped",
+            with_crc(body, int.from_bytes(P.crc16(body).to_bytes(2, "little"), "big")),
+            "crc",
+            "CRC sent little-endian",
+        ),
+        (
+            "truncated_crc",
+            P.cobs_encode(body + P.crc16(body).to_bytes(2, "big")[:1]) + b"\x00",
+            "crc",
+            "last CRC byte missing",
+        ),
+        (
+            "truncated_short",
+            P.cobs_encode(bytes([1, 7, 2, 0x0F])[:3]) + b"\x00",
+            "framing",
+            "3 bytes: shorter than header + CRC",
+        ),
         ("one_byte", bytes([0x01, 0x00]), "framing", "COBS of nothing"),
-        ("cobs_overrun", bytes([0x09, 0x01, 0x07, 0x00]), "framing",
-         "COBS code 0x09 runs past the end"),
-        ("cut_mid_frame", good[:3] + b"\x00", "framing",
-         "frame cut after 3 encoded bytes, then the delimiter"),
-        ("oversized", bytes([0x41] * 80) + b"\x00", "framing",
-         "80 encoded bytes: longer than the 63-byte maximum"),
-        ("oversized_valid_cobs", P.cobs_encode(bytes([1, 7, 2]) + bytes(60) + b"\x12\x34")
-         + b"\x00", "framing", "65 raw bytes: over the 62-byte frame limit"),
+        (
+            "cobs_overrun",
+            bytes([0x09, 0x01, 0x07, 0x00]),
+            "framing",
+            "COBS code 0x09 runs past the end",
+        ),
+        (
+            "cut_mid_frame",
+            good[:3] + b"\x00",
+            "framing",
+            "frame cut after 3 encoded bytes, then the delimiter",
+        ),
+        (
+            "oversized",
+            bytes([0x41] * 80) + b"\x00",
+            "framing",
+            "80 encoded bytes: longer than the 63-byte maximum",
+        ),
+        (
+            "oversized_valid_cobs",
+            P.cobs_encode(bytes([1, 7, 2]) + bytes(60) + b"\x12\x34") + b"\x00",
+            "framing",
+            "65 raw bytes: over the 62-byte frame limit",
+        ),
         ("garbage_text", b"hello world\r\n\x00", "framing", "ASCII from a terminal"),
     ]
     out = []
@@ -123,8 +154,10 @@ def step(t_ms, send=None, reply=None, *, seq=0, tick=False, mask=None, faults=No
     if send is not None:
         s["reply"] = P.encode_message(reply, seq).hex() if reply is not None else ""
         if reply is not None:
-            s["reply_message"] = {"message": type(reply).__name__,
-                                  "fields": P.message_fields(reply)}
+            s["reply_message"] = {
+                "message": type(reply).__name__,
+                "fields": P.message_fields(reply),
+            }
     if tick:
         s["tick"] = True
     for key, val in (("mask", mask), ("faults", faults), ("stall", stall)):
@@ -138,8 +171,12 @@ def sessions() -> list[dict]:
     basic = [
         step(0, P.Hello(), HELLO_POWER_ON, seq=0, mask=0, faults=0),
         step(1, P.SetValves(0xA5), A(cmd=2, mask=0xA5, faults=0), seq=1, mask=0xA5),
-        step(10, P.Status(), P.StatusInfo(mask=0xA5, faults=0, uptime_ms=10, deadman_ms=500,
-                                          rx_frames=3), seq=2),
+        step(
+            10,
+            P.Status(),
+            P.StatusInfo(mask=0xA5, faults=0, uptime_ms=10, deadman_ms=500, rx_frames=3),
+            seq=2,
+        ),
         step(11, P.Config(1000), A(cmd=4, mask=0xA5, faults=0), seq=3),
         step(12, P.SetValves(0xA5), A(cmd=2, mask=0xA5, faults=0), seq=4, mask=0xA5),
         step(13, P.Estop(), A(cmd=5, mask=0, faults=2), seq=5, mask=0, faults=2),
@@ -147,17 +184,19 @@ def sessions() -> list[dict]:
         step(15, P.SetValves(0x00), A(cmd=2, mask=0, faults=2), seq=7, mask=0),
         step(16, P.Clear(), A(cmd=6, mask=0, faults=0), seq=8, faults=0),
         step(17, P.SetValves(0x03), A(cmd=2, mask=0x03, faults=0), seq=9, mask=0x03),
-        step(18, P.Hello(), P.HelloInfo(**{**P.message_fields(HELLO_POWER_ON),
-                                           "deadman_ms": 1000}), seq=10),
+        step(
+            18,
+            P.Hello(),
+            P.HelloInfo(**{**P.message_fields(HELLO_POWER_ON), "deadman_ms": 1000}),
+            seq=10,
+        ),
     ]
     errors = [
         step(0, P.SetValves(0x0F), A(cmd=2, mask=0x0F, faults=0), seq=1, mask=0x0F),
         step(1, raw_frame(2, 2, P.Hello.TYPE, b""), E(cmd=1, code=1, detail=1), seq=2),
         step(2, raw_frame(1, 3, 0x09, b""), E(cmd=9, code=2, detail=0), seq=3),
-        step(3, raw_frame(1, 4, P.Ack.TYPE, b"\x02\x00\x00"), E(cmd=0x80, code=2, detail=0),
-             seq=4),
-        step(4, raw_frame(1, 5, P.SetValves.TYPE, b"\x01\x02"), E(cmd=2, code=3, detail=1),
-             seq=5),
+        step(3, raw_frame(1, 4, P.Ack.TYPE, b"\x02\x00\x00"), E(cmd=0x80, code=2, detail=0), seq=4),
+        step(4, raw_frame(1, 5, P.SetValves.TYPE, b"\x01\x02"), E(cmd=2, code=3, detail=1), seq=5),
         step(5, raw_frame(1, 6, P.Hello.TYPE, b"\x00"), E(cmd=1, code=3, detail=0), seq=6),
         step(6, P.Config(10), E(cmd=4, code=4, detail=0), seq=7),
         step(7, P.Config(5000), E(cmd=4, code=4, detail=0), seq=8),
@@ -165,8 +204,14 @@ def sessions() -> list[dict]:
         step(9, P.Config(50), A(cmd=4, mask=0x0F, faults=0), seq=10),
         step(10, P.Config(2000), A(cmd=4, mask=0x0F, faults=0), seq=11, mask=0x0F),
         step(11, b"\x00\x00\x00"),  # idle delimiters: not an error
-        step(12, P.Status(), P.StatusInfo(mask=0x0F, faults=0, uptime_ms=12, deadman_ms=2000,
-                                          rx_frames=12, rejected=8), seq=12),
+        step(
+            12,
+            P.Status(),
+            P.StatusInfo(
+                mask=0x0F, faults=0, uptime_ms=12, deadman_ms=2000, rx_frames=12, rejected=8
+            ),
+            seq=12,
+        ),
     ]
     deadman = [
         step(100, P.SetValves(0x0F), A(cmd=2, mask=0x0F, faults=0), seq=1, mask=0x0F),
@@ -175,8 +220,12 @@ def sessions() -> list[dict]:
         step(602, P.SetValves(0x01), E(cmd=2, code=5, detail=1), seq=2, mask=0, faults=1),
         step(5000, tick=True, mask=0, faults=1),
         step(5001, P.Clear(), A(cmd=6, mask=0, faults=0), seq=3, faults=0),
-        step(5400, P.Status(), P.StatusInfo(mask=0, faults=0, uptime_ms=5400, deadman_ms=500,
-                                            rx_frames=4, rejected=1), seq=4),
+        step(
+            5400,
+            P.Status(),
+            P.StatusInfo(mask=0, faults=0, uptime_ms=5400, deadman_ms=500, rx_frames=4, rejected=1),
+            seq=4,
+        ),
         step(5900, tick=True, faults=0),
         step(5901, tick=True, faults=1),
     ]
@@ -185,8 +234,13 @@ def sessions() -> list[dict]:
         step(100000, tick=True, mask=0, faults=0),
     ]
     watchdog = [
-        step(0, P.Hello(), P.HelloInfo(**{**P.message_fields(HELLO_POWER_ON), "reset_cause": 4,
-                                          "mcusr": 0x08}), seq=0, faults=4),
+        step(
+            0,
+            P.Hello(),
+            P.HelloInfo(**{**P.message_fields(HELLO_POWER_ON), "reset_cause": 4, "mcusr": 0x08}),
+            seq=0,
+            faults=4,
+        ),
         step(1, P.SetValves(0x01), E(cmd=2, code=5, detail=4), seq=1, mask=0),
         step(2, P.Clear(), A(cmd=6, mask=0, faults=0), seq=2, faults=0),
         step(3, P.SetValves(0x81), A(cmd=2, mask=0x81, faults=0), seq=3, mask=0x81),
@@ -217,9 +271,21 @@ def frames() -> list[dict]:
         msg_entry("ack_set_valves", P.Ack(cmd=2, mask=0xA5, faults=0), 1),
         msg_entry("ack_estop", P.Ack(cmd=5, mask=0, faults=2), 6),
         msg_entry("hello_info", HELLO_POWER_ON, 0),
-        msg_entry("status_info", P.StatusInfo(mask=0x0F, faults=1, uptime_ms=0x01020304,
-                                              deadman_ms=500, rx_frames=258, crc_errors=3,
-                                              framing_errors=4, overruns=5, rejected=6), 3),
+        msg_entry(
+            "status_info",
+            P.StatusInfo(
+                mask=0x0F,
+                faults=1,
+                uptime_ms=0x01020304,
+                deadman_ms=500,
+                rx_frames=258,
+                crc_errors=3,
+                framing_errors=4,
+                overruns=5,
+                rejected=6,
+            ),
+            3,
+        ),
         msg_entry("error_fault_latched", P.Error(cmd=2, code=5, detail=1), 9),
     ]
 

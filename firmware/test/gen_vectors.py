@@ -18,8 +18,10 @@ def cstr(s):
 
 def main(src, dst):
     doc = json.load(open(src))
-    out = ["/* generated from protocol/vectors.json by test/gen_vectors.py; do not edit */\n",
-           "#include <stddef.h>\n#include <stdint.h>\n#include \"vec_types.h\"\n"]
+    out = [
+        "/* generated from protocol/vectors.json by test/gen_vectors.py; do not edit */\n",
+        '#include <stddef.h>\n#include <stdint.h>\n#include "vec_types.h"\n',
+    ]
     out.append(f"#define VEC_DEFINITION_HASH {doc['definition_hash']}u\n")
     out.append(f"static const char vec_definition_text[] = {cstr(doc['definition_text'])};\n")
 
@@ -44,8 +46,9 @@ def main(src, dst):
         b, m = arr(f"fr_p{i}", f["payload"])
         out += [a, b]
         h2d = 1 if f["direction"] == "h2d" else 0
-        rows.append(f"{{{cstr(f['name'])}, fr_w{i}, {n}, {f['seq']}, {f['type']}, fr_p{i}, {m}, "
-                    f"{h2d}}}")
+        rows.append(
+            f"{{{cstr(f['name'])}, fr_w{i}, {n}, {f['seq']}, {f['type']}, fr_p{i}, {m}, {h2d}}}"
+        )
     out.append("static const vec_frame_t vec_frames[] = {" + ", ".join(rows) + "};\n")
 
     rows = []
@@ -66,10 +69,13 @@ def main(src, dst):
             rows.append(
                 f"{{{st['t_ms']}u, {int(st.get('tick', False))}, ss{si}_{k}_send, {n}, "
                 f"ss{si}_{k}_reply, {m}, {st.get('mask', -1)}, {st.get('faults', -1)}, "
-                f"{st.get('stall', -1)}}}")
+                f"{st.get('stall', -1)}}}"
+            )
         out.append(f"static const vec_step_t ss{si}_steps[] = {{" + ", ".join(rows) + "};\n")
-        srows.append(f"{{{cstr(s['name'])}, {s['reset_cause']}, {s['mcusr']}, ss{si}_steps, "
-                     f"{len(s['steps'])}}}")
+        srows.append(
+            f"{{{cstr(s['name'])}, {s['reset_cause']}, {s['mcusr']}, ss{si}_steps, "
+            f"{len(s['steps'])}}}"
+        )
     out.append("static const vec_session_t vec_sessions[] = {" + ", ".join(srows) + "};\n")
     with open(dst, "w") as f:
         f.write("".join(out))
