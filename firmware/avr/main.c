@@ -152,11 +152,13 @@ int main(void)
         while (rx_tail != rx_head) {
             uint8_t byte = rx_buf[rx_tail];
             rx_tail = (uint8_t)((rx_tail + 1u) & (RX_RING - 1u));
-            uint8_t n = (uint8_t)tp_device_rx_byte(&dev, byte, now, reply, sizeof reply);
-            if (dev.mask != driven) { /* pins first, then the ack that reports them */
+            if (!tp_device_feed(&dev, byte, now))
+                continue;
+            if (dev.mask != driven) { /* pins first, then the reply that reports them */
                 driven = dev.mask;
                 drive_pins(driven, led);
             }
+            uint8_t n = (uint8_t)tp_device_take_reply(&dev, reply, sizeof reply);
             if (n)
                 tx_queue(reply, n);
             if (dev.stall_requested)

@@ -61,18 +61,24 @@ uint8_t tp_device_tick(tp_device_t *d, uint32_t now_ms)
     return 0;
 }
 
-static size_t reply_error(tp_device_t *d, const tp_frame_t *f, uint8_t code, uint8_t detail,
-                          uint8_t *out, size_t cap)
+/* Starts a reply to frame f; returns its payload buffer. */
+static uint8_t *reply(tp_device_t *d, const tp_frame_t *f, uint8_t type, uint8_t len)
 {
-    uint8_t p[TP_ERROR_LEN] = {f->type, code, detail};
-    d->counters.rejected++;
-    return tp_frame_build(f->seq, TP_ERROR, p, sizeof p, out, cap);
+    d->reply_pending = 1;
+    d->reply_seq = f->seq;
+    d->reply_type = type;
+    d->reply_len = len;
+    return d->reply_payload;
 }
 
-static size_t reply_ack(const tp_device_t *d, const tp_frame_t *f, uint8_t *out, size_t cap)
+static uint8_t reply_error(tp_device_t *d, const tp_frame_t *f, uint8_t code, uint8_t detail)
 {
-    uint8_t p[TP_ACK_LEN] = {f->type, d->mask, d->faults};
-    return tp_frame_build(f->seq, TP_ACK, p, sizeof p, out, cap);
+    uint8_t *p = reply(d, f, TP_ERROR, TP_ERROR_LEN);
+    p[0] = f->type;
+    p[1] = code;
+    p[2] = detail;
+    d->counters.rejected++;
+    return 1;
 }
 
 static uint8_t expected_len(uint8_t type)
@@ -89,38 +95,37 @@ static uint8_t expected_len(uint8_t type)
     }
 }
 
-static size_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms, uint8_t *out,
-                       size_t cap)
+static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
 {
-    uint8_t p[TP_STATUS_INFO_LEN];
+    uint8_t *p;
     if (f->version != TP_PROTOCOL_VERSION)
-        return reply_error(d, f, TP_E_BAD_VERSION, TP_PROTOCOL_VERSION, out, cap);
+        return reply_error(d, f, TP_E_BAD_VERSION, TP_PROTOCOL_VERSION);
     if (f->type == 0 || f->type > TP_WDT_TEST)
-        return reply_error(d, f, TP_E_UNKNOWN_TYPE, 0, out, cap);
+        return reply_error(d, f, TP_E_UNKNOWN_TYPE, 0);
     uint8_t want = expected_len(f->type);
     if (f->payload_len != want)
-        return reply_error(d, f, TP_E_BAD_LENGTH, want, out, cap);
+        return reply_error(d, f, TP_E_BAD_LENGTH, want);
 
     switch (f->type) {
     case TP_SET_VALVES: {
         uint8_t m = f->payload[0];
         if (TP_CHANNELS < 8u && (m >> TP_CHANNELS) != 0)
-            return reply_error(d, f, TP_E_OUT_OF_RANGE, TP_CHANNELS, out, cap);
+            return reply_error(d, f, TP_E_OUT_OF_RANGE, TP_CHANNELS);
         if (d->faults && m != 0)
-            return reply_error(d, f, TP_E_FAULT_LATCHED, d->faults, out, cap);
+            return reply_error(d, f, TP_E_FAULT_LATCHED, d->faults);
         d->mask = m;
         break;
     }
     case TP_CONFIG: {
         uint16_t ms = (uint16_t)(f->payload[0] | ((uint16_t)f->payload[1] << 8));
         if (ms < TP_DEADMAN_MIN_MS || ms > TP_DEADMAN_MAX_MS)
-            return reply_error(d, f, TP_E_OUT_OF_RANGE, 0, out, cap);
+            return reply_error(d, f, TP_E_OUT_OF_RANGE, 0);
         d->deadman_ms = ms;
         break;
     }
     case TP_WDT_TEST:
         if ((uint16_t)(f->payload[0] | ((uint16_t)f->payload[1] << 8)) != TP_WDT_TEST_MAGIC)
-            return reply_error(d, f, TP_E_BAD_MAGIC, 0, out, cap);
+            return reply_error(d, f, TP_E_BAD_MAGIC, 0);
         d->mask = 0;
         d->stall_requested = 1;
         break;
@@ -140,6 +145,7 @@ static size_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms, uin
     d->deadman_armed = d->faults == 0;
 
     if (f->type == TP_HELLO) {
+        p = reply(d, f, TP_HELLO_INFO, TP_HELLO_INFO_LEN);
         p[0] = TP_PROTOCOL_VERSION;
         p[1] = TP_FW_MAJOR;
         p[2] = TP_FW_MINOR;
@@ -149,9 +155,10 @@ static size_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms, uin
         p[7] = d->reset_cause;
         p[8] = d->mcusr;
         put_u32(p + 9, TP_DEFINITION_HASH);
-        return tp_frame_build(f->seq, TP_HELLO_INFO, p, TP_HELLO_INFO_LEN, out, cap);
+        return 1;
     }
     if (f->type == TP_STATUS) {
+        p = reply(d, f, TP_STATUS_INFO, TP_STATUS_INFO_LEN);
         p[0] = d->mask;
         p[1] = d->faults;
         put_u32(p + 2, now_ms);
@@ -161,13 +168,16 @@ static size_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms, uin
         put_u16(p + 12, d->counters.framing_errors);
         put_u16(p + 14, d->counters.overruns);
         put_u16(p + 16, d->counters.rejected);
-        return tp_frame_build(f->seq, TP_STATUS_INFO, p, TP_STATUS_INFO_LEN, out, cap);
+        return 1;
     }
-    return reply_ack(d, f, out, cap);
+    p = reply(d, f, TP_ACK, TP_ACK_LEN);
+    p[0] = f->type;
+    p[1] = d->mask;
+    p[2] = d->faults;
+    return 1;
 }
 
-size_t tp_device_rx_byte(tp_device_t *d, uint8_t byte, uint32_t now_ms, uint8_t *out,
-                         size_t out_cap)
+uint8_t tp_device_feed(tp_device_t *d, uint8_t byte, uint32_t now_ms)
 {
     uint8_t raw[TP_MAX_RAW];
     tp_frame_t f;
@@ -181,9 +191,8 @@ size_t tp_device_rx_byte(tp_device_t *d, uint8_t byte, uint32_t now_ms, uint8_t 
     switch (tp_frame_parse(d->framer.buf, d->framer.len, raw, &f)) {
     case TP_PARSE_OK:
         d->counters.rx_frames++;
-        if (out_cap < TP_MAX_WIRE)
-            return 0;
-        return dispatch(d, &f, now_ms, out, out_cap);
+        d->reply_pending = 0; /* an unfetched older reply is superseded */
+        return dispatch(d, &f, now_ms);
     case TP_PARSE_CRC:
         d->counters.crc_errors++;
         return 0;
@@ -191,4 +200,23 @@ size_t tp_device_rx_byte(tp_device_t *d, uint8_t byte, uint32_t now_ms, uint8_t 
         d->counters.framing_errors++;
         return 0;
     }
+}
+
+size_t tp_device_take_reply(tp_device_t *d, uint8_t *out, size_t out_cap)
+{
+    if (!d->reply_pending)
+        return 0;
+    d->reply_pending = 0;
+    if (out_cap < TP_MAX_WIRE)
+        return 0;
+    return tp_frame_build(d->reply_seq, d->reply_type, d->reply_payload, d->reply_len, out,
+                          out_cap);
+}
+
+size_t tp_device_rx_byte(tp_device_t *d, uint8_t byte, uint32_t now_ms, uint8_t *out,
+                         size_t out_cap)
+{
+    if (!tp_device_feed(d, byte, now_ms))
+        return 0;
+    return tp_device_take_reply(d, out, out_cap);
 }

@@ -27,13 +27,24 @@ typedef struct {
     uint8_t reset_cause;
     uint8_t mcusr;
     uint8_t stall_requested; /* WDT_TEST accepted: the HAL vents and stops kicking the watchdog */
+    uint8_t reply_pending; /* a reply waits for tp_device_take_reply */
+    uint8_t reply_seq, reply_type, reply_len;
+    uint8_t reply_payload[TP_STATUS_INFO_LEN]; /* the longest reply payload */
 } tp_device_t;
 
 /* Starts with every valve vented. A watchdog reset latches TP_FAULT_WATCHDOG. */
 void tp_device_init(tp_device_t *d, uint8_t reset_cause, uint8_t mcusr);
 
-/* Feeds one received byte. When it completes a frame that deserves an answer, writes the
- * reply wire frame into out (out_cap >= TP_MAX_WIRE) and returns its length, else 0. */
+/* Feeds one received byte and acts on a completed frame (the mask is updated at once).
+ * Returns 1 when a reply is pending: drive the pins from d->mask first, then fetch the reply
+ * with tp_device_take_reply. */
+uint8_t tp_device_feed(tp_device_t *d, uint8_t byte, uint32_t now_ms);
+
+/* Builds the pending reply's wire frame into out (out_cap >= TP_MAX_WIRE); returns its
+ * length, or 0 when none is pending or out is too small (the reply is then dropped). */
+size_t tp_device_take_reply(tp_device_t *d, uint8_t *out, size_t out_cap);
+
+/* tp_device_feed and tp_device_take_reply in one call: returns the reply length or 0. */
 size_t tp_device_rx_byte(tp_device_t *d, uint8_t byte, uint32_t now_ms, uint8_t *out,
                          size_t out_cap);
 

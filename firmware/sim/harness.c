@@ -7,7 +7,7 @@
  *   /dev/pts/N                              first line: the pty to open at 115200 baud
  *   RESET t_us=<t> cause=<name>             the MCU came out of reset (power_on, watchdog, ...)
  *   PINS t_us=<t> mask=0x<hh>               valve pins changed; bit i = channel i = pin D(2+i)
- *   RXEND t_us=<t>                          a 0x00 frame delimiter became readable in UDR0
+ *   RXEND t_us=<t>                          the firmware read a 0x00 frame delimiter from UDR0
  * t is simulated microseconds since power-on, monotonic across resets. Anything simavr itself
  * prints goes to stderr.
  *
@@ -41,7 +41,7 @@
  * after it is handed over, so bytes are handed over no faster than that: 1500 cycles =
  * 93.75 us per byte (a real 115200 wire carries one per 86.8 us). */
 #define BYTE_CYCLES 1500u
-#define USART_RX_VECTOR 18u /* ATmega328P */
+#define REG_UDR0 0xC6u
 #define REG_MCUSR 0x54u
 #define REG_UCSR0B 0xC1u
 #define BIT_RXEN0 4u
@@ -67,9 +67,11 @@ static uint8_t q_pop(queue_t *q) { return q->buf[q->tail++ % QUEUE]; }
 static avr_t *avr;
 static FILE *out;
 static int pty_master = -1;
-static queue_t from_host, to_host, in_uart; /* in_uart: handed over, not yet readable */
+static queue_t from_host, to_host;
 static avr_irq_t *uart_in;
-static int inject_armed, uart_xoff, rxc_pending;
+static int inject_armed, uart_xoff;
+static avr_io_read_t udr_read_orig;
+static void *udr_read_param;
 static uint64_t cycle_base; /* cycles before the last reset, when simavr restarts its count */
 static uint8_t pin_mask, reported_mask;
 static int emit_pending;
@@ -141,15 +143,15 @@ static void on_xon(avr_irq_t *irq, uint32_t value, void *param)
     uart_xoff = 0;
 }
 
-/* The RX-complete interrupt became pending: the oldest handed-over byte is now in UDR0. */
-static void on_rxc_pending(avr_irq_t *irq, uint32_t value, void *param)
+/* Wraps simavr's UDR0 read: the firmware's RX interrupt reading a 0x00 is the moment the
+ * last byte of a frame has been received. */
+static uint8_t udr_read(avr_t *a, avr_io_addr_t addr, void *param)
 {
-    (void)irq, (void)param;
-    if (value && !rxc_pending && !q_empty(&in_uart)) {
-        if (q_pop(&in_uart) == 0)
-            emit("RXEND t_us=%llu\n", to_us(now_cycles()));
-    }
-    rxc_pending = value != 0;
+    (void)param;
+    uint8_t v = udr_read_orig(a, addr, udr_read_param);
+    if (v == 0 && (a->data[REG_UCSR0B] & (1u << BIT_RXEN0)))
+        emit("RXEND t_us=%llu\n", to_us(now_cycles()));
+    return v;
 }
 
 static avr_cycle_count_t inject_timer(avr_t *a, avr_cycle_count_t when, void *param)
@@ -160,9 +162,7 @@ static avr_cycle_count_t inject_timer(avr_t *a, avr_cycle_count_t when, void *pa
         return 0;
     }
     if ((a->data[REG_UCSR0B] & (1u << BIT_RXEN0)) && !uart_xoff) {
-        uint8_t b = q_pop(&from_host);
-        q_push(&in_uart, b);
-        avr_raise_irq(uart_in, b);
+        avr_raise_irq(uart_in, q_pop(&from_host));
     }
     return when + BYTE_CYCLES;
 }
@@ -174,8 +174,6 @@ static void on_reset(avr_io_t *io)
     cycle_at_reset = avr->cycle;
     inject_armed = 0; /* avr_reset dropped every cycle timer */
     emit_pending = 0;
-    rxc_pending = 0;
-    in_uart.tail = in_uart.head;
 }
 
 static avr_io_t reset_watch = {.kind = "truss-reset-watch", .reset = on_reset};
@@ -329,12 +327,13 @@ int main(int argc, char **argv)
                             on_xoff, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON),
                             on_xon, NULL);
-    avr_irq_t *rxc = avr_get_interrupt_irq(avr, USART_RX_VECTOR);
-    if (!uart_in || !rxc) {
+    udr_read_orig = avr->io[AVR_DATA_TO_IO(REG_UDR0)].r.c;
+    udr_read_param = avr->io[AVR_DATA_TO_IO(REG_UDR0)].r.param;
+    if (!uart_in || !udr_read_orig) {
         fprintf(stderr, "truss-fw-sim: simavr exposes no UART0 IRQs\n");
         return 1;
     }
-    avr_irq_register_notify(rxc + AVR_INT_IRQ_PENDING, on_rxc_pending, NULL);
+    avr->io[AVR_DATA_TO_IO(REG_UDR0)].r.c = udr_read;
     for (uintptr_t ch = 0; ch < 8; ch++) {
         char port = ch < 6 ? 'D' : 'B';
         int pin = ch < 6 ? (int)ch + 2 : (int)ch - 6;
