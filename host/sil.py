@@ -1,0 +1,524 @@
+"""SIL emulator: a valve board on a pseudo-terminal that moves a simulated truss.
+
+`truss-host sil` opens a pty and prints its path as the first line of stdout, then speaks the
+firmware's protocol on it (`host.sil_core.DeviceCore` mirrors firmware/core/device.c) and
+drives the plant (`host.plant.Plant`) with the valve mask it holds, at `speed` times real time.
+Its stdout is the same report stream as the simavr harness (firmware/sim/harness.c), so the
+conformance suite reads either:
+
+    /dev/pts/N                      the port, first line
+    RESET t_us=<t> cause=<name>     the device came out of reset
+    PINS t_us=<t> mask=0x<hh>       the valve outputs changed
+    RXEND t_us=<t>                  a frame delimiter reached the parser
+
+t is microseconds of wall-clock time since the emulator started, monotonic across resets.
+
+Firmware-in-the-loop: with `firmware=ELF` the device is the real firmware running in the simavr
+harness binary; the emulator relays the harness's report lines and moves the plant from its
+PINS reports. Fault injection (drop, corrupt or delay bytes, go silent, reset) works in both
+modes: in firmware mode the emulator then puts its own pty in front of the harness's.
+
+Side channel (`link_path`): a Unix stream socket. A client writes the line `state` and gets
+one JSON line back: `{"format": "truss-sil-state/1", "sim_time_s", "mask", "positions",
+"velocities", "rest_lengths"}` of the plant, so `truss-host run --observer plant` can observe
+the true truss. Any other line is answered with `{"error": "..."}`.
+
+Signals: SIGTERM, SIGINT and SIGHUP vent every valve and stop; SIGUSR1 resets the device (as
+the reset button would).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import os
+import re
+import select
+import signal
+import socket
+import subprocess
+import sys
+import termios
+import time
+import tty
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from host.plant import Plant
+from host.sil_core import RESET_EXTERNAL, RESET_POWER_ON, RESET_WATCHDOG, DeviceCore
+
+STATE_FORMAT = "truss-sil-state/1"
+WATCHDOG_S = 0.25  # the firmware's wdt_enable(WDTO_250MS): a stalled loop resets after this
+TX_QUEUE = 8192  # bytes the device holds for a host that does not read (as the harness does)
+PLANT_LAG_S = 0.005  # the plant is brought up to the wall clock at least this often
+CAUSE_NAMES = {1: "power_on", 2: "external", 3: "brown_out", 4: "watchdog"}
+DEFAULT_HARNESS = Path(__file__).resolve().parent.parent / "build" / "firmware" / "truss-fw-sim"
+
+
+class EmulatorError(RuntimeError):
+    """The emulator cannot start or its firmware harness failed."""
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Fault injection. Rates are per byte and apply to both directions of the wire."""
+
+    drop: float = 0.0  # a byte is lost
+    corrupt: float = 0.0  # one random bit of a byte flips
+    delay: float = 0.0  # the stream stalls for delay_ms before this byte
+    delay_ms: float = 20.0
+    silent_after_s: float | None = None  # from then on the device sends nothing ...
+    silent_for_s: float | None = None  # ... for this long (None: for good)
+    reset_after_s: float | None = None  # the device resets once, cause "external"
+    seed: int = 0
+
+    @property
+    def on_wire(self) -> bool:
+        """Whether any fault touches the byte stream (firmware mode then needs a proxy pty)."""
+        return bool(self.drop or self.corrupt or self.delay or self.silent_after_s is not None)
+
+
+class ByteChannel:
+    """One direction of the wire with injected faults: bytes in, bytes out when they are due."""
+
+    def __init__(self, faults: Faults, rng: np.random.Generator) -> None:
+        self.f = faults
+        self.rng = rng
+        self.queue: deque[tuple[float, int]] = deque()
+        self.free_at = 0.0
+        self.dropped = self.corrupted = self.delayed = 0
+
+    def push(self, data: bytes, now: float) -> None:
+        f = self.f
+        if not (f.drop or f.corrupt or f.delay):
+            t = max(now, self.free_at)
+            self.queue.extend((t, b) for b in data)
+            return
+        u = self.rng.random((len(data), 3))
+        bits = self.rng.integers(0, 8, len(data))
+        for i, b in enumerate(data):
+            if u[i, 0] < f.drop:
+                self.dropped += 1
+                continue
+            if u[i, 1] < f.corrupt:
+                b ^= 1 << int(bits[i])
+                self.corrupted += 1
+            if u[i, 2] < f.delay:
+                self.free_at = max(now, self.free_at) + f.delay_ms / 1000.0
+                self.delayed += 1
+            self.queue.append((max(now, self.free_at), b))
+
+    def pop_due(self, now: float) -> bytes:
+        out = bytearray()
+        while self.queue and self.queue[0][0] <= now:
+            out.append(self.queue.popleft()[1])
+        return bytes(out)
+
+    def next_due(self) -> float | None:
+        return self.queue[0][0] if self.queue else None
+
+
+def open_pty() -> tuple[int, int, str]:
+    """A raw 115200-baud pty: (non-blocking master, slave kept open by us, slave path).
+    Holding the slave open keeps the pty alive while clients come and go."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    attrs = termios.tcgetattr(slave)
+    attrs[4] = attrs[5] = termios.B115200
+    termios.tcsetattr(slave, termios.TCSANOW, attrs)
+    os.set_blocking(master, False)
+    return master, slave, os.ttyname(slave)
+
+
+class Reports:
+    """The report lines on stdout; a reader that went away stops the emulator."""
+
+    def __init__(self, out: TextIO, t0: float) -> None:
+        self.out = out
+        self.t0 = t0
+        self.broken = False
+
+    def t_us(self, now: float) -> int:
+        return int((now - self.t0) * 1e6)
+
+    def line(self, text: str) -> None:
+        try:
+            self.out.write(text + "\n")
+            self.out.flush()
+        except (BrokenPipeError, ValueError, OSError):
+            self.broken = True
+
+
+class PythonDevice:
+    """The firmware's state machine in-process, with its boot clock, watchdog stall and reset."""
+
+    def __init__(self, reports: Reports, channels: int, board: int) -> None:
+        self.reports = reports
+        self.channels = channels
+        self.board = board
+        self.core = DeviceCore(RESET_POWER_ON, channels, board)
+        self.boot = reports.t0
+        self.stall_until: float | None = None
+
+    def now_ms(self, now: float) -> int:
+        return int((now - self.boot) * 1000.0)
+
+    @property
+    def mask(self) -> int:
+        return self.core.mask
+
+    def feed(self, data: bytes, now: float) -> bytes:
+        """Received bytes -> reply bytes. A stalled device loses what it receives."""
+        if self.stall_until is not None:
+            return b""
+        out = bytearray()
+        ms = self.now_ms(now)
+        for b in data:
+            if b == 0:
+                self.reports.line(f"RXEND t_us={self.reports.t_us(now)}")
+            out += self.core.rx_byte(b, ms)
+            if self.core.stall_requested:
+                self.stall_until = now + WATCHDOG_S
+                break
+        return bytes(out)
+
+    def tick(self, now: float) -> None:
+        if self.stall_until is not None and now >= self.stall_until:
+            self.reset(now, RESET_WATCHDOG)
+        elif self.stall_until is None:
+            self.core.tick(self.now_ms(now))
+
+    def deadline(self) -> float | None:
+        if self.stall_until is not None:
+            return self.stall_until
+        d = self.core.deadline_ms()
+        return None if d is None else self.boot + d / 1000.0
+
+    def reset(self, now: float, cause: int) -> None:
+        self.core = DeviceCore(cause, self.channels, self.board)
+        self.boot = now
+        self.stall_until = None
+        self.reports.line(f"RESET t_us={self.reports.t_us(now)} cause={CAUSE_NAMES[cause]}")
+
+    def vent(self) -> None:
+        self.core.mask = 0
+
+    def close(self) -> None:
+        pass
+
+
+class FirmwareDevice:
+    """The real firmware ELF in the simavr harness; its PINS reports drive the plant."""
+
+    PINS = re.compile(r"PINS t_us=\d+ mask=0x([0-9a-fA-F]+)")
+
+    def __init__(self, reports: Reports, elf: str, harness: str | None, proxy: bool) -> None:
+        self.reports = reports
+        exe = harness or str(DEFAULT_HARNESS)
+        if not os.access(exe, os.X_OK):
+            raise EmulatorError(f"no simavr harness at {exe} (build it with `make firmware`)")
+        if not os.path.exists(elf):
+            raise EmulatorError(f"no firmware ELF at {elf} (build it with `make firmware`)")
+        self.proc = subprocess.Popen([exe, elf], stdout=subprocess.PIPE, stdin=subprocess.DEVNULL)
+        assert self.proc.stdout is not None
+        self.out_fd = self.proc.stdout.fileno()
+        first = self.proc.stdout.readline().decode().strip()
+        if not first.startswith("/"):
+            self.proc.kill()
+            raise EmulatorError(f"the harness did not report a pty (got {first!r})")
+        self.harness_port = first
+        os.set_blocking(self.out_fd, False)
+        self._partial = b""
+        self.mask = 0
+        self.fd: int | None = None
+        if proxy:
+            self.fd = os.open(first, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+            tty.setraw(self.fd)
+
+    def read_reports(self) -> bool:
+        """Relay the harness's report lines and track its pins; False once it has exited."""
+        try:
+            chunk = os.read(self.out_fd, 65536)
+        except BlockingIOError:
+            return True
+        if not chunk:
+            return False
+        data = self._partial + chunk
+        *lines, self._partial = data.split(b"\n")
+        for raw in lines:
+            text = raw.decode(errors="replace").strip()
+            m = self.PINS.match(text)
+            if m:
+                self.mask = int(m.group(1), 16)
+            if text:
+                self.reports.line(text)
+        return True
+
+    def vent(self) -> None:
+        """The harness's board vents through its gate pull-downs when it stops."""
+
+    def close(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(2.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.read_reports()
+
+
+class Emulator:
+    """The emulator's single-threaded event loop: wire, device, plant and side channel."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        speed: float = 1.0,
+        faults: Faults | None = None,
+        link_path: str | None = None,
+        out: TextIO | None = None,
+        board_channels: int = 8,
+        board: int = 1,
+        firmware: str | None = None,
+        harness: str | None = None,
+    ) -> None:
+        if speed <= 0:
+            raise EmulatorError(f"speed must be positive, got {speed}")
+        self.plant = plant
+        self.speed = speed
+        self.faults = faults or Faults()
+        self.t0 = time.monotonic()
+        self.reports = Reports(out or sys.stdout, self.t0)
+        rng = np.random.default_rng(self.faults.seed)
+        self.rx = ByteChannel(self.faults, rng)
+        self.tx = ByteChannel(self.faults, rng)
+        self.pending_tx = bytearray()
+        self.stop_requested = False
+        self.reset_requested = False
+        self._reset_done = False
+        self.plant_wall_s = 0.0
+        self.device: PythonDevice | FirmwareDevice
+        self.master = self.slave = None
+        if firmware and self.faults.reset_after_s is not None:
+            raise EmulatorError("--reset-after is not available with --firmware")
+        if firmware:
+            self.device = FirmwareDevice(self.reports, firmware, harness, self.faults.on_wire)
+            if self.faults.on_wire:
+                self.master, self.slave, self.port = open_pty()
+            else:
+                self.port = self.device.harness_port
+        else:
+            self.device = PythonDevice(self.reports, board_channels, board)
+            self.master, self.slave, self.port = open_pty()
+        self.link_path = link_path
+        self.server: socket.socket | None = None
+        self.clients: dict[int, tuple[socket.socket, bytearray]] = {}
+        if link_path:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(link_path)
+            self.server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            self.server.bind(link_path)
+            self.server.listen(4)
+            self.server.setblocking(False)
+
+    # --------------------------------------------------------------- helpers
+    def sim_target(self, now: float) -> float:
+        return (now - self.t0) * self.speed
+
+    def _sync_plant(self, now: float, budget_steps: int | None = None) -> None:
+        t = time.perf_counter()
+        self.plant.advance_to(self.sim_target(now), budget_steps)
+        self.plant_wall_s += time.perf_counter() - t
+
+    def _apply_mask(self, now: float) -> None:
+        """Bring the plant to now, then switch its valves when the device's mask changed."""
+        mask = self.device.mask
+        if mask != self.plant.mask:
+            self._sync_plant(now)
+            self.plant.set_mask(mask)
+            if isinstance(self.device, PythonDevice):
+                self.reports.line(f"PINS t_us={self.reports.t_us(now)} mask=0x{mask:02x}")
+
+    def _silent(self, now: float) -> bool:
+        f = self.faults
+        if f.silent_after_s is None:
+            return False
+        since = now - self.t0 - f.silent_after_s
+        return since >= 0 and (f.silent_for_s is None or since < f.silent_for_s)
+
+    def _write_host(self) -> None:
+        if self.master is None or not self.pending_tx:
+            return
+        try:
+            n = os.write(self.master, self.pending_tx)
+            del self.pending_tx[:n]
+        except BlockingIOError:
+            pass
+        if len(self.pending_tx) > TX_QUEUE:
+            del self.pending_tx[: len(self.pending_tx) - TX_QUEUE]
+
+    def _serve_link(self, readable: list) -> None:
+        assert self.server is not None
+        if self.server in readable:
+            with contextlib.suppress(BlockingIOError):
+                conn, _ = self.server.accept()
+                conn.setblocking(False)
+                self.clients[conn.fileno()] = (conn, bytearray())
+        for fd, (conn, buf) in list(self.clients.items()):
+            if conn not in readable:
+                continue
+            try:
+                data = conn.recv(4096)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError:
+                data = b""
+            if not data:
+                conn.close()
+                del self.clients[fd]
+                continue
+            buf += data
+            while b"\n" in buf:
+                line, _, rest = bytes(buf).partition(b"\n")
+                buf[:] = rest
+                if line.strip() == b"state":
+                    self._sync_plant(time.monotonic())
+                    reply = {"format": STATE_FORMAT, **self.plant.state()}
+                else:
+                    reply = {"error": f"unknown request {line.strip()[:40]!r}; send 'state'"}
+                with contextlib.suppress(OSError):
+                    conn.setblocking(True)
+                    conn.sendall((json.dumps(reply) + "\n").encode())
+                    conn.setblocking(False)
+
+    # ------------------------------------------------------------------ loop
+    def run(self) -> int:
+        """Serve until a signal or a broken stdout; returns the exit code."""
+        handlers = {}
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            handlers[sig] = signal.signal(sig, self._on_stop)
+        handlers[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, self._on_reset)
+        code = 0
+        try:
+            self.reports.line(self.port)
+            if isinstance(self.device, PythonDevice):
+                self.reports.line("RESET t_us=0 cause=power_on")
+            code = self._loop()
+        finally:
+            self.shutdown()
+            for sig, h in handlers.items():
+                signal.signal(sig, h)
+        return code
+
+    def _on_stop(self, signum: int, frame: object) -> None:
+        self.stop_requested = True
+
+    def _on_reset(self, signum: int, frame: object) -> None:
+        self.reset_requested = True
+
+    def _loop(self) -> int:
+        fw = self.device if isinstance(self.device, FirmwareDevice) else None
+        step_wall = self.plant.sim.dt / self.speed
+        while not self.stop_requested and not self.reports.broken:
+            now = time.monotonic()
+            wake = [now + max(PLANT_LAG_S, step_wall)]
+            for t in (self.rx.next_due(), self.tx.next_due()):
+                if t is not None:
+                    wake.append(t)
+            if isinstance(self.device, PythonDevice):
+                d = self.device.deadline()
+                if d is not None:
+                    wake.append(d)
+            f = self.faults
+            if f.reset_after_s is not None and not self._reset_done:
+                wake.append(self.t0 + f.reset_after_s)
+            timeout = max(0.0, min(wake) - now) if not self.pending_tx else 0.001
+            fds: list = [] if self.master is None else [self.master]
+            if fw is not None:
+                fds.append(fw.out_fd)
+                if fw.fd is not None:
+                    fds.append(fw.fd)
+            if self.server is not None:
+                fds.append(self.server)
+                fds.extend(c for c, _ in self.clients.values())
+            try:
+                readable, _, _ = select.select(fds, [], [], timeout)
+            except InterruptedError:
+                continue
+            now = time.monotonic()
+            if fw is not None and fw.out_fd in readable and not fw.read_reports():
+                raise EmulatorError(f"the firmware harness exited with code {fw.proc.wait()}")
+            if self.master is not None and self.master in readable:
+                try:
+                    self.rx.push(os.read(self.master, 4096), now)
+                except BlockingIOError:
+                    pass
+                except OSError as e:
+                    if e.errno != errno.EIO:
+                        raise
+            if fw is not None and fw.fd is not None and fw.fd in readable:
+                with contextlib.suppress(BlockingIOError):
+                    self.tx.push(os.read(fw.fd, 4096), now)
+            if self.reset_requested or (
+                f.reset_after_s is not None
+                and not self._reset_done
+                and now - self.t0 >= f.reset_after_s
+            ):
+                self._reset_done = self._reset_done or not self.reset_requested
+                self.reset_requested = False
+                self._reset(now)
+            incoming = self.rx.pop_due(now)
+            if fw is None:
+                assert isinstance(self.device, PythonDevice)
+                if incoming:
+                    self.tx.push(self.device.feed(incoming, now), now)
+                self.device.tick(now)
+            elif incoming and fw.fd is not None:
+                os.write(fw.fd, incoming)
+            self._apply_mask(now)
+            outgoing = self.tx.pop_due(now)
+            if outgoing and not self._silent(now):
+                self.pending_tx += outgoing
+            self._write_host()
+            if self.server is not None:
+                self._serve_link(readable)
+            self._sync_plant(now, budget_steps=max(1, int(0.002 / max(step_wall, 1e-6))))
+        return 0
+
+    def _reset(self, now: float) -> None:
+        if isinstance(self.device, PythonDevice):
+            self.device.reset(now, RESET_EXTERNAL)
+        else:
+            print("truss-host sil: reset is not available with --firmware", file=sys.stderr)
+
+    def realtime_factor(self) -> float:
+        """Simulated plant seconds per second of plant compute so far."""
+        return self.plant.sim.time / self.plant_wall_s if self.plant_wall_s else float("inf")
+
+    def shutdown(self) -> None:
+        """Vent every valve, report it, close everything."""
+        now = time.monotonic()
+        self.device.vent()
+        self._apply_mask(now)
+        self.device.close()
+        for conn, _ in self.clients.values():
+            conn.close()
+        self.clients.clear()
+        if self.server is not None:
+            self.server.close()
+            self.server = None
+            with contextlib.suppress(OSError):
+                os.unlink(self.link_path or "")
+        for fd in (self.master, self.slave):
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self.master = self.slave = None
