@@ -1,0 +1,346 @@
+"""Gymnasium environments of one truss design and one task: `TrussEnv` and `TrussVecEnv`.
+
+One env step holds a valve state (the action, `Discrete(2**C)`, bit i = channel i, see
+`sim.observation`) for one control period, the GA's step duration by default, then returns the
+`sim.observation` vector. Episodes last the task's `seconds` (a whole number of control
+periods) and always end `terminated` (the end is part of the task: progress is observed).
+
+Reward. The paper pays the task objective once, at the end (`reward="terminal"`). The default
+`reward="shaped"` pays its increments instead: r_t = Phi(t+1) - Phi(t) with Phi(t) the task's
+objective of the trajectory so far (Phi(0) = 0), so the undiscounted return still equals the
+terminal objective exactly and only the credit assignment changes (potential-based shaping).
+Rewards are divided by the task's fall penalty so every task's return lies near [-1, 1]; the
+`return_scale` attribute converts back to the task's units. Measured against terminal-only in
+the README of `truss-codesign train`'s note.
+
+Domain randomisation (`EnvConfig.randomize`) draws, per env and per episode, friction,
+stiffness, actuator speed and mass multipliers, a start yaw and a start offset from the ranges
+of `Randomization`. Every episode starts from the nominal settled pose (`settled_start`), turned
+and moved; the time step is pinned to the nominal one so that randomised and nominal runs, and
+batched and single runs, take the same steps.
+
+`TrussVecEnv` steps N envs through one batched `Simulator` call per control period and
+implements `codesign.vecenv.StatefulVecEnv`. All episodes have the same length, so all N envs
+end together and are reset together (same-step autoreset).
+"""
+
+from __future__ import annotations
+
+import math
+import pickle
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from codesign.tasks import Task
+from codesign.vecenv import derive_env_seeds
+from sim.engine import Simulator, Trajectory, Variation, settled_start
+from sim.observation import build_observation, decode_actions, observation_size
+from sim.truss import Truss
+
+REWARDS = ("terminal", "shaped")
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Ranges (low, high) of what domain randomisation draws, uniformly, per episode."""
+
+    friction: tuple[float, float] = (0.7, 1.3)
+    """Multiplier of the floor's Coulomb friction."""
+    stiffness: tuple[float, float] = (0.8, 1.2)
+    """Multiplier of the beams' axial stiffness."""
+    speed: tuple[float, float] = (0.8, 1.2)
+    """Multiplier of the actuator speed."""
+    mass: tuple[float, float] = (0.9, 1.1)
+    """Multiplier of every joint's mass."""
+    yaw_deg: tuple[float, float] = (-180.0, 180.0)
+    """Start heading, degrees, about the truss's centroid."""
+    offset_m: tuple[float, float] = (-0.5, 0.5)
+    """Start offset along x and along y, metres (each drawn independently)."""
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first empty or non-physical range."""
+        for name in ("friction", "stiffness", "speed", "mass", "yaw_deg", "offset_m"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"Randomization.{name}: low {lo} > high {hi}")
+            if name in ("friction", "stiffness", "speed", "mass") and lo <= 0:
+                raise ValueError(f"Randomization.{name}: multipliers must be positive, got {lo}")
+
+
+EVALUATION_RANGES = Randomization(
+    friction=(0.7, 1.3), stiffness=(1.0, 1.0), speed=(0.8, 1.2), mass=(1.0, 1.0)
+)
+"""The perturbed starts and worlds of `truss-codesign evaluate`: random yaw and offset,
+friction +-30 %, actuator speed +-20 %."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Settings of a truss env."""
+
+    control_period_s: float | None = None
+    """Seconds one action is held; None = the truss's step duration."""
+    episode_seconds: float | None = None
+    """Episode length; None = the task's `seconds`. Rounded to whole control periods."""
+    reward: str = "shaped"
+    """"shaped" (objective increments) or "terminal" (objective at the end only)."""
+    randomize: bool = False
+    """Draw physics multipliers and start pose from `ranges` every episode."""
+    ranges: Randomization = field(default_factory=Randomization)
+    """Randomisation ranges (used when `randomize`)."""
+    dtype: str = "float64"
+    """Floating type of the simulator state."""
+
+
+@dataclass
+class EpisodeDraw:
+    """What randomisation drew for one env's episode (nominal: all 1, yaw 0, offset 0)."""
+
+    friction: float = 1.0
+    stiffness: float = 1.0
+    speed: float = 1.0
+    mass: float = 1.0
+    yaw_deg: float = 0.0
+    offset_m: tuple[float, float] = (0.0, 0.0)
+
+
+def draw_episode(rng: np.random.Generator, ranges: Randomization) -> EpisodeDraw:
+    """One episode's randomisation, always the same number of draws in the same order."""
+    u = {n: float(rng.uniform(*getattr(ranges, n))) for n in ("friction", "stiffness", "speed")}
+    mass = float(rng.uniform(*ranges.mass))
+    yaw = float(rng.uniform(*ranges.yaw_deg))
+    off = (float(rng.uniform(*ranges.offset_m)), float(rng.uniform(*ranges.offset_m)))
+    return EpisodeDraw(u["friction"], u["stiffness"], u["speed"], mass, yaw, off)
+
+
+def place(start: np.ndarray, yaw_deg: float, offset_m: tuple[float, float]) -> np.ndarray:
+    """A pose (V, 3) turned by yaw about its centroid and moved by an (x, y) offset."""
+    c = start[:, :2].mean(axis=0)
+    t = math.radians(yaw_deg)
+    r = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
+    out = start.copy()
+    out[:, :2] = (start[:, :2] - c) @ r.T + c + np.asarray(offset_m)
+    return out
+
+
+class TrussBatch:
+    """B episodes of one design and task stepped together: the shared core of both envs."""
+
+    def __init__(
+        self,
+        truss: Truss,
+        channels: np.ndarray,
+        task: Task,
+        config: EnvConfig,
+        num: int,
+        contraction: np.ndarray | None = None,
+    ) -> None:
+        if config.reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, got {config.reward!r}")
+        config.ranges.validate()
+        self.truss, self.task, self.config, self.num = truss, task, config, num
+        self.channels = np.broadcast_to(np.asarray(channels, dtype=np.int64), (num, truss.n_beams))
+        self.contraction = contraction
+        self.period = float(config.control_period_s or truss.step_seconds)
+        seconds = float(config.episode_seconds or task.seconds)
+        self.n_steps = max(1, round(seconds / self.period))
+        self.return_scale = float(task.fall_penalty)
+        self.dtype = np.dtype(config.dtype).type
+        self.start_pose = settled_start(truss)
+        nominal = Simulator(truss, self.channels[:1], contraction=contraction, dtype=self.dtype)
+        self.time_step = nominal.dt
+        if config.randomize:
+            r = config.ranges
+            worst = Variation(stiffness=r.stiffness[1], mass=r.mass[0])
+            Simulator(truss, self.channels[:1], variation=worst, time_step=self.time_step)
+        self.sim = nominal
+        self.draws: list[EpisodeDraw] = []
+        self.t = 0
+        self.frames: list[np.ndarray] = []
+        self.frame_valves: list[np.ndarray] = []
+        self.phi = np.zeros(num)
+
+    def reset(self, rngs: list[np.random.Generator]) -> np.ndarray:
+        """Start new episodes (drawing from each env's generator); return observations (B, D)."""
+        cfg = self.config
+        self.draws = [draw_episode(g, cfg.ranges) if cfg.randomize else EpisodeDraw() for g in rngs]
+        var = Variation(
+            **{
+                n: np.array([getattr(d, n) for d in self.draws])
+                for n in ("friction", "stiffness", "speed", "mass")
+            }
+        )
+        self.sim = Simulator(
+            self.truss,
+            self.channels,
+            contraction=self.contraction,
+            variation=var,
+            dtype=self.dtype,
+            time_step=self.time_step,
+        )
+        starts = np.stack([place(self.start_pose, d.yaw_deg, d.offset_m) for d in self.draws])
+        self.sim.reset(starts)
+        self.t = 0
+        self.frames = [self.sim.positions]
+        self.frame_valves = [self.sim.valves.copy()]
+        self.phi = np.zeros(self.num)
+        return self.observe()
+
+    def observe(self) -> np.ndarray:
+        """Current observations (B, D) float32."""
+        progress = np.full(self.num, self.t / self.n_steps)
+        return build_observation(
+            self.truss,
+            self.frames[-1],
+            self.sim.velocities,
+            self.sim.valves,
+            progress,
+            self.frames[0],
+        )
+
+    def trajectory(self) -> Trajectory:
+        """The episodes so far, one frame per control period."""
+        return Trajectory(
+            times=np.arange(len(self.frames)) * self.period,
+            positions=np.stack(self.frames),
+            valves=np.stack(self.frame_valves),
+            z_min=self.sim.z_min.T.astype(np.float64),
+        )
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Hold the decoded valve states for one period; return obs, reward (B,), done."""
+        a = np.asarray(actions, dtype=np.int64).reshape(self.num)
+        self.sim.set_valves(decode_actions(a, self.truss.n_channels))
+        self.sim.run(self.period)
+        self.t += 1
+        self.frames.append(self.sim.positions)
+        self.frame_valves.append(self.sim.valves.copy())
+        done = self.t >= self.n_steps
+        if done or self.config.reward == "shaped":
+            phi = self.task.objective(self.truss, self.trajectory()) / self.return_scale
+            reward = phi - self.phi
+            self.phi = phi
+        else:
+            reward = np.zeros(self.num)
+        return self.observe(), reward.astype(np.float32), done
+
+
+def _spaces(truss: Truss) -> tuple[gym.spaces.Box, gym.spaces.Discrete]:
+    d = observation_size(truss)
+    obs = gym.spaces.Box(-np.inf, np.inf, shape=(d,), dtype=np.float32)
+    return obs, gym.spaces.Discrete(1 << truss.n_channels)
+
+
+class TrussEnv(gym.Env):
+    """One truss design doing one task, Gymnasium API (see the module docstring)."""
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(
+        self,
+        truss: Truss,
+        channels: np.ndarray,
+        task: Task,
+        config: EnvConfig | None = None,
+        contraction: np.ndarray | None = None,
+    ) -> None:
+        self.core = TrussBatch(truss, channels, task, config or EnvConfig(), 1, contraction)
+        self.observation_space, self.action_space = _spaces(truss)
+
+    @property
+    def return_scale(self) -> float:
+        """Multiply a return by this to get the task's objective in its units."""
+        return self.core.return_scale
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode; `seed` reseeds the env's generator (`self.np_random`)."""
+        super().reset(seed=seed)
+        obs = self.core.reset([self.np_random])
+        return obs[0], {"draw": self.core.draws[0]}
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Hold the valve state of `action` for one control period."""
+        if not self.action_space.contains(action):
+            raise ValueError(f"action {action!r} is not in {self.action_space}")
+        obs, reward, done = self.core.step(np.array([int(action)]))
+        return obs[0], float(reward[0]), done, False, {}
+
+
+class TrussVecEnv:
+    """N envs of one design and task in one batched simulator (`StatefulVecEnv` protocol)."""
+
+    def __init__(
+        self,
+        truss: Truss,
+        channels: np.ndarray,
+        task: Task,
+        num_envs: int,
+        config: EnvConfig | None = None,
+        contraction: np.ndarray | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.core = TrussBatch(truss, channels, task, config or EnvConfig(), num_envs, contraction)
+        self.num_envs = num_envs
+        self.single_observation_space, self.single_action_space = _spaces(truss)
+        self.rngs = [np.random.default_rng(s) for s in derive_env_seeds(seed, num_envs)]
+        self._return = np.zeros(num_envs)
+
+    @property
+    def return_scale(self) -> float:
+        """Multiply a return by this to get the task's objective in its units."""
+        return self.core.return_scale
+
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """New episodes everywhere; a seed gives env i `default_rng(derive_env_seeds(seed)[i])`."""
+        if seed is not None:
+            self.rngs = [np.random.default_rng(s) for s in derive_env_seeds(seed, self.num_envs)]
+        self._return[:] = 0.0
+        return self.core.reset(self.rngs), {}
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """One control period for every env, same-step autoreset at the (common) episode end."""
+        n = self.num_envs
+        actions = np.asarray(actions)
+        if actions.shape != (n,):
+            raise ValueError(f"expected actions of shape ({n},), got {actions.shape}")
+        obs, reward, done = self.core.step(actions)
+        self._return += reward
+        mask = np.full(n, done)
+        info: dict[str, Any] = {
+            "final_obs": np.zeros_like(obs),
+            "_final_obs": mask,
+            "episode_return": np.zeros(n),
+            "episode_length": np.zeros(n, dtype=np.int64),
+        }
+        if done:
+            info["final_obs"] = obs
+            info["episode_return"] = self._return.copy()
+            info["episode_length"][:] = self.core.n_steps
+            info["draws"] = list(self.core.draws)
+            obs, _ = self.reset()
+        return obs, reward, mask.copy(), np.zeros(n, dtype=bool), info
+
+    def get_state(self) -> bytes:
+        """Snapshot of the simulator, episode records, generators and return accumulators."""
+        c = self.core
+        mutable = (c.sim, c.draws, c.t, c.frames, c.frame_valves, c.phi)
+        return pickle.dumps((self.num_envs, mutable, self.rngs, self._return))
+
+    def set_state(self, state: bytes) -> None:
+        """Restore a `get_state` snapshot (trusted data: it is unpickled)."""
+        num, mutable, rngs, ret = pickle.loads(state)
+        if num != self.num_envs:
+            raise ValueError(f"state holds {num} envs, this TrussVecEnv has {self.num_envs}")
+        c = self.core
+        c.sim, c.draws, c.t, c.frames, c.frame_valves, c.phi = mutable
+        self.rngs, self._return = rngs, ret
+
+    def close(self) -> None:
+        """Nothing to release."""
