@@ -6,6 +6,7 @@ SHELL := /bin/bash
 ROOT := $(abspath ..)
 OUT := $(ROOT)/build/firmware
 PORT ?= /dev/ttyACM0
+FLASH_BAUD ?= 115200
 FUZZ_SECONDS ?= 30
 FLASH_BUDGET := 8192
 RAM_BUDGET := 1024
@@ -81,7 +82,7 @@ fuzz: $(FUZZ)
 test: all unit fuzz size-check
 
 flash: $(HEX)
-	avrdude -p m328p -c arduino -P $(PORT) -b 115200 -D -U flash:w:$(HEX):i
+	avrdude -p m328p -c arduino -P $(PORT) -b $(FLASH_BAUD) -D -U flash:w:$(HEX):i
 
 clean:
 	rm -rf $(OUT)

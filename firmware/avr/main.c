@@ -29,15 +29,18 @@ static volatile uint32_t ticks_ms;
 static tp_device_t dev;
 
 /* Runs before .data and .bss are set up, first thing after reset: every valve pin driven low
- * (vented), then the watchdog a watchdog reset leaves running at 16 ms is stopped. */
+ * (vented), then the watchdog a watchdog reset leaves running at 16 ms is stopped. When a
+ * bootloader already cleared MCUSR, optiboot >= 6 hands its copy over in r2. */
 void early_init(void) __attribute__((naked, used, section(".init3")));
 void early_init(void)
 {
+    uint8_t r2;
+    __asm__ __volatile__("mov %0, r2" : "=r"(r2));
     PORTD = 0;
     DDRD = VALVES_D;
     PORTB = 0;
     DDRB = VALVES_B | LED_B;
-    mcusr_at_boot = MCUSR;
+    mcusr_at_boot = MCUSR ? MCUSR : (uint8_t)(r2 & 0x0Fu);
     MCUSR = 0;
     wdt_disable();
 }
