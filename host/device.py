@@ -178,7 +178,7 @@ class DeviceClient:
 
     def wdt_test(self) -> P.Ack:
         """Bench test: the device acks, vents and stalls until its hardware watchdog resets it."""
-        return self.request(P.WdtTest(), P.Ack, retries=0)
+        return self.request(P.WdtTest(), P.Ack, retries=0, timeout=0.5)
 
     # ------------------------------------------------------------ transport
 
@@ -187,9 +187,16 @@ class DeviceClient:
         with self._lock:
             self._write(data)
 
-    def request(self, msg: P.Message, expect: type[M], retries: int | None = None) -> M:
+    def request(
+        self,
+        msg: P.Message,
+        expect: type[M],
+        retries: int | None = None,
+        timeout: float | None = None,
+    ) -> M:
         """Sends msg and returns its reply of type expect; raises CommandRejected on ERROR,
-        NoReplyError when no matching reply comes after 1 + retries transmissions."""
+        NoReplyError when no matching reply comes after 1 + retries transmissions, each
+        awaited for timeout seconds (default: reply_timeout)."""
         name = type(msg).__name__
         with self._lock:
             self._seq = (self._seq + 1) & 0xFF
@@ -201,7 +208,8 @@ class DeviceClient:
                     self.stats.retransmits += 1
                 self._write(wire)
                 self.stats.sent += 1
-                reply = self._await(seq, time.monotonic() + self.reply_timeout)
+                wait = self.reply_timeout if timeout is None else timeout
+                reply = self._await(seq, time.monotonic() + wait)
                 if reply is None:
                     continue
                 if isinstance(reply, P.Error):
