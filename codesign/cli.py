@@ -38,10 +38,11 @@ def cli() -> None:
 
 
 def _register() -> None:
-    from codesign.commands import check, simulate
+    from codesign.commands import check, evolve, simulate
 
     cli.add_command(check.check)
     cli.add_command(simulate.simulate)
+    cli.add_command(evolve.evolve)
 
 
 def main() -> None:

@@ -1,0 +1,246 @@
+"""`truss-codesign evolve TRUSS`: co-design channels and per-task valve sequences with the GA.
+
+Writes into --out: checkpoint.json (every generation, atomically), history.jsonl (one line
+per generation), and at the end (or on Ctrl-C, from the last finished generation)
+channels.json, sequences.json, pareto.json and evolve.rrd.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+
+from codesign.evaluate import EvalConfig, Evaluator, replay
+from codesign.ga import GA, GAConfig, pick
+from codesign.gene import Gene, GeneSpec
+from codesign.symmetry import half_graph
+from codesign.tasks import get_task
+from export.design_files import Sequence, channel_map, save_channels, save_sequences
+from sim.jsonio import atomic_write_json, read_json
+from sim.truss import Truss, load_truss
+
+PARETO_FORMAT = "truss-pareto/1"
+DEFAULT_TASKS = "forward,turn_left,lower,tilt"
+
+
+def design_files(truss: Truss, gene: Gene, tasks: tuple[str, ...]):
+    """ChannelMap and per-task Sequences of one gene."""
+    hg = half_graph(truss)
+    con = None if gene.contraction is None else hg.expand_beams(gene.contraction, fill=1)
+    cmap = channel_map(truss, hg.expand(gene.half), con)
+    seqs = {
+        t: Sequence(gene.sequences[k], get_task(t).seconds, truss.step_seconds)
+        for k, t in enumerate(tasks)
+    }
+    return cmap, seqs
+
+
+def _history_lines(path: Path, upto: int) -> list[str]:
+    if not path.exists():
+        return []
+    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    return [ln for ln in lines if json.loads(ln)["generation"] <= upto]
+
+
+def write_results(out: Path, truss: Truss, ga: GA, rule: str, rrd: bool = True) -> dict:
+    """Pick a design from the archive front and write channels, sequences, pareto and rrd.
+    Returns the chosen design's replayed measures per task."""
+    tasks = ga.spec.tasks
+    front = ga.archive
+    i = pick(front.F, tasks, rule)
+    chosen = front.genes[i]
+    cmap, seqs = design_files(truss, chosen, tasks)
+    save_channels(out / "channels.json", truss, cmap)
+    save_sequences(out / "sequences.json", truss, cmap, seqs)
+    members = []
+    for g, f in zip(front.genes, front.F, strict=True):
+        cm, sq = design_files(truss, g, tasks)
+        members.append({
+            "objectives": dict(zip(tasks, f.tolist(), strict=True)),
+            "channels": cm.channels.tolist(),
+            "contraction": None if cm.contraction is None else cm.contraction.tolist(),
+            "sequences": {t: s.pattern.astype(int).tolist() for t, s in sq.items()},
+        })  # fmt: skip
+    measures = {}
+    trajs = {}
+    for t in tasks:
+        trajs[t], measures[t] = replay(truss, cmap.channels, seqs[t].pattern, t,
+                                       contraction=cmap.contraction)  # fmt: skip
+    atomic_write_json(out / "pareto.json", {
+        "format": PARETO_FORMAT,
+        "truss_hash": truss.hash,
+        "tasks": list(tasks),
+        "units": {t: get_task(t).units for t in tasks},
+        "generations": ga.generation,
+        "evaluations": ga.evaluations,
+        "pick_rule": rule,
+        "chosen": i,
+        "chosen_replay": measures,
+        "members": members,
+    })  # fmt: skip
+    if rrd:
+        _write_rrd(out / "evolve.rrd", truss, out / "history.jsonl", cmap, trajs)
+    return measures
+
+
+def _write_rrd(path: Path, truss: Truss, history: Path, cmap, trajs: dict) -> None:
+    """Objective curves per generation and the chosen design performing each task."""
+    import rerun as rr
+
+    rec = rr.RecordingStream("truss-evolve")
+    rec.save(str(path))
+    for ln in _history_lines(history, 10**9):
+        h = json.loads(ln)
+        rec.set_time("generation", sequence=h["generation"])
+        for t, s in h["objectives"].items():
+            rec.log(f"objectives/{t}/best", rr.Scalars(s["best"]))
+            rec.log(f"objectives/{t}/median", rr.Scalars(s["median"]))
+    try:
+        from sim.rrlog import log_ground, log_trajectory
+    except ImportError:
+        log_trajectory = None
+    if log_trajectory is not None:
+        log_ground(rec)
+        for t, traj in trajs.items():
+            log_trajectory(rec, truss, traj, cmap.channels, entity=f"replay/{t}")
+    rec.flush()
+
+
+def _line(h: dict, total: int, dt: float) -> str:
+    best = "  ".join(f"{t} {v:.3g}" for t, v in h["best_ever"].items())
+    return (f"gen {h['generation']:4d}/{total}  evals {h['evaluations']:6d}  best: {best}  "
+            f"front {h['front']}  {dt:.1f} s")  # fmt: skip
+
+
+@click.command()
+@click.argument("truss_path", metavar="TRUSS", type=click.Path(dir_okay=False))
+@click.option(
+    "--tasks", default=DEFAULT_TASKS, show_default=True, help="Comma-separated task names."
+)
+@click.option(
+    "--population", type=int, default=32, show_default=True, help="Designs per generation pool."
+)
+@click.option("--generations", type=int, default=100, show_default=True)
+@click.option(
+    "--loop",
+    "loop_generations",
+    type=int,
+    default=20,
+    show_default=True,
+    help="Generations per exploration loop (elite pool refresh).",
+)
+@click.option(
+    "--steps",
+    "n_steps",
+    type=int,
+    default=4,
+    show_default=True,
+    help="Valve pattern rows per task sequence.",
+)
+@click.option(
+    "--contraction/--no-contraction",
+    default=False,
+    show_default=True,
+    help="Also evolve each beam's contraction setting.",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--workers", type=int, default=2, show_default=True, help="Evaluation processes.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
+@click.option("--resume", is_flag=True, help="Continue the run saved in --out.")
+@click.option(
+    "--pick",
+    "rule",
+    default="worst-rank",
+    show_default=True,
+    help="Rule choosing the design from the front: worst-rank, rank-sum, best:TASK.",
+)
+@click.option(
+    "--max-minutes",
+    type=float,
+    default=14.0,
+    show_default=True,
+    help="Stop cleanly (resumable) before this wall time; 0 = no limit.",
+)
+@click.option("--random-search", is_flag=True, help="Baseline: only random buildable designs.")
+@click.option("--no-rrd", is_flag=True, help="Skip evolve.rrd.")
+def evolve(truss_path, tasks, population, generations, loop_generations, n_steps, contraction,
+           seed, workers, out_dir, resume, rule, max_minutes, random_search, no_rrd) -> None:  # fmt: skip
+    """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
+    truss = load_truss(truss_path)
+    names = tuple(t.strip() for t in tasks.split(",") if t.strip())
+    for t in names:
+        get_task(t)
+    if population < 4:
+        raise click.BadParameter("at least 4", param_hint="--population")
+    pick(np.zeros((1, len(names))), names, rule)  # reject a bad rule before hours of work
+    out = Path(out_dir)
+    ckpt = out / "checkpoint.json"
+    if ckpt.exists() and not resume:
+        raise click.ClickException(f"{out} already holds a run; pass --resume or another --out")
+    spec = GeneSpec(tasks=names, n_steps=n_steps, evolve_contraction=contraction)
+    cfg = GAConfig(population=population, generations=generations,
+                   loop_generations=loop_generations, random_search=random_search)  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    hist = out / "history.jsonl"
+    with Evaluator(truss, EvalConfig(names), workers=workers) as ev:
+        ga = GA(truss, spec, cfg, seed, ev)
+        if resume:
+            if not ckpt.exists():
+                raise click.ClickException(f"--resume: no checkpoint in {out}")
+            ga.load_state(read_json(ckpt))
+            kept = _history_lines(hist, ga.generation)
+            hist.write_text("".join(ln + "\n" for ln in kept))
+            click.echo(f"resuming at generation {ga.generation} ({ga.evaluations} evaluations)")
+        else:
+            hist.write_text("")
+        t0 = time.monotonic()
+        last = 0.0
+        stopped = ""
+        try:
+            while ga.generation < generations:
+                elapsed = time.monotonic() - t0
+                if max_minutes > 0 and elapsed + last > max_minutes * 60:
+                    stopped = f"time limit of {max_minutes:g} min"
+                    break
+                g0 = time.monotonic()
+                h = ga.step()
+                with hist.open("a") as f:
+                    f.write(json.dumps(h) + "\n")
+                atomic_write_json(ckpt, ga.state(), indent=None)
+                last = time.monotonic() - g0
+                click.echo(_line(h, generations, last))
+        except KeyboardInterrupt:
+            stopped = "Ctrl-C"
+            if ckpt.exists():  # drop the half-done generation
+                ga.load_state(read_json(ckpt))
+            else:
+                ga.archive = ga.archive.take(np.zeros(0, dtype=np.int64))
+    if not len(ga.archive):
+        click.echo("stopped before the first generation finished; nothing to write", err=True)
+        raise SystemExit(130)
+    if stopped:
+        click.echo(f"stopped by {stopped} after generation {ga.generation}; "
+                   "--resume continues", err=True)  # fmt: skip
+    measures = write_results(out, truss, ga, rule, rrd=not no_rrd)
+    click.echo(f"{ga.generation} generations, {ga.evaluations} designs evaluated in "
+               f"{time.monotonic() - t0:.0f} s; chosen design ({rule}) replayed:")  # fmt: skip
+    for t, m in measures.items():
+        click.echo(f"  {t:10s} " + format_measures(t, m))
+    click.echo(f"wrote {out}/channels.json, sequences.json, pareto.json, history.jsonl"
+               + ("" if no_rrd else ", evolve.rrd"))  # fmt: skip
+    if stopped == "Ctrl-C":
+        raise SystemExit(130)
+
+
+def format_measures(task: str, m: dict[str, float]) -> str:
+    """One line of a task's physical measures."""
+    keys = ["objective", "forward_m", "heading_deg", "tilt_deg", "drop_m", "drop_frac",
+            "clearance_m"]  # fmt: skip
+    extra = [k for k in m if k.endswith("_error_deg") or k == "forward_m_per_min"]
+    parts = [f"{k}={m[k]:.3f}" for k in keys + extra if k in m]
+    parts.append("FALLEN" if m.get("fallen") else "standing")
+    return " ".join(parts)

@@ -1,0 +1,261 @@
+"""The co-design GA: NSGA-II survival, mutation-only offspring, exploration loops and the elite
+pool (Appendices A and D), with a JSON checkpoint after every generation.
+
+One generation, with N = `population` and K = N // 2 survivors:
+
+- At the start of an exploration loop (every `loop_generations` generations) the previous
+  loop's front (rank 0 of its survivors) joins the elite pool, cut back to N by NSGA-II
+  survival when it overflows. Then, if the pool is full (N members) its elites become the
+  population and the pool is emptied (the paper's "duplicate the elites and clear the pool");
+  otherwise N fresh random genes are grown and evaluated. Loop 0 always starts random.
+- Every other generation, N - K children are mutated copies of binary-tournament winners
+  among the survivors (rank, then crowding). Survivors and children together are cut back to
+  K by NSGA-II survival. Survivors are never re-evaluated: rollouts are deterministic.
+- An archive keeps the non-dominated designs of everything evaluated (cut by crowding to
+  `archive_size`), since a new loop replaces the population. The final front is the archive.
+
+`random_search=True` replaces every generation's offspring by fresh random genes (N per
+generation), for baselines: same bookkeeping, no evolution.
+
+Seeds: the GA's own Generator (saved in the checkpoint) draws genes, tournaments and
+mutations; evaluation seeds are `SeedSequence(seed, spawn_key=(1, generation))`, spawned per
+chunk by the Evaluator, so a resumed run continues exactly as an uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from codesign import nsga2
+from codesign.gene import Gene, GeneSpec, mutate, random_gene
+from codesign.symmetry import half_graph
+from sim.truss import Truss
+
+CHECKPOINT_FORMAT = "truss-evolve-checkpoint/1"
+
+
+@dataclass(frozen=True)
+class GAConfig:
+    """Sizes and schedule of the GA."""
+
+    population: int = 32
+    generations: int = 100
+    loop_generations: int = 20
+    archive_size: int = 64
+    random_search: bool = False
+
+
+@dataclass
+class Pool:
+    """Genes with their objectives (N, K), maximised."""
+
+    genes: list[Gene] = field(default_factory=list)
+    F: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    def __len__(self) -> int:
+        return len(self.genes)
+
+    def take(self, idx: np.ndarray) -> Pool:
+        return Pool([self.genes[i] for i in idx], self.F[idx])
+
+    def __add__(self, other: Pool) -> Pool:
+        if not len(self):
+            return Pool(list(other.genes), other.F.copy())
+        if not len(other):
+            return Pool(list(self.genes), self.F.copy())
+        return Pool(self.genes + other.genes, np.concatenate([self.F, other.F]))
+
+    def to_json(self) -> dict:
+        return {"genes": [g.to_json() for g in self.genes], "F": self.F.tolist()}
+
+    @staticmethod
+    def from_json(d: dict, k: int) -> Pool:
+        F = np.array(d["F"], dtype=np.float64).reshape(-1, k)
+        return Pool([Gene.from_json(g) for g in d["genes"]], F)
+
+
+def front_of(pool: Pool, cap: int, rng: np.random.Generator) -> Pool:
+    """Non-dominated members of a pool (duplicates dropped), cut to `cap` by crowding."""
+    if not len(pool):
+        return pool
+    keys: dict[bytes, int] = {}
+    for i, g in enumerate(pool.genes):
+        keys.setdefault(g.key(), i)
+    pool = pool.take(np.array(sorted(keys.values())))
+    front = nsga2.fast_non_dominated_sort(-pool.F)[0]
+    pool = pool.take(front)
+    if len(pool) > cap:
+        pool = pool.take(np.sort(nsga2.select(-pool.F, cap, rng)))
+    return pool
+
+
+def summary(F: np.ndarray, tasks: tuple[str, ...]) -> dict[str, dict[str, float]]:
+    """Best and median of every objective."""
+    return {
+        t: {"best": float(F[:, k].max()), "median": float(np.median(F[:, k]))}
+        for k, t in enumerate(tasks)
+    }
+
+
+Evaluate = Callable[[list[Gene], np.random.SeedSequence], np.ndarray]
+
+
+class GA:
+    """State and steps of one co-design run; `step()` runs one generation."""
+
+    def __init__(
+        self, truss: Truss, spec: GeneSpec, cfg: GAConfig, seed: int, evaluate: Evaluate
+    ) -> None:
+        self.truss, self.spec, self.cfg, self.seed = truss, spec, cfg, int(seed)
+        self.evaluate = evaluate
+        self.hg = half_graph(truss)
+        self.rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(0,)))
+        k = len(spec.tasks)
+        self.survivors = Pool(F=np.zeros((0, k)))
+        self.elites = Pool(F=np.zeros((0, k)))
+        self.archive = Pool(F=np.zeros((0, k)))
+        self.generation = 0  # generations completed
+        self.evaluations = 0
+        self.best_ever = np.full(k, -np.inf)
+
+    @property
+    def n_keep(self) -> int:
+        return max(1, self.cfg.population // 2)
+
+    def _evaluate(self, genes: list[Gene]) -> Pool:
+        seed = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation))
+        F = np.asarray(self.evaluate(genes, seed), dtype=np.float64)
+        self.evaluations += len(genes)
+        self.best_ever = np.maximum(self.best_ever, F.max(axis=0))
+        return Pool(genes, F)
+
+    def _random(self, n: int) -> list[Gene]:
+        return [random_gene(self.hg, self.spec, self.rng) for _ in range(n)]
+
+    def _offspring(self, n: int) -> list[Gene]:
+        rank, crowd = nsga2.rank_and_crowding(-self.survivors.F)
+        parents = nsga2.binary_tournament(rank, crowd, n, self.rng)
+        return [mutate(self.hg, self.survivors.genes[i], self.spec, self.rng) for i in parents]
+
+    def _survive(self, pool: Pool, n: int) -> Pool:
+        if len(pool) <= n:
+            return pool
+        return pool.take(np.sort(nsga2.select(-pool.F, n, self.rng)))
+
+    def _start_loop(self) -> Pool | None:
+        """Begin an exploration loop: returns the freshly evaluated pool, or None when the
+        population was taken from the full elite pool (nothing new to evaluate yet)."""
+        N = self.cfg.population
+        if self.generation > 0:
+            front = front_of(self.survivors, N, self.rng)
+            self.elites = self._survive(self.elites + front, N)
+        if len(self.elites) >= N:
+            self.survivors = self._survive(self.elites, self.n_keep)
+            self.elites = Pool(F=np.zeros((0, len(self.spec.tasks))))
+            return None
+        return self._evaluate(self._random(N))
+
+    def step(self) -> dict:
+        """Run one generation; returns its history record."""
+        N, g = self.cfg.population, self.generation
+        if self.cfg.random_search:
+            new = self._evaluate(self._random(N))
+            pool = self.survivors + new
+        else:
+            new = self._start_loop() if g % self.cfg.loop_generations == 0 else None
+            if new is None:
+                new = self._evaluate(self._offspring(N - self.n_keep))
+                pool = self.survivors + new
+            else:
+                pool = new
+        self.survivors = self._survive(pool, self.n_keep)
+        self.archive = front_of(self.archive + new, self.cfg.archive_size, self.rng)
+        self.generation += 1
+        return {
+            "generation": self.generation,
+            "evaluations": self.evaluations,
+            "elite_pool": len(self.elites),
+            "front": len(self.archive),
+            "objectives": summary(pool.F, self.spec.tasks),
+            "best_ever": dict(zip(self.spec.tasks, self.best_ever.tolist(), strict=True)),
+        }
+
+    # ------------------------------------------------------------- checkpoint
+    def state(self) -> dict:
+        """Everything needed to continue the run, JSON-able."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "truss_hash": self.truss.hash,
+            "seed": self.seed,
+            "spec": {**asdict(self.spec), "tasks": list(self.spec.tasks)},
+            "config": asdict(self.cfg),
+            "generation": self.generation,
+            "evaluations": self.evaluations,
+            "best_ever": self.best_ever.tolist(),
+            "rng": self.rng.bit_generator.state,
+            "survivors": self.survivors.to_json(),
+            "elites": self.elites.to_json(),
+            "archive": self.archive.to_json(),
+        }
+
+    def load_state(self, d: dict) -> None:
+        """Restore a checkpoint made by `state()` of a run with the same truss and settings."""
+        if d.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"checkpoint: format {d.get('format')!r}, expected "
+                             f"{CHECKPOINT_FORMAT!r}")  # fmt: skip
+        if d["truss_hash"] != self.truss.hash:
+            raise ValueError("checkpoint: made for another truss")
+        mine = {**asdict(self.spec), "tasks": list(self.spec.tasks)}
+        if d["spec"] != mine or d["seed"] != self.seed:
+            raise ValueError(
+                "checkpoint: made with other tasks, sequence length or seed "
+                f"({d['spec']}, seed {d['seed']}); rerun without --resume or match them"
+            )
+        cfg = {k: v for k, v in d["config"].items() if k != "generations"}
+        now = {k: v for k, v in asdict(self.cfg).items() if k != "generations"}
+        if cfg != now:
+            raise ValueError(f"checkpoint: made with other GA settings {cfg}")
+        k = len(self.spec.tasks)
+        self.generation = int(d["generation"])
+        self.evaluations = int(d["evaluations"])
+        self.best_ever = np.array(d["best_ever"], dtype=np.float64)
+        self.rng.bit_generator.state = d["rng"]
+        self.survivors = Pool.from_json(d["survivors"], k)
+        self.elites = Pool.from_json(d["elites"], k)
+        self.archive = Pool.from_json(d["archive"], k)
+
+
+# ------------------------------------------------------------------- picking
+def _ranks_desc(F: np.ndarray) -> np.ndarray:
+    """Per objective, each row's rank (0 = best) among the rows, ties sharing the best rank."""
+    out = np.zeros(F.shape, dtype=np.int64)
+    for k in range(F.shape[1]):
+        col = F[:, k]
+        out[:, k] = (col[None, :] > col[:, None]).sum(axis=1)
+    return out
+
+
+def pick(F: np.ndarray, tasks: tuple[str, ...], rule: str = "worst-rank") -> int:
+    """Index of the design a rule chooses from a front of maximised objectives (N, K).
+
+    - `worst-rank` (default): smallest worst-case rank across objectives; ties by rank sum;
+    - `rank-sum`: smallest sum of per-objective ranks;
+    - `best:TASK`: best on one task, ties by worst-case rank.
+    """
+    r = _ranks_desc(F)
+    worst, total = r.max(axis=1), r.sum(axis=1)
+    if rule == "worst-rank":
+        order = np.lexsort((np.arange(len(F)), total, worst))
+    elif rule == "rank-sum":
+        order = np.lexsort((np.arange(len(F)), worst, total))
+    elif rule.startswith("best:"):
+        t = rule.split(":", 1)[1]
+        if t not in tasks:
+            raise ValueError(f"--pick {rule}: task {t!r} is not one of {', '.join(tasks)}")
+        order = np.lexsort((np.arange(len(F)), worst, -F[:, tasks.index(t)]))
+    else:
+        raise ValueError(f"unknown pick rule {rule!r} (use worst-rank, rank-sum or best:TASK)")
+    return int(order[0])

@@ -1,0 +1,208 @@
+"""The GA: picking rules, elite pool, determinism, resume equivalence and a tiny end-to-end run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from codesign.commands import evolve as evolve_cmd
+from codesign.evaluate import EvalConfig, Evaluator
+from codesign.ga import GA, GAConfig, pick
+from codesign.gene import GeneSpec
+from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task
+from export.design_files import load_channels, load_sequences
+from sim.symmetry import channel_problems
+from sim.truss import load_truss
+
+SMALL_PATH = "examples/small.json"
+SMALL = load_truss(SMALL_PATH)
+TASK_NAMES = ("_ga_forward", "_ga_turn", "_ga_tilt")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def short_tasks():
+    """Short versions of the table tasks so a run takes seconds, registered like a user would."""
+    fwd = get_task("forward")
+    register_task(type(fwd)(**{**fwd.__dict__, "name": "_ga_forward", "seconds": 3.0}))
+    register_task(turn_task(90.0, name="_ga_turn", seconds=3.0))
+    register_task(tilt_task(20.0, name="_ga_tilt", seconds=3.0))
+    yield
+    for n in TASK_NAMES:
+        TASKS.pop(n, None)
+
+
+def _ga(seed: int = 0, workers: int = 1, **cfg) -> tuple[GA, Evaluator]:
+    spec = GeneSpec(tasks=TASK_NAMES, n_steps=2)
+    ev = Evaluator(SMALL, EvalConfig(TASK_NAMES), workers=workers)
+    conf = GAConfig(**{"population": 6, "generations": 4, "loop_generations": 2, **cfg})
+    return GA(SMALL, spec, conf, seed, ev), ev
+
+
+def _fingerprint(ga: GA) -> tuple:
+    return (
+        ga.evaluations,
+        [g.key() for g in ga.archive.genes],
+        ga.archive.F.round(12).tolist(),
+        [g.key() for g in ga.survivors.genes],
+        [g.key() for g in ga.elites.genes],
+    )
+
+
+def _run(ga: GA, n: int) -> None:
+    for _ in range(n):
+        ga.step()
+
+
+def test_pick_rules() -> None:
+    F = np.array([[3.0, 0.0], [2.0, 2.0], [0.0, 3.0], [1.0, 1.0]])
+    tasks = ("a", "b")
+    assert pick(F, tasks) == 1  # second-best on both beats best-on-one
+    assert pick(F, tasks, "best:b") == 2
+    assert pick(F, tasks, "rank-sum") == 1
+    with pytest.raises(ValueError, match="unknown pick rule"):
+        pick(F, tasks, "vibes")
+    with pytest.raises(ValueError, match="not one of"):
+        pick(F, tasks, "best:c")
+
+
+def test_every_evaluated_design_is_buildable_and_archive_is_non_dominated() -> None:
+    ga, ev = _ga(seed=3)
+    with ev:
+        _run(ga, 4)
+    for g in ga.archive.genes + ga.survivors.genes:
+        assert channel_problems(SMALL, ga.hg.expand(g.half)) == []
+    F = ga.archive.F
+    for i in range(len(F)):
+        dominated = ((F >= F[i]).all(axis=1) & (F > F[i]).any(axis=1)).any()
+        assert not dominated
+
+
+def test_same_seed_same_run_and_worker_count_does_not_change_objectives() -> None:
+    a, ev = _ga(seed=5)
+    with ev:
+        _run(a, 3)
+    b, ev = _ga(seed=5)
+    with ev:
+        _run(b, 3)
+    assert _fingerprint(a) == _fingerprint(b)
+    c, ev = _ga(seed=5, workers=2)
+    with ev:
+        _run(c, 3)
+    assert _fingerprint(c) == _fingerprint(a)
+    d, ev = _ga(seed=6)
+    with ev:
+        _run(d, 3)
+    assert _fingerprint(d) != _fingerprint(a)
+
+
+def test_resume_from_checkpoint_equals_uninterrupted_run() -> None:
+    whole, ev = _ga(seed=2)
+    with ev:
+        _run(whole, 5)
+    first, ev = _ga(seed=2)
+    with ev:
+        _run(first, 3)
+    state = json.loads(json.dumps(first.state()))
+    second, ev = _ga(seed=2)
+    second.load_state(state)
+    with ev:
+        _run(second, 2)
+    assert _fingerprint(second) == _fingerprint(whole)
+
+
+def test_checkpoint_refuses_other_settings() -> None:
+    a, _ = _ga(seed=2)
+    b, _ = _ga(seed=3)
+    with pytest.raises(ValueError, match="seed"):
+        b.load_state(a.state())
+    c, _ = _ga(seed=2, population=8)
+    with pytest.raises(ValueError, match="GA settings"):
+        c.load_state(a.state())
+
+
+def test_elite_pool_fills_then_seeds_a_loop() -> None:
+    """Fake objectives (fast): the pool collects loop fronts, then replaces the population."""
+    spec = GeneSpec(tasks=("x", "y"), n_steps=2)
+
+    def fake(genes, seed):
+        rng = np.random.default_rng([int.from_bytes(g.key()[:8], "little") for g in genes])
+        return rng.random((len(genes), 2))
+
+    ga = GA(SMALL, spec, GAConfig(population=4, loop_generations=2), 0, fake)
+    sizes = []
+    for _ in range(16):
+        h = ga.step()
+        sizes.append(h["elite_pool"])
+    assert max(sizes) >= 1
+    assert 0 in sizes[3:]  # emptied again when it seeded a loop
+    assert ga.evaluations < 16 * 4  # elite-seeded loops evaluate no fresh random population
+
+
+def test_random_search_evaluates_only_fresh_designs() -> None:
+    ga, ev = _ga(seed=1, random_search=True)
+    with ev:
+        _run(ga, 2)
+    assert ga.evaluations == 12
+
+
+def _invoke(args: list[str]):
+    from codesign.cli import _register, cli
+
+    _register()
+    return CliRunner().invoke(cli, ["evolve", SMALL_PATH, *args], catch_exceptions=False)
+
+
+def _args(out: Path, gens: int) -> list[str]:
+    return ["--tasks", ",".join(TASK_NAMES), "--population", "6", "--generations", str(gens),
+            "--loop", "2", "--steps", "2", "--workers", "1", "--out", str(out)]  # fmt: skip
+
+
+def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    r = _invoke(_args(out, 2))
+    assert r.exit_code == 0, r.output
+    assert "gen    2/2" in r.output and "_ga_forward" in r.output
+    for f in ("channels.json", "sequences.json", "pareto.json", "history.jsonl", "evolve.rrd"):
+        assert (out / f).exists(), f
+    cmap = load_channels(out / "channels.json", SMALL)
+    seqs = load_sequences(out / "sequences.json", SMALL, cmap)
+    assert set(seqs) == set(TASK_NAMES) and seqs["_ga_turn"].pattern.shape == (2, 3)
+    pareto = json.loads((out / "pareto.json").read_text())
+    assert pareto["format"] == "truss-pareto/1" and pareto["members"]
+    assert set(pareto["members"][pareto["chosen"]]["objectives"]) == set(TASK_NAMES)
+    assert _invoke(_args(out, 2)).exit_code != 0  # refuses to overwrite without --resume
+    r = _invoke([*_args(out, 3), "--resume"])
+    assert r.exit_code == 0, r.output
+    assert "resuming at generation 2" in r.output
+    hist = [json.loads(ln) for ln in (out / "history.jsonl").read_text().splitlines()]
+    assert [h["generation"] for h in hist] == [1, 2, 3]
+    straight = tmp_path / "straight"
+    assert _invoke(_args(straight, 3)).exit_code == 0
+    a = json.loads((out / "pareto.json").read_text())
+    b = json.loads((straight / "pareto.json").read_text())
+    assert a["members"] == b["members"] and a["evaluations"] == b["evaluations"]
+
+
+def test_ctrl_c_keeps_the_last_generation(tmp_path: Path, monkeypatch) -> None:
+    calls = {"n": 0}
+    real = Evaluator.__call__
+
+    def interrupting(self, genes, seed):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(self, genes, seed)
+
+    monkeypatch.setattr(evolve_cmd.Evaluator, "__call__", interrupting)
+    out = tmp_path / "run"
+    r = CliRunner().invoke(evolve_cmd.evolve, [SMALL_PATH, *_args(out, 5), "--no-rrd"])
+    assert r.exit_code == 130
+    assert "stopped by Ctrl-C after generation 2" in r.output
+    ck = json.loads((out / "checkpoint.json").read_text())
+    assert ck["generation"] == 2
+    assert (out / "channels.json").exists()
+    assert len((out / "history.jsonl").read_text().splitlines()) == 2
