@@ -206,3 +206,20 @@ def test_ctrl_c_keeps_the_last_generation(tmp_path: Path, monkeypatch) -> None:
     assert ck["generation"] == 2
     assert (out / "channels.json").exists()
     assert len((out / "history.jsonl").read_text().splitlines()) == 2
+
+
+def test_simulate_replays_a_designed_task(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert _invoke([*_args(out, 1), "--no-rrd"]).exit_code == 0
+    from codesign.cli import cli
+
+    args = ["simulate", SMALL_PATH, "--channels", str(out / "channels.json"),
+            "--sequences", str(out / "sequences.json"), "--task", "_ga_turn"]  # fmt: skip
+    r = CliRunner().invoke(cli, args, catch_exceptions=False)
+    assert r.exit_code == 0, r.output
+    assert "simulated 3.0 s" in r.output and "turn_error_deg=" in r.output
+    pareto = json.loads((out / "pareto.json").read_text())
+    replayed = pareto["chosen_replay"]["_ga_turn"]["objective"]
+    assert f"objective {replayed:.4g} deg" in r.output
+    bad = CliRunner().invoke(cli, [*args[:-1], "fly"])
+    assert bad.exit_code != 0 and "no sequence for 'fly'" in bad.output

@@ -56,7 +56,9 @@ def default_channels(truss: Truss) -> np.ndarray:
 @click.option(
     "--step-seconds", type=float, default=None, help="Seconds per pattern step [truss default]."
 )
-@click.option("--seconds", type=float, default=12.0, show_default=True, help="Simulated duration.")
+@click.option(
+    "--seconds", type=float, default=None, help="Simulated duration [12 s, or the task's]."
+)
 @click.option(
     "--channels",
     "channels_path",
@@ -64,6 +66,14 @@ def default_channels(truss: Truss) -> np.ndarray:
     default=None,
     help="Channel map (channels.json); default: every active beam in channel 0.",
 )
+@click.option(
+    "--sequences",
+    "sequences_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Per-task valve sequences (sequences.json, needs --channels and --task).",
+)
+@click.option("--task", default=None, help="Task whose sequence to play; prints its measures.")
 @click.option(
     "--sample-seconds", type=float, default=0.1, show_default=True, help="Recording interval."
 )
@@ -74,19 +84,55 @@ def default_channels(truss: Truss) -> np.ndarray:
     "--rrd", type=click.Path(dir_okay=False), default=None, help="Write a rerun recording."
 )
 def simulate(
-    truss_path, pattern, step_seconds, seconds, channels_path, sample_seconds, out, rrd
+    truss_path,
+    pattern,
+    step_seconds,
+    seconds,
+    channels_path,
+    sequences_path,
+    task,
+    sample_seconds,
+    out,
+    rrd,
 ) -> None:
-    """Simulate TRUSS standing on the ground while a valve pattern plays."""
+    """Simulate TRUSS standing on the ground while a valve pattern plays (or a designed
+    task's sequence, with --channels MAP --sequences SEQ --task NAME)."""
     truss = load_truss(truss_path)
+    contraction = None
+    if (sequences_path is None) != (task is None) or (sequences_path and not channels_path):
+        raise click.UsageError("--sequences and --task go together, with --channels")
     if channels_path:
         from export.design_files import load_channels
 
-        channels = np.asarray(load_channels(channels_path, truss).channels)
+        cmap = load_channels(channels_path, truss)
+        channels = np.asarray(cmap.channels)
+        contraction = None if cmap.contraction is None else np.asarray(cmap.contraction)[None]
     else:
         channels = default_channels(truss)
-    pat = parse_pattern(pattern, truss.n_channels)
-    sim = Simulator(truss, channels[None])
-    sim.reset(settled_start(truss))
+    if sequences_path:
+        from codesign.tasks import get_task
+        from export.design_files import load_sequences
+
+        seqs = load_sequences(sequences_path, truss, cmap)
+        if task not in seqs:
+            raise click.BadParameter(
+                f"{sequences_path} has no sequence for {task!r} (has: {', '.join(seqs)})",
+                param_hint="--task",
+            )
+        pat = np.asarray(seqs[task].pattern)
+        step_seconds = step_seconds or seqs[task].step_seconds
+        seconds = seconds or seqs[task].seconds
+        get_task(task)
+    else:
+        pat = parse_pattern(pattern, truss.n_channels)
+    seconds = seconds or 12.0
+    sim = Simulator(truss, channels[None], contraction=contraction)
+    if contraction is None:
+        sim.reset(settled_start(truss))
+    else:
+        from codesign.evaluate import start_pose
+
+        sim.reset(start_pose(truss, sim, contraction))
     traj = rollout(sim, pat[None], seconds, step_seconds, record_every_s=sample_seconds)
     pos = traj.positions[:, 0]
     if out:
@@ -102,6 +148,14 @@ def simulate(
     click.echo(f"simulated {traj.times[-1]:.1f} s of {truss.name} ({sim.dt * 1e3:g} ms steps): "
                f"centroid moved {np.linalg.norm((c1 - c0)[:2]):.3f} m, "
                f"height {c0[2]:.3f} -> {c1[2]:.3f} m")  # fmt: skip
+    if task:
+        from codesign.commands.evolve import format_measures
+
+        t = get_task(task)
+        m = {k: float(v[0]) for k, v in t.measure(truss, traj).items()}
+        m["objective"] = float(t.objective(truss, traj)[0])
+        click.echo(f"task {task} ({t.description}): objective {m['objective']:.4g} {t.units}")
+        click.echo("  " + format_measures(task, m))
     for path in (out, rrd):
         if path:
             click.echo(f"wrote {path}")

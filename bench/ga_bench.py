@@ -1,0 +1,67 @@
+"""GA throughput on the table with the four tasks: designs evaluated per second and
+generations per minute at the default population, for 1 and 2 worker processes."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from codesign.evaluate import EvalConfig, Evaluator
+from codesign.ga import GA, GAConfig
+from codesign.gene import GeneSpec, random_gene
+from codesign.symmetry import half_graph
+from codesign.tasks import get_task
+from sim.truss import load_truss
+
+TASKS = ("forward", "turn_left", "lower", "tilt")
+POPULATION = GAConfig().population  # the evolve default; a generation evaluates half of it
+REPEATS = 2
+
+
+def run() -> list[dict]:
+    truss = load_truss("examples/table.json")
+    hg = half_graph(truss)
+    spec = GeneSpec(tasks=TASKS)
+    rng = np.random.default_rng(0)
+    n_eval = POPULATION - POPULATION // 2
+    genes = [random_gene(hg, spec, rng) for _ in range(n_eval)]
+    # GA bookkeeping per generation (mutation, tournament, survival) without simulation.
+    ga = GA(truss, spec, GAConfig(population=POPULATION), 0,
+            lambda g, s: np.random.default_rng(len(g)).random((len(g), len(TASKS))))  # fmt: skip
+    ga.step()
+    t0 = time.perf_counter()
+    for _ in range(3):
+        ga.step()
+    overhead = (time.perf_counter() - t0) / 3
+    sim_s = sum(get_task(t).seconds for t in TASKS)
+    out = []
+    for workers in (1, 2):
+        with Evaluator(truss, EvalConfig(TASKS), workers=workers) as ev:
+            ev(genes[: 2 * workers], np.random.SeedSequence(0))  # start the pool, settle poses
+            times = []
+            for r in range(REPEATS):
+                t0 = time.perf_counter()
+                ev(genes, np.random.SeedSequence(r))
+                times.append(time.perf_counter() - t0)
+        t = float(np.median(times))
+        out.append({
+            "name": f"ga table designs/s, {workers} worker{'s' if workers > 1 else ''}",
+            "value": n_eval / t,
+            "unit": "designs/s",
+            "detail": f"{n_eval} designs x {sim_s:g} s simulated (4 tasks, float32), "
+                      f"median of {REPEATS}",
+        })  # fmt: skip
+        out.append({
+            "name": f"ga table generations/min, {workers} worker{'s' if workers > 1 else ''}",
+            "value": 60.0 / (t + overhead),
+            "unit": "generations/min",
+            "detail": f"population {POPULATION}, {n_eval} new designs per generation, "
+                      f"GA overhead {overhead * 1e3:.0f} ms",
+        })  # fmt: skip
+    return out
+
+
+if __name__ == "__main__":
+    for row in run():
+        print(row)
