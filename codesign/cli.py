@@ -39,10 +39,14 @@ def cli() -> None:
 
 def _register() -> None:
     from codesign.commands import check, evolve, simulate
+    from codesign.commands import evaluate, export, train
 
     cli.add_command(check.check)
     cli.add_command(simulate.simulate)
     cli.add_command(evolve.evolve)
+    cli.add_command(train.train)
+    cli.add_command(evaluate.evaluate)
+    cli.add_command(export.export_cmd)
 
 
 def main() -> None:

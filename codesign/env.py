@@ -15,8 +15,8 @@ the README of `truss-codesign train`'s note.
 
 Domain randomisation (`EnvConfig.randomize`) draws, per env and per episode, friction,
 stiffness, actuator speed and mass multipliers, a start yaw and a start offset from the ranges
-of `Randomization`. Every episode starts from the nominal settled pose (`settled_start`), turned
-and moved; the time step is pinned to the nominal one so that randomised and nominal runs, and
+of `Randomization`. Every episode starts from the nominal standing pose (`start_pose`), turned and
+moved; the time step is pinned to the nominal one so that randomised and nominal runs, and
 batched and single runs, take the same steps.
 
 `TrussVecEnv` steps N envs through one batched `Simulator` call per control period and
@@ -41,6 +41,7 @@ from sim.observation import build_observation, decode_actions, observation_size
 from sim.truss import Truss
 
 REWARDS = ("terminal", "shaped")
+SETTLE_SECONDS = 3.0  # as long as `settled_start` lets the standing truss settle
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,16 @@ def draw_episode(rng: np.random.Generator, ranges: Randomization) -> EpisodeDraw
     return EpisodeDraw(u["friction"], u["stiffness"], u["speed"], mass, yaw, off)
 
 
+def start_pose(truss: Truss, sim: Simulator, contraction: np.ndarray | None) -> np.ndarray:
+    """Standing pose (V, 3) episodes start from: the cached settled pose, or, with contraction
+    settings (vented lengths that differ from the build), the design settled on its own."""
+    if contraction is None:
+        return settled_start(truss)
+    sim.reset()
+    sim.run(SETTLE_SECONDS)
+    return sim.positions[0]
+
+
 def place(start: np.ndarray, yaw_deg: float, offset_m: tuple[float, float]) -> np.ndarray:
     """A pose (V, 3) turned by yaw about its centroid and moved by an (x, y) offset."""
     c = start[:, :2].mean(axis=0)
@@ -137,6 +148,7 @@ class TrussBatch:
         config: EnvConfig,
         num: int,
         contraction: np.ndarray | None = None,
+        record_every_s: float | None = None,
     ) -> None:
         if config.reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {config.reward!r}")
@@ -149,9 +161,9 @@ class TrussBatch:
         self.n_steps = max(1, round(seconds / self.period))
         self.return_scale = float(task.fall_penalty)
         self.dtype = np.dtype(config.dtype).type
-        self.start_pose = settled_start(truss)
         nominal = Simulator(truss, self.channels[:1], contraction=contraction, dtype=self.dtype)
         self.time_step = nominal.dt
+        self.start_pose = start_pose(truss, nominal, contraction)
         if config.randomize:
             r = config.ranges
             worst = Variation(stiffness=r.stiffness[1], mass=r.mass[0])
@@ -162,6 +174,8 @@ class TrussBatch:
         self.frames: list[np.ndarray] = []
         self.frame_valves: list[np.ndarray] = []
         self.phi = np.zeros(num)
+        self.record_every_s = record_every_s
+        self.fine: list[tuple[float, np.ndarray, np.ndarray]] = []
 
     def reset(self, rngs: list[np.random.Generator]) -> np.ndarray:
         """Start new episodes (drawing from each env's generator); return observations (B, D)."""
@@ -187,6 +201,7 @@ class TrussBatch:
         self.frames = [self.sim.positions]
         self.frame_valves = [self.sim.valves.copy()]
         self.phi = np.zeros(self.num)
+        self.fine = [(0.0, self.frames[0], self.frame_valves[0])]
         return self.observe()
 
     def observe(self) -> np.ndarray:
@@ -210,11 +225,32 @@ class TrussBatch:
             z_min=self.sim.z_min.T.astype(np.float64),
         )
 
+    def fine_trajectory(self) -> Trajectory:
+        """The episodes recorded every `record_every_s` (for viewing; needs that setting)."""
+        if self.record_every_s is None:
+            raise ValueError("this TrussBatch was made without record_every_s")
+        return Trajectory(
+            times=np.array([f[0] for f in self.fine]),
+            positions=np.stack([f[1] for f in self.fine]),
+            valves=np.stack([f[2] for f in self.fine]),
+            z_min=self.sim.z_min.T.astype(np.float64),
+        )
+
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         """Hold the decoded valve states for one period; return obs, reward (B,), done."""
         a = np.asarray(actions, dtype=np.int64).reshape(self.num)
         self.sim.set_valves(decode_actions(a, self.truss.n_channels))
-        self.sim.run(self.period)
+        if self.record_every_s is None:
+            self.sim.run(self.period)
+        else:
+            total, sub = round(self.period / self.sim.dt), round(self.record_every_s / self.sim.dt)
+            done_steps = 0
+            while done_steps < total:
+                n = min(max(1, sub), total - done_steps)
+                self.sim.advance(n)
+                done_steps += n
+                t = (self.t * total + done_steps) * self.sim.dt
+                self.fine.append((t, self.sim.positions, self.sim.valves.copy()))
         self.t += 1
         self.frames.append(self.sim.positions)
         self.frame_valves.append(self.sim.valves.copy())

@@ -221,3 +221,58 @@ def test_loader_runs_without_torch() -> None:
         text=True,
     )
     assert blocked.returncode != 0, "the torch block must actually block"
+
+
+def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) -> None:
+    """End to end: `train` (2 updates) -> `export` -> loader in a torch-free process."""
+    from click.testing import CliRunner
+
+    from codesign.cli import _register, cli
+    from export.design_files import Sequence, save_channels, save_sequences
+
+    cmap = channel_map(SMALL, SMALL_CHANNELS)
+    pattern = np.array([[1, 0, 1], [0, 1, 0], [1, 1, 1], [0, 0, 0]], dtype=bool)
+    save_channels(tmp_path / "channels.json", SMALL, cmap)
+    save_sequences(
+        tmp_path / "sequences.json", SMALL, cmap, {"lower": Sequence(pattern, 12.0, 3.0)}
+    )
+    _register()
+    runner = CliRunner()
+    args = ["train", str(tmp_path), "--task", "lower", "--updates", "2", "--truss",
+            str(ROOT / "examples" / "small.json")]  # fmt: skip
+    res = runner.invoke(cli, args, catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "train_lower.ckpt").is_file() and (tmp_path / "train_lower.rrd").is_file()
+    again = runner.invoke(cli, args, catch_exceptions=False)
+    assert "resuming" in again.output and "at update 2/2" in again.output
+    onnx_path = tmp_path / "lower.onnx"
+    res = runner.invoke(
+        cli,
+        ["export", str(tmp_path), "--task", "lower", "--out", str(onnx_path), "--truss",
+         str(ROOT / "examples" / "small.json")],
+        catch_exceptions=False,
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    from codesign.training import load_design, load_policy_file
+
+    design = load_design(tmp_path, str(ROOT / "examples" / "small.json"))
+    agent, _ = load_policy_file(tmp_path / "policy_lower.pt", design, "lower")
+    obs = _rollout_obs(9, steps=8, n=8)
+    with torch.no_grad():
+        expect = agent.act_deterministic(torch.as_tensor(obs)).numpy()
+    np.save(tmp_path / "obs.npy", obs)
+    code = textwrap.dedent(
+        f"""
+        import sys
+        sys.modules["torch"] = None
+        import numpy as np
+        from export.policy import load_policy
+        p = load_policy({str(onnx_path)!r})
+        print(" ".join(map(str, p.run(np.load({str(tmp_path / "obs.npy")!r}))["action"])))
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    np.testing.assert_array_equal(np.array(out.stdout.split(), dtype=np.int64), expect)

@@ -1,0 +1,28 @@
+"""`truss-codesign evaluate DIR --task NAME`: the GA's open-loop sequence against the trained
+policy, from the nominal start and over 50 perturbed starts and worlds, as one table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command()
+@click.argument("design_dir", metavar="DIR", type=click.Path(file_okay=False, exists=True))
+@click.option("--task", "task_name", required=True, help="Task name (forward, turn_left, ...).")
+@click.option("--episodes", type=int, default=50, show_default=True, help="Perturbed episodes.")
+@click.option("--seed", type=int, default=2026, show_default=True, help="Seed of the worlds.")
+@click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
+def evaluate(design_dir, task_name, episodes, seed, truss_path) -> None:
+    """Print task measures (physical units) of open-loop sequence and policy, mean +- std."""
+    from codesign.tasks import get_task
+    from codesign.training import evaluation, format_table, load_design, load_policy_file
+
+    folder = Path(design_dir)
+    design = load_design(folder, truss_path)
+    task = get_task(task_name)
+    design.sequence(task.name)
+    agent, _ = load_policy_file(folder / f"policy_{task.name}.pt", design, task.name)
+    results = evaluation(design, task, agent, episodes, seed)
+    click.echo(format_table(task, results, episodes))

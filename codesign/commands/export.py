@@ -1,0 +1,51 @@
+"""`truss-codesign export DIR --task NAME --out NAME.onnx` (or `--all`): trained policies as
+self-contained `truss-policy/1` ONNX files, plus the open-loop sequences and channel map
+beside them for hardware playback."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import click
+
+
+@click.command("export")
+@click.argument("design_dir", metavar="DIR", type=click.Path(file_okay=False, exists=True))
+@click.option("--task", "task_name", default=None, help="Task whose policy to export.")
+@click.option("--out", "out", default=None, help="Output .onnx (one task) or folder (--all).")
+@click.option("--all", "all_tasks", is_flag=True, help="Every task with a DIR/policy_<task>.pt.")
+@click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
+def export_cmd(design_dir, task_name, out, all_tasks, truss_path) -> None:
+    """Export trained policies of DIR to ONNX; copy channels.json and sequences.json along."""
+    from codesign.cli import UserError
+    from codesign.training import load_design, load_policy_file
+    from export.onnx_export import export_policy
+    from export.policy import load_policy
+
+    folder = Path(design_dir)
+    if all_tasks == (task_name is not None):
+        raise UserError("give either --task NAME or --all")
+    design = load_design(folder, truss_path)
+    if all_tasks:
+        tasks = sorted(p.stem[len("policy_") :] for p in folder.glob("policy_*.pt"))
+        if not tasks:
+            raise UserError(f"{folder}: no policy_<task>.pt to export (train first)")
+        out_dir = Path(out) if out else folder
+        targets = {t: out_dir / f"{t}.onnx" for t in tasks}
+    else:
+        target = Path(out) if out else folder / f"{task_name}.onnx"
+        targets = {task_name: target}
+    for task, path in targets.items():
+        agent, meta = load_policy_file(folder / f"policy_{task}.pt", design, task)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        export_policy(agent.actor_with_norm, path, design.truss, design.channel_doc, task,
+                      meta["control_period_s"], meta["episode_seconds"])  # fmt: skip
+        policy = load_policy(path)
+        click.echo(f"wrote {path} ({policy.n_channels} channels, obs {policy.observation_size}, "
+                   f"period {policy.control_period:g} s)")  # fmt: skip
+    for name in ("channels.json", "sequences.json"):
+        for dest_dir in {p.parent.resolve() for p in targets.values()}:
+            if dest_dir != folder.resolve():
+                shutil.copyfile(folder / name, dest_dir / name)
+                click.echo(f"wrote {dest_dir / name} (open-loop playback)")

@@ -1,0 +1,163 @@
+"""`truss-codesign train DIR --task NAME`: PPO on the GA's design in DIR, resumable.
+
+Reads DIR/channels.json and DIR/sequences.json; checkpoints after every update to
+DIR/train_<task>.ckpt (atomic; a rerun resumes from it) with the learning curve beside it in
+DIR/train_<task>.json; writes DIR/policy_<task>.pt and DIR/train_<task>.rrd (learning curve,
+and the nominal evaluation rollouts of the policy and of the open-loop sequence in 3D).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+
+SIM_SECONDS_BUDGET = 60_000.0
+"""Default training budget in simulated truss-seconds (all envs): ~8 min on 2 busy cores."""
+
+
+def default_updates(task_seconds: float, num_envs: int = 32) -> int:
+    """Updates that fit the default budget (each update plays two episodes per env)."""
+    return max(1, math.ceil(SIM_SECONDS_BUDGET / (2 * num_envs * task_seconds)))
+
+
+@click.command()
+@click.argument("design_dir", metavar="DIR", type=click.Path(file_okay=False, exists=True))
+@click.option("--task", "task_name", required=True, help="Task name (forward, turn_left, ...).")
+@click.option("--updates", type=int, default=None, help="PPO updates of the run [budgeted].")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--randomize", is_flag=True, help="Domain randomisation while training.")
+@click.option(
+    "--reward",
+    type=click.Choice(["shaped", "terminal"]),
+    default="shaped",
+    show_default=True,
+    help="Objective increments every step, or the objective at the end only.",
+)
+@click.option("--no-warm-start", is_flag=True, help="Start PPO from scratch, not from the GA.")
+@click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
+@click.option("--fresh", is_flag=True, help="Ignore an existing checkpoint and start over.")
+@click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
+def train(
+    design_dir, task_name, updates, seed, randomize, reward, no_warm_start, truss_path, fresh,
+    threads,
+) -> None:  # fmt: skip
+    """Train a closed-loop PPO policy for one task on the GA design in DIR."""
+    from codesign.cli import UserError
+    from codesign.env import TrussVecEnv
+    from codesign.ppo import Trainer
+    from codesign.tasks import get_task
+    from codesign.training import (
+        default_ppo_config,
+        env_config,
+        load_design,
+        run_episodes,
+        save_policy,
+        warm_start,
+    )
+    from sim.jsonio import atomic_write_json, read_json
+
+    folder = Path(design_dir)
+    design = load_design(folder, truss_path)
+    task = get_task(task_name)
+    cfg = env_config(design, task, randomize, reward=reward)
+    env = TrussVecEnv(design.truss, design.channel_map.channels, task, 32, cfg,
+                      design.channel_map.contraction, seed=seed)  # fmt: skip
+    updates = updates or default_updates(task.seconds)
+    ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
+    ppo = type(ppo)(**{**ppo.__dict__, "torch_threads": threads})
+    trainer = Trainer(env, ppo)
+    ckpt = folder / f"train_{task.name}.ckpt"
+    side = folder / f"train_{task.name}.json"
+    scale = env.return_scale
+    record = {"task": task.name, "updates": updates, "seed": seed, "randomize": randomize,
+              "reward": reward, "warm_start": None, "curve": [], "seconds": 0.0}  # fmt: skip
+    if ckpt.is_file() and not fresh:
+        try:
+            trainer.load(ckpt)
+        except ValueError as e:
+            raise UserError(
+                f"{ckpt} does not continue this run ({e}); rerun with its --updates/--seed/"
+                "--randomize/--reward, or --fresh to start over"
+            ) from None
+        if side.is_file():
+            saved = read_json(side)
+            for key in ("seed", "randomize", "reward"):
+                if saved.get(key) != record[key]:
+                    raise UserError(
+                        f"{ckpt} was trained with {key}={saved.get(key)!r}, not {record[key]!r};"
+                        " rerun with the same options, or --fresh to start over"
+                    )
+            record = {**record, **saved}
+        record["curve"] = record["curve"][: trainer.update]
+        click.echo(f"resuming {ckpt} at update {trainer.update}/{updates}")
+    elif not no_warm_start:
+        t0 = time.perf_counter()
+        record["warm_start"] = warm_start(trainer, env, design.sequence(task.name))
+        record["seconds"] += time.perf_counter() - t0
+        click.echo(f"warm start from the GA sequence: {record['warm_start']}")
+
+    def show(stats) -> str:
+        if stats is None:
+            return ""
+        return f"mean return {stats.recent_return * scale:.4g} {task.units}"
+
+    remaining = updates - trainer.update
+    with click.progressbar(
+        length=remaining, label=f"train {task.name}", item_show_func=show, show_pos=True
+    ) as bar:
+        for _ in range(remaining):
+            t0 = time.perf_counter()
+            stats = trainer.train(1)[0]
+            trainer.save(ckpt)
+            record["seconds"] += time.perf_counter() - t0
+            record["curve"].append({
+                "update": stats.update, "global_step": stats.global_step,
+                "mean_return": stats.mean_return * scale,
+                "recent_return": stats.recent_return * scale,
+                "entropy": stats.entropy, "approx_kl": stats.approx_kl, "sps": stats.sps,
+            })  # fmt: skip
+            atomic_write_json(side, record)
+            bar.update(1, stats)
+
+    policy_path = folder / f"policy_{task.name}.pt"
+    save_policy(policy_path, trainer, design, task, cfg, {"train_seconds": record["seconds"]})
+    agent = trainer.agent.eval()
+    nominal = env_config(design, task, randomize=False)
+    rollouts = {
+        who: run_episodes(design, task, nominal, 1, seed, pol, record_every_s=0.1)
+        for who, pol in (("policy", agent), ("open_loop", None))
+    }
+    rrd = folder / f"train_{task.name}.rrd"
+    _write_rrd(rrd, design, record["curve"], rollouts)
+    m_pol, m_ol = rollouts["policy"][0], rollouts["open_loop"][0]
+    click.echo(
+        f"trained {task.name} for {trainer.update} updates ({trainer.global_step} env steps) in "
+        f"{record['seconds']:.0f} s; nominal objective: policy "
+        f"{float(m_pol['objective'][0]):.4g} {task.units}, open-loop "
+        f"{float(m_ol['objective'][0]):.4g} {task.units}"
+    )
+    for path in (policy_path, rrd):
+        click.echo(f"wrote {path}")
+
+
+def _write_rrd(path: Path, design, curve: list[dict], rollouts: dict) -> None:
+    """Learning curve on the `update` timeline, evaluation rollouts in 3D on `sim_time`."""
+    import rerun as rr
+
+    from sim.rrlog import log_ground, log_trajectory, open_recording
+
+    rec = open_recording("truss-train", path)
+    for row in curve:
+        rec.set_time("update", sequence=int(row["update"]))
+        for key in ("mean_return", "recent_return", "entropy"):
+            if np.isfinite(row[key]):
+                rec.log(f"curve/{key}", rr.Scalars(float(row[key])))
+    log_ground(rec)
+    for who, (_, core) in rollouts.items():
+        log_trajectory(rec, design.truss, core.fine_trajectory(), design.channel_map.channels,
+                       entity=f"eval/{who}")  # fmt: skip
+    rec.flush()

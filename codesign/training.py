@@ -1,0 +1,288 @@
+"""Closed-loop training on a GA design: design folders, PPO defaults, behaviour-cloning warm
+start, policy files and batched evaluation of policies and open-loop sequences.
+
+Choices the paper leaves open, written down here:
+
+- Control period = the GA sequence's step duration (3 s on the table), so the open-loop
+  sequence is one particular policy of the same env: action t = its row t (looped).
+- Warm start. Before PPO, the actor is fitted by cross-entropy (label smoothing 0.2, so it
+  keeps exploring) to the GA sequence's actions on the observations that sequence produces,
+  and the critic to their returns-to-go. The paper trains RL "on top of" the GA's design; we
+  also start it on top of the GA's sequence, so that a few minutes of CPU refine the sequence
+  instead of rediscovering it among 2**C actions per step. `--no-warm-start` turns it off.
+- The simulator runs in float32 for training and evaluation, like the GA's fitness.
+- A finished run is evaluated deterministically (argmax), as the exported policy acts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from codesign.env import EVALUATION_RANGES, EnvConfig, TrussBatch, TrussVecEnv
+from codesign.ppo import Agent, PPOConfig, Trainer
+from codesign.tasks import Task
+from export.design_files import ChannelMap, Sequence, load_channels, load_sequences
+from sim.jsonio import FileFormatError, read_json
+from sim.observation import encode_valves
+from sim.truss import Truss, load_truss
+
+POLICY_TORCH_FORMAT = "truss-policy-torch/1"
+EVAL_EPISODES = 50
+EVAL_SEED = 2026
+
+
+@dataclass
+class Design:
+    """A GA result folder: truss, channel map (and its JSON document) and sequences."""
+
+    folder: Path
+    truss: Truss
+    channel_map: ChannelMap
+    channel_doc: dict[str, Any]
+    sequences: dict[str, Sequence]
+
+    def sequence(self, task: str) -> Sequence:
+        """The open-loop sequence of `task`, with an error listing the ones the folder has."""
+        if task not in self.sequences:
+            raise ValueError(
+                f"{self.folder / 'sequences.json'} has no sequence for task {task!r} "
+                f"(has: {', '.join(self.sequences)})"
+            )
+        return self.sequences[task]
+
+
+def find_truss(folder: Path, doc: dict[str, Any], truss_path: str | None) -> Truss:
+    """The truss a design folder was made for: --truss, DIR/truss.json, or the example truss
+    named in channels.json (examples/<name>.json), checked against the folder's truss hash."""
+    candidates = [Path(truss_path)] if truss_path else []
+    if not truss_path:
+        name = str(doc.get("truss_name", ""))
+        candidates += [folder / "truss.json", Path("examples") / f"{name}.json"]
+        candidates.append(Path(__file__).resolve().parents[1] / "examples" / f"{name}.json")
+    for path in candidates:
+        if path.is_file():
+            truss = load_truss(path)
+            if truss.hash == doc.get("truss_hash") or truss_path:
+                return truss
+    raise FileFormatError(
+        f"{folder / 'channels.json'}: cannot find its truss (hash {doc.get('truss_hash')}); "
+        "pass --truss PATH"
+    )
+
+
+def load_design(folder: str | Path, truss_path: str | None = None) -> Design:
+    """Read DIR/channels.json and DIR/sequences.json (validated against their truss)."""
+    folder = Path(folder)
+    doc = read_json(folder / "channels.json")
+    if not isinstance(doc, dict):
+        raise FileFormatError(f"{folder / 'channels.json'}: expected a JSON object")
+    truss = find_truss(folder, doc, truss_path)
+    cmap = load_channels(folder / "channels.json", truss)
+    seqs = load_sequences(folder / "sequences.json", truss, cmap)
+    return Design(folder, truss, cmap, doc, seqs)
+
+
+def env_config(design: Design, task: Task, randomize: bool, **overrides: Any) -> EnvConfig:
+    """The env of a design's task: control period = the sequence's step, float32 physics."""
+    seq = design.sequence(task.name)
+    base = dict(control_period_s=seq.step_seconds, episode_seconds=task.seconds,
+                randomize=randomize, dtype="float32")  # fmt: skip
+    return EnvConfig(**{**base, **overrides})
+
+
+def open_loop_actions(seq: Sequence, n_steps: int) -> np.ndarray:
+    """Action integers (n_steps,) that replay the sequence, looping its rows."""
+    rows = np.arange(n_steps) % len(seq.pattern)
+    return encode_valves(seq.pattern[rows])
+
+
+def default_ppo_config(task: Task, num_updates: int, seed: int, n_steps: int) -> PPOConfig:
+    """PPO settings for a truss task: 32 envs, two episodes per env per update."""
+    num_envs = 32
+    num_steps = 2 * n_steps
+    return PPOConfig(
+        seed=seed,
+        total_timesteps=num_updates * num_envs * num_steps,
+        learning_rate=3e-4,
+        num_envs=num_envs,
+        num_steps=num_steps,
+        gamma=0.99,
+        gae_lambda=0.95,
+        num_minibatches=4,
+        update_epochs=4,
+        ent_coef=0.003,
+        hidden_size=64,
+    )
+
+
+def warm_start(trainer: Trainer, env: TrussVecEnv, seq: Sequence, episodes: int = 2) -> dict:
+    """Fit the actor to the open-loop sequence and the critic to its returns (module docstring).
+
+    Plays `episodes` batches of the sequence in `env` (the trainer's own env, so its state
+    moves on as training would), then resets it. Returns what the fit reached.
+    """
+    agent, n = trainer.agent, env.num_envs
+    acts = open_loop_actions(seq, env.core.n_steps)
+    obs_list, act_list, ret_list = [], [], []
+    obs, _ = env.reset()
+    for _ in range(episodes):
+        ep_obs, ep_rew = [], []
+        for t in range(env.core.n_steps):
+            ep_obs.append(obs)
+            obs, rew, *_ = env.step(np.full(n, acts[t]))
+            ep_rew.append(rew)
+        togo = np.cumsum(np.stack(ep_rew)[::-1], axis=0)[::-1]
+        obs_list.append(np.stack(ep_obs).reshape(-1, obs.shape[1]))
+        act_list.append(np.repeat(acts, n))
+        ret_list.append(togo.reshape(-1))
+    x = torch.as_tensor(np.concatenate(obs_list))
+    y = torch.as_tensor(np.concatenate(act_list))
+    g = torch.as_tensor(np.concatenate(ret_list), dtype=torch.float32)
+    agent.obs_norm.update(x)
+    xn = agent.obs_norm(x)
+    opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
+    ce = torch.nn.CrossEntropyLoss(label_smoothing=0.2)
+    for _ in range(300):
+        loss = ce(agent.actor(xn), y) + 0.5 * ((agent.value(xn) - g) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        acc = float((agent.actor(xn).argmax(-1) == y).float().mean())
+    obs, _ = env.reset()
+    trainer.next_obs = trainer._observe(obs)
+    return {"accuracy": acc, "loss": loss.item(), "transitions": int(len(y))}
+
+
+def save_policy(
+    path: Path, trainer: Trainer, design: Design, task: Task, cfg: EnvConfig, extra: dict
+) -> None:
+    """Write the trained agent and what it was trained for (torch file, atomically)."""
+    import io
+
+    from sim.jsonio import atomic_write_bytes
+
+    buf = io.BytesIO()
+    torch.save(
+        {
+            "format": POLICY_TORCH_FORMAT,
+            "agent": trainer.agent.state_dict(),
+            "obs_dim": trainer.obs_dim,
+            "num_actions": trainer.num_actions,
+            "hidden_size": trainer.config.hidden_size,
+            "clip_obs": trainer.config.clip_obs,
+            "task": task.name,
+            "truss_hash": design.truss.hash,
+            "channel_map": design.channel_doc,
+            "control_period_s": cfg.control_period_s,
+            "episode_seconds": cfg.episode_seconds,
+            "ppo_config": dataclasses.asdict(trainer.config),
+            "env_config": json.loads(json.dumps(dataclasses.asdict(cfg))),
+            "extra": extra,
+        },
+        buf,
+    )
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_policy_file(path: Path, design: Design, task: str) -> tuple[Agent, dict]:
+    """Read a policy written by `save_policy`, refusing one for another truss or task."""
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no trained policy (run `truss-codesign train` first)")
+    d = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(d, dict) or d.get("format") != POLICY_TORCH_FORMAT:
+        raise FileFormatError(f"{path}: not a {POLICY_TORCH_FORMAT} file")
+    if d["truss_hash"] != design.truss.hash:
+        raise FileFormatError(f"{path}: trained for another truss (hash {d['truss_hash']})")
+    if d["task"] != task:
+        raise FileFormatError(f"{path}: trained for task {d['task']!r}, not {task!r}")
+    agent = Agent(d["obs_dim"], d["num_actions"], d["hidden_size"], d["clip_obs"])
+    agent.load_state_dict(d["agent"])
+    agent.eval()
+    return agent, d
+
+
+def run_episodes(
+    design: Design,
+    task: Task,
+    cfg: EnvConfig,
+    num: int,
+    seed: int,
+    policy: Agent | None,
+    record_every_s: float | None = None,
+) -> tuple[dict[str, np.ndarray], TrussBatch]:
+    """Play `num` episodes in ONE batched simulator: the policy's argmax actions, or the
+    open-loop sequence when `policy` is None. Returns the task's measures (num,) and the core
+    (its trajectory, draws and fine frames)."""
+    core = TrussBatch(design.truss, design.channel_map.channels, task, cfg, num,
+                      design.channel_map.contraction, record_every_s=record_every_s)  # fmt: skip
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(num)]
+    obs = core.reset(rngs)
+    acts = open_loop_actions(design.sequence(task.name), core.n_steps)
+    done = False
+    while not done:
+        if policy is None:
+            a = np.full(num, acts[core.t])
+        else:
+            a = policy.act_deterministic(torch.as_tensor(obs)).numpy()
+        obs, _, done = core.step(a)
+    traj = core.trajectory()
+    m = task.measure(design.truss, traj)
+    m["objective"] = task.objective(design.truss, traj)
+    return m, core
+
+
+HEADLINE = {
+    "forward": ("forward_m", "heading_deg"),
+    "turn_left": ("heading_deg", "turn_error_deg"),
+    "lower": ("drop_m", "tilt_deg"),
+    "tilt": ("tilt_deg", "tilt_error_deg"),
+}
+
+
+def evaluation(
+    design: Design, task: Task, policy: Agent, episodes: int = EVAL_EPISODES, seed: int = EVAL_SEED
+) -> dict[str, dict[str, np.ndarray]]:
+    """Measures of open-loop and policy, nominal (1 episode) and perturbed (`episodes` in one
+    batch, the same worlds for both: random yaw and offset, friction +-30 %, speed +-20 %)."""
+    nominal = env_config(design, task, randomize=False)
+    perturbed = env_config(design, task, randomize=True, ranges=EVALUATION_RANGES)
+    out = {}
+    for who, pol in (("open-loop", None), ("policy", policy)):
+        out[f"{who} nominal"] = run_episodes(design, task, nominal, 1, seed, pol)[0]
+        out[f"{who} perturbed"] = run_episodes(design, task, perturbed, episodes, seed, pol)[0]
+    return out
+
+
+def format_table(task: Task, results: dict[str, dict[str, np.ndarray]], episodes: int) -> str:
+    """One text table: rows = measures, columns = open-loop / policy, nominal / perturbed."""
+    units = {"forward_m": "m", "heading_deg": "deg", "turn_error_deg": "deg", "drop_m": "m",
+             "tilt_deg": "deg", "tilt_error_deg": "deg"}  # fmt: skip
+    rows = [("objective", task.units), *((k, units[k]) for k in HEADLINE.get(task.name, ()))]
+    cols = ["open-loop nominal", "policy nominal", "open-loop perturbed", "policy perturbed"]
+    head = f"{'measure':<22}" + "".join(f"{c:>22}" for c in cols)
+    lines = [f"task {task.name}: {task.description}",
+             f"perturbed = {episodes} starts/worlds: random yaw and offset, friction +-30 %, "
+             "actuator speed +-20 %; mean +- std", head, "-" * len(head)]  # fmt: skip
+    for key, unit in rows:
+        cells = []
+        for c in cols:
+            v = np.asarray(results[c][key], dtype=np.float64)
+            cells.append(f"{v[0]:.4g}" if "nominal" in c else f"{v.mean():.4g} +- {v.std():.3g}")
+        lines.append(f"{key + ' (' + unit + ')':<22}" + "".join(f"{x:>22}" for x in cells))
+    fallen = [int(np.asarray(results[c]["fallen"]).sum()) for c in cols]
+    lines.append(f"{'fallen (count)':<22}" + "".join(f"{x:>22}" for x in fallen))
+    return "\n".join(lines)
+
+
+def mean_or_nan(x: np.ndarray) -> float:
+    """Mean of a possibly empty array (nan when empty)."""
+    return float(np.mean(x)) if len(x) else math.nan
