@@ -38,8 +38,7 @@ def cli() -> None:
 
 
 def _register() -> None:
-    from codesign.commands import check, evolve, simulate
-    from codesign.commands import evaluate, export, train
+    from codesign.commands import check, evaluate, evolve, export, simulate, train
 
     cli.add_command(check.check)
     cli.add_command(simulate.simulate)

@@ -123,29 +123,48 @@ def default_ppo_config(task: Task, num_updates: int, seed: int, n_steps: int) ->
     )
 
 
-def warm_start(trainer: Trainer, env: TrussVecEnv, seq: Sequence, episodes: int = 2) -> dict:
+def _play_sequence(
+    step, obs: np.ndarray, acts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Play one episode of open-loop actions: observations (T, N, D), returns-to-go (T, N) and
+    the observation returned by the last step."""
+    ep_obs, ep_rew = [], []
+    for a in acts:
+        ep_obs.append(obs)
+        obs, rew = step(np.full(len(obs), a))[:2]
+        ep_rew.append(rew)
+    return np.stack(ep_obs), np.cumsum(np.stack(ep_rew)[::-1], axis=0)[::-1], obs
+
+
+def warm_start(
+    trainer: Trainer, env: TrussVecEnv, seq: Sequence, design: Design, task: Task, episodes: int = 2
+) -> dict:
     """Fit the actor to the open-loop sequence and the critic to its returns (module docstring).
 
-    Plays `episodes` batches of the sequence in `env` (the trainer's own env, so its state
-    moves on as training would), then resets it. Returns what the fit reached.
+    Data: `episodes` batches of the sequence played in `env` (the trainer's own env, so its
+    generators move on as training would) plus the nominal episode, weighted like a batch, so
+    that the warm-started policy replays the sequence exactly from the nominal start.
     """
     agent, n = trainer.agent, env.num_envs
     acts = open_loop_actions(seq, env.core.n_steps)
-    obs_list, act_list, ret_list = [], [], []
+    xs, ys, gs = [], [], []
     obs, _ = env.reset()
     for _ in range(episodes):
-        ep_obs, ep_rew = [], []
-        for t in range(env.core.n_steps):
-            ep_obs.append(obs)
-            obs, rew, *_ = env.step(np.full(n, acts[t]))
-            ep_rew.append(rew)
-        togo = np.cumsum(np.stack(ep_rew)[::-1], axis=0)[::-1]
-        obs_list.append(np.stack(ep_obs).reshape(-1, obs.shape[1]))
-        act_list.append(np.repeat(acts, n))
-        ret_list.append(togo.reshape(-1))
-    x = torch.as_tensor(np.concatenate(obs_list))
-    y = torch.as_tensor(np.concatenate(act_list))
-    g = torch.as_tensor(np.concatenate(ret_list), dtype=torch.float32)
+        o, g, obs = _play_sequence(lambda a: env.step(a)[:2], obs, acts)  # autoreset
+        xs.append(o.reshape(-1, o.shape[-1]))
+        ys.append(np.repeat(acts, n))
+        gs.append(g.reshape(-1))
+    nominal = TrussBatch(design.truss, design.channel_map.channels, task,
+                         dataclasses.replace(env.core.config, randomize=False), 1,
+                         design.channel_map.contraction)  # fmt: skip
+    start = nominal.reset([np.random.default_rng(0)])
+    o, g, _ = _play_sequence(lambda a: nominal.step(a)[:2], start, acts)
+    xs.append(np.repeat(o.reshape(-1, o.shape[-1]), n, axis=0))
+    ys.append(np.repeat(acts, n))
+    gs.append(np.repeat(g.reshape(-1), n))
+    x = torch.as_tensor(np.concatenate(xs))
+    y = torch.as_tensor(np.concatenate(ys))
+    g = torch.as_tensor(np.concatenate(gs), dtype=torch.float32)
     agent.obs_norm.update(x)
     xn = agent.obs_norm(x)
     opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
@@ -156,10 +175,11 @@ def warm_start(trainer: Trainer, env: TrussVecEnv, seq: Sequence, episodes: int 
         loss.backward()
         opt.step()
     with torch.no_grad():
-        acc = float((agent.actor(xn).argmax(-1) == y).float().mean())
-    obs, _ = env.reset()
+        hit = agent.actor(xn).argmax(-1) == y
     trainer.next_obs = trainer._observe(obs)
-    return {"accuracy": acc, "loss": loss.item(), "transitions": int(len(y))}
+    return {"accuracy": float(hit.float().mean()), "nominal_accuracy":
+            float(hit[-len(acts) * n :].float().mean()), "loss": loss.item(),
+            "transitions": int(len(y))}  # fmt: skip
 
 
 def save_policy(

@@ -96,7 +96,7 @@ def train(
         click.echo(f"resuming {ckpt} at update {trainer.update}/{updates}")
     elif not no_warm_start:
         t0 = time.perf_counter()
-        record["warm_start"] = warm_start(trainer, env, design.sequence(task.name))
+        record["warm_start"] = warm_start(trainer, env, design.sequence(task.name), design, task)
         record["seconds"] += time.perf_counter() - t0
         click.echo(f"warm start from the GA sequence: {record['warm_start']}")
 
