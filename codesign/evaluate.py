@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import signal
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -127,17 +127,24 @@ class Evaluator:
                 max_workers=self.workers, initializer=_ignore_sigint
             )
 
-    def __call__(self, genes: list[Gene], seed: np.random.SeedSequence) -> np.ndarray:
-        """Objectives (N, K) of `genes`; `seed` is spawned into one child per chunk."""
+    def __call__(
+        self,
+        genes: list[Gene],
+        seed: np.random.SeedSequence,
+        tasks: tuple[str, ...] | None = None,
+    ) -> np.ndarray:
+        """Objectives (N, K) of `genes`; `seed` is spawned into one child per chunk. With
+        `tasks`, only those tasks are simulated (the genes' sequences must match them)."""
+        cfg = self.cfg if tasks is None else replace(self.cfg, tasks=tuple(tasks))
         if not genes:
-            return np.zeros((0, len(self.cfg.tasks)))
+            return np.zeros((0, len(cfg.tasks)))
         parts = _chunks(len(genes), self.workers)
         kids = seed.spawn(len(parts))
         if self.executor is None:
-            res = [evaluate_batch(self.truss, genes[a:b], self.cfg, s)
+            res = [evaluate_batch(self.truss, genes[a:b], cfg, s)
                    for (a, b), s in zip(parts, kids, strict=True)]  # fmt: skip
         else:
-            futs = [self.executor.submit(evaluate_batch, self.truss, genes[a:b], self.cfg, s)
+            futs = [self.executor.submit(evaluate_batch, self.truss, genes[a:b], cfg, s)
                     for (a, b), s in zip(parts, kids, strict=True)]  # fmt: skip
             res = [f.result() for f in futs]
         return np.concatenate(res, axis=0)

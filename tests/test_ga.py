@@ -158,7 +158,8 @@ def _invoke(args: list[str]):
 
 def _args(out: Path, gens: int) -> list[str]:
     return ["--tasks", ",".join(TASK_NAMES), "--population", "6", "--generations", str(gens),
-            "--loop", "2", "--steps", "2", "--workers", "1", "--out", str(out)]  # fmt: skip
+            "--loop", "2", "--steps", "2", "--workers", "1", "--refine", "1",
+            "--out", str(out)]  # fmt: skip
 
 
 def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
@@ -223,3 +224,20 @@ def test_simulate_replays_a_designed_task(tmp_path: Path) -> None:
     assert f"objective {replayed:.4g} deg" in r.output
     bad = CliRunner().invoke(cli, [*args[:-1], "fly"])
     assert bad.exit_code != 0 and "no sequence for 'fly'" in bad.output
+
+
+def test_refinement_never_worsens_and_its_objectives_are_real() -> None:
+    from codesign.refine import refine_sequences, single_flips
+
+    seq = np.zeros((2, 3), dtype=bool)
+    flips = single_flips(seq)
+    assert flips.shape == (6, 2, 3) and (flips.sum(axis=(1, 2)) == 1).all()
+    ga, ev = _ga(seed=4)
+    with ev:
+        _run(ga, 2)
+        g, f = ga.archive.genes[0], ga.archive.F[0]
+        new, F, n, log = refine_sequences(g, f, TASK_NAMES, ev, 0, rounds=2)
+        assert (F >= f).all() and n > 0 and len(log) >= 1
+        again = ev([new], np.random.SeedSequence(9))[0]
+    assert np.allclose(again, F)
+    assert (new.half == g.half).all()

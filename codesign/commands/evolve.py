@@ -17,6 +17,7 @@ import numpy as np
 from codesign.evaluate import EvalConfig, Evaluator, replay
 from codesign.ga import GA, GAConfig, pick
 from codesign.gene import Gene, GeneSpec
+from codesign.refine import refine_sequences
 from codesign.symmetry import half_graph
 from codesign.tasks import get_task
 from export.design_files import Sequence, channel_map, save_channels, save_sequences
@@ -25,6 +26,7 @@ from sim.truss import Truss, load_truss
 
 PARETO_FORMAT = "truss-pareto/1"
 DEFAULT_TASKS = "forward,turn_left,lower,tilt"
+GA_SHARE = 0.85  # of --max-minutes for the GA; the rest is kept for refinement and replays
 
 
 def design_files(truss: Truss, gene: Gene, tasks: tuple[str, ...]):
@@ -46,12 +48,20 @@ def _history_lines(path: Path, upto: int) -> list[str]:
     return [ln for ln in lines if json.loads(ln)["generation"] <= upto]
 
 
-def write_results(out: Path, truss: Truss, ga: GA, rule: str, rrd: bool = True) -> dict:
-    """Pick a design from the archive front and write channels, sequences, pareto and rrd.
-    Returns the chosen design's replayed measures per task."""
+def write_results(
+    out: Path,
+    truss: Truss,
+    ga: GA,
+    rule: str,
+    rrd: bool = True,
+    chosen_index: int | None = None,
+    refinement: list[dict] | None = None,
+) -> dict:
+    """Write channels and sequences of the chosen front member (by `rule` unless given),
+    pareto.json and evolve.rrd. Returns the chosen design's replayed measures per task."""
     tasks = ga.spec.tasks
     front = ga.archive
-    i = pick(front.F, tasks, rule)
+    i = pick(front.F, tasks, rule) if chosen_index is None else chosen_index
     chosen = front.genes[i]
     cmap, seqs = design_files(truss, chosen, tasks)
     save_channels(out / "channels.json", truss, cmap)
@@ -80,6 +90,7 @@ def write_results(out: Path, truss: Truss, ga: GA, rule: str, rrd: bool = True) 
         "pick_rule": rule,
         "chosen": i,
         "chosen_replay": measures,
+        "refinement": refinement or [],
         "members": members,
     })  # fmt: skip
     if rrd:
@@ -108,6 +119,30 @@ def _write_rrd(path: Path, truss: Truss, history: Path, cmap, trajs: dict) -> No
         for t, traj in trajs.items():
             log_trajectory(rec, truss, traj, cmap.channels, entity=f"replay/{t}")
     rec.flush()
+
+
+def _refine(
+    ga: GA, ev: Evaluator, rule: str, rounds: int, t0: float, max_minutes: float
+) -> tuple[int, list[dict]]:
+    """Pick the design, hill-climb its sequences, put the refined design in its place."""
+    tasks = ga.spec.tasks
+    i = pick(ga.archive.F, tasks, rule)
+    before = ga.archive.F[i].copy()
+
+    def late() -> bool:
+        return max_minutes > 0 and time.monotonic() - t0 > max_minutes * 60
+
+    gene, F, n, log = refine_sequences(
+        ga.archive.genes[i], before, tasks, ev, ga.seed, rounds, should_stop=late
+    )
+    ga.archive.genes[i] = gene
+    ga.archive.F[i] = F
+    ga.evaluations += n
+    ga.best_ever = np.maximum(ga.best_ever, F)
+    pairs = "  ".join(f"{t} {a:.3g}->{b:.3g}" for t, a, b in zip(tasks, before, F, strict=True))
+    click.echo(f"refined the chosen design's sequences ({len(log)} rounds, {n} evaluations): "
+               + pairs)  # fmt: skip
+    return i, log
 
 
 def _line(h: dict, total: int, dt: float) -> str:
@@ -166,9 +201,18 @@ def _line(h: dict, total: int, dt: float) -> str:
     help="Stop cleanly (resumable) before this wall time; 0 = no limit.",
 )
 @click.option("--random-search", is_flag=True, help="Baseline: only random buildable designs.")
+@click.option(
+    "--refine",
+    "refine_rounds",
+    type=int,
+    default=8,
+    show_default=True,
+    help="Rounds of per-task sequence hill climbing on the chosen design (0 = off).",
+)
 @click.option("--no-rrd", is_flag=True, help="Skip evolve.rrd.")
 def evolve(truss_path, tasks, population, generations, loop_generations, n_steps, contraction,
-           seed, workers, out_dir, resume, rule, max_minutes, random_search, no_rrd) -> None:  # fmt: skip
+           seed, workers, out_dir, resume, rule, max_minutes, random_search, refine_rounds,
+           no_rrd) -> None:  # fmt: skip
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
     truss = load_truss(truss_path)
     names = tuple(t.strip() for t in tasks.split(",") if t.strip())
@@ -203,7 +247,7 @@ def evolve(truss_path, tasks, population, generations, loop_generations, n_steps
         try:
             while ga.generation < generations:
                 elapsed = time.monotonic() - t0
-                if max_minutes > 0 and elapsed + last > max_minutes * 60:
+                if max_minutes > 0 and elapsed + last > max_minutes * 60 * GA_SHARE:
                     stopped = f"time limit of {max_minutes:g} min"
                     break
                 g0 = time.monotonic()
@@ -219,13 +263,22 @@ def evolve(truss_path, tasks, population, generations, loop_generations, n_steps
                 ga.load_state(read_json(ckpt))
             else:
                 ga.archive = ga.archive.take(np.zeros(0, dtype=np.int64))
-    if not len(ga.archive):
-        click.echo("stopped before the first generation finished; nothing to write", err=True)
-        raise SystemExit(130)
-    if stopped:
-        click.echo(f"stopped by {stopped} after generation {ga.generation}; "
-                   "--resume continues", err=True)  # fmt: skip
-    measures = write_results(out, truss, ga, rule, rrd=not no_rrd)
+        if not len(ga.archive):
+            click.echo("stopped before the first generation finished; nothing to write", err=True)
+            raise SystemExit(130)
+        if stopped:
+            click.echo(f"stopped by {stopped} after generation {ga.generation}; "
+                       "--resume continues", err=True)  # fmt: skip
+        chosen, log = None, None
+        if stopped != "Ctrl-C" and refine_rounds > 0:
+            snapshot = (list(ga.archive.genes), ga.archive.F.copy(), ga.evaluations)
+            try:
+                chosen, log = _refine(ga, ev, rule, refine_rounds, t0, max_minutes)
+            except KeyboardInterrupt:
+                stopped = "Ctrl-C"
+                ga.archive.genes, ga.archive.F, ga.evaluations = snapshot
+                click.echo("refinement interrupted; writing the GA's pick", err=True)
+    measures = write_results(out, truss, ga, rule, not no_rrd, chosen, log)
     click.echo(f"{ga.generation} generations, {ga.evaluations} designs evaluated in "
                f"{time.monotonic() - t0:.0f} s; chosen design ({rule}) replayed:")  # fmt: skip
     for t, m in measures.items():

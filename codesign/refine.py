@@ -1,0 +1,66 @@
+"""Sequence refinement of a chosen design: per-task bit-flip hill climbing, channels fixed.
+
+Given a channel map, task k's objective depends only on sequence k, so the sequences can be
+improved one task at a time without any trade-off between tasks. Each round evaluates every
+single-bit flip of every still-improving task's sequence as one batch and keeps the best
+flip when it beats the current sequence; a task stops at a local optimum. This is our
+addition to the paper's GA (a memetic polish of the design it picks); every evaluation is
+counted, so baselines get the same budget.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from codesign.gene import Gene
+
+TaskEvaluate = Callable[[list[Gene], np.random.SeedSequence, tuple[str, ...]], np.ndarray]
+
+
+def single_flips(seq: np.ndarray) -> np.ndarray:
+    """Every pattern (S*C, S, C) that differs from seq (S, C) in exactly one bit."""
+    S, C = seq.shape
+    out = np.repeat(seq[None], S * C, axis=0)
+    idx = np.arange(S * C)
+    out[idx, idx // C, idx % C] ^= True
+    return out
+
+
+def refine_sequences(
+    gene: Gene,
+    F: np.ndarray,
+    tasks: tuple[str, ...],
+    evaluate: TaskEvaluate,
+    seed: int,
+    rounds: int,
+    should_stop: Callable[[], bool] = lambda: False,
+) -> tuple[Gene, np.ndarray, int, list[dict]]:
+    """Hill-climb each task's sequence of `gene` (objectives F (K,)); returns the refined
+    gene, its objectives, the number of evaluations and one log record per round."""
+    gene = gene.copy()
+    F = np.asarray(F, dtype=np.float64).copy()
+    active = list(range(len(tasks)))
+    n_eval = 0
+    log = []
+    for r in range(rounds):
+        if not active or should_stop():
+            break
+        improved = []
+        for k in list(active):
+            cands = single_flips(gene.sequences[k])
+            genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
+            ss = np.random.SeedSequence(seed, spawn_key=(2, r, k))
+            f = evaluate(genes, ss, (tasks[k],))[:, 0]
+            n_eval += len(genes)
+            best = int(np.argmax(f))
+            if f[best] > F[k] + 1e-12:
+                gene.sequences[k] = cands[best]
+                F[k] = f[best]
+                improved.append(tasks[k])
+            else:
+                active.remove(k)
+        log.append({"round": r + 1, "improved": improved,
+                    "objectives": dict(zip(tasks, F.tolist(), strict=True))})  # fmt: skip
+    return gene, F, n_eval, log
