@@ -245,6 +245,15 @@ def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) 
     assert (tmp_path / "train_lower.ckpt").is_file() and (tmp_path / "train_lower.rrd").is_file()
     again = runner.invoke(cli, args, catch_exceptions=False)
     assert "resuming" in again.output and "at update 2/2" in again.output
+    table = runner.invoke(
+        cli,
+        ["evaluate", str(tmp_path), "--task", "lower", "--episodes", "6", "--truss",
+         str(ROOT / "examples" / "small.json")],
+        catch_exceptions=False,
+    )  # fmt: skip
+    assert table.exit_code == 0, table.output
+    for cell in ("open-loop nominal", "policy perturbed", "objective (m)", "drop_m (m)", "+-"):
+        assert cell in table.output
     onnx_path = tmp_path / "lower.onnx"
     res = runner.invoke(
         cli,
