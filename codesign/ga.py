@@ -9,7 +9,9 @@ One generation, with N = `population` and K = N // 2 survivors:
   population and the pool is emptied (the paper's "duplicate the elites and clear the pool");
   otherwise N fresh random genes are grown and evaluated. Loop 0 always starts random.
 - Every other generation, N - K children are mutated copies of binary-tournament winners
-  among the survivors (rank, then crowding). Survivors and children together are cut back to
+  among the survivors (rank, then crowding); some first take a few tasks' sequences from a
+  second winner (`gene.crossover`), our addition: sequences are per task, so this mixes
+  what two designs learned for different tasks. Survivors and children together are cut back to
   K by NSGA-II survival. Survivors are never re-evaluated: rollouts are deterministic.
 - An archive keeps the non-dominated designs of everything evaluated (cut by crowding to
   `archive_size`), since a new loop replaces the population. The final front is the archive.
@@ -30,7 +32,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from codesign import nsga2
-from codesign.gene import Gene, GeneSpec, mutate, random_gene
+from codesign.gene import Gene, GeneSpec, crossover, mutate, random_gene
 from codesign.symmetry import half_graph
 from sim.truss import Truss
 
@@ -41,8 +43,8 @@ CHECKPOINT_FORMAT = "truss-evolve-checkpoint/1"
 class GAConfig:
     """Sizes and schedule of the GA."""
 
-    population: int = 32
-    generations: int = 100
+    population: int = 64
+    generations: int = 50
     loop_generations: int = 20
     archive_size: int = 64
     random_search: bool = False
@@ -138,7 +140,14 @@ class GA:
     def _offspring(self, n: int) -> list[Gene]:
         rank, crowd = nsga2.rank_and_crowding(-self.survivors.F)
         parents = nsga2.binary_tournament(rank, crowd, n, self.rng)
-        return [mutate(self.hg, self.survivors.genes[i], self.spec, self.rng) for i in parents]
+        partners = nsga2.binary_tournament(rank, crowd, n, self.rng)
+        out = []
+        for i, j in zip(parents.tolist(), partners.tolist(), strict=True):
+            g = self.survivors.genes[i]
+            if i != j and self.rng.random() < self.spec.p_crossover:
+                g = crossover(g, self.survivors.genes[j], self.rng)
+            out.append(mutate(self.hg, g, self.spec, self.rng))
+        return out
 
     def _survive(self, pool: Pool, n: int) -> Pool:
         if len(pool) <= n:
@@ -239,7 +248,12 @@ def _ranks_desc(F: np.ndarray) -> np.ndarray:
 
 
 def pick(F: np.ndarray, tasks: tuple[str, ...], rule: str = "worst-rank") -> int:
-    """Index of the design a rule chooses from a front of maximised objectives (N, K).
+    """Index of the design a rule chooses from a front of maximised objectives (N, K)."""
+    return int(pick_order(F, tasks, rule)[0])
+
+
+def pick_order(F: np.ndarray, tasks: tuple[str, ...], rule: str = "worst-rank") -> np.ndarray:
+    """Front members from most to least preferred by a rule, on maximised objectives (N, K).
 
     - `worst-rank` (default): smallest worst-case rank across objectives; ties by rank sum;
     - `rank-sum`: smallest sum of per-objective ranks;
@@ -258,4 +272,4 @@ def pick(F: np.ndarray, tasks: tuple[str, ...], rule: str = "worst-rank") -> int
         order = np.lexsort((np.arange(len(F)), worst, -F[:, tasks.index(t)]))
     else:
         raise ValueError(f"unknown pick rule {rule!r} (use worst-rank, rank-sum or best:TASK)")
-    return int(order[0])
+    return order

@@ -16,10 +16,11 @@ Choices where the paper's pseudo-code is loose:
   among those of the beams it touches (a self-mirrored orbit only takes self-mirrored
   channels). If only self-mirrored orbits without a self-mirrored neighbour remain the growth
   is stuck; it restarts with fresh draws from the same generator, up to `max_tries` times.
-- Mutation lists every (orbit, neighbouring channel) move, shuffles it, and applies the first
-  move after which every touched channel is still one connected piece and no channel is empty
-  (the paper's loop has no exit once a move is found, and none when no move exists). When no
-  move exists the channels stay as they are and the sequences still mutate.
+- Channel mutation lists every (orbit, neighbouring channel) move, shuffles it, and applies
+  the first move after which every touched channel is still one connected piece and no
+  channel is empty (the paper's loop has no exit once a move is found, and none when no move
+  exists). When no move exists the channels stay as they are and a sequence mutates instead.
+- A mutation changes the channels or one task's sequence, not both (see `mutate`).
 """
 
 from __future__ import annotations
@@ -43,9 +44,10 @@ class GeneSpec:
     tasks: tuple[str, ...]
     n_steps: int = 4
     evolve_contraction: bool = False
-    channel_moves: int = 2  # most channel reassignments per mutation (at least 1)
-    p_channel_mutation: float = 0.5  # chance that a mutation moves channels at all
-    bit_flips: float = 1.5  # expected bit flips per mutated sequence
+    channel_moves: int = 2  # most channel reassignments per channel mutation (at least 1)
+    p_channel_mutation: float = 0.3  # chance that a mutation moves channels (else sequences)
+    extra_bit_flips: float = 0.5  # Poisson mean of flips beyond the first in a sequence mutation
+    p_crossover: float = 0.3  # chance that a child takes some tasks' sequences from a partner
 
 
 @dataclass(eq=False)
@@ -196,26 +198,40 @@ def mutate_channels(
     return half, made
 
 
-def mutate_sequences(seq: np.ndarray, rate: float, rng: np.random.Generator) -> np.ndarray:
-    """Flip each bit with probability `rate`."""
-    return seq ^ (rng.random(seq.shape) < rate)
-
-
 def mutate(hg: HalfGraph, gene: Gene, spec: GeneSpec, rng: np.random.Generator) -> Gene:
-    """A mutated copy: maybe 1..channel_moves channel moves, sequence bit flips (about
-    `bit_flips` per task) and a +-1 step of one contraction setting; never an identical copy
-    unless nothing at all can change."""
+    """A mutated copy that changes either the channels or one task's sequence, never both.
+
+    Given the channels, task k's objective depends on sequence k alone, so a sequence
+    mutation leaves every other objective unchanged and an improving child dominates its
+    parent. A channel mutation makes 1..channel_moves buildable moves and keeps the
+    sequences; when no move exists it falls back to a sequence mutation. Contraction
+    settings (if evolved) step +-1 on one orbit in half of the channel mutations. Never an
+    identical copy.
+    """
     child = gene.copy()
+    moved = 0
     if rng.random() < spec.p_channel_mutation:
         n = int(rng.integers(1, spec.channel_moves + 1))
-        child.half, _ = mutate_channels(hg, child.half, rng, n)
-    K, S, C = child.sequences.shape
-    child.sequences = mutate_sequences(child.sequences, spec.bit_flips / (S * C), rng)
-    if child.contraction is not None and rng.random() < 0.5:
-        o = int(rng.integers(hg.n_orbits))
-        levels = hg.truss.actuator.contraction_levels
-        child.contraction[o] = np.clip(child.contraction[o] + rng.choice([-1, 1]), 1, levels)
-    if child.key() == gene.key():
-        k, s, c = (int(rng.integers(n)) for n in (K, S, C))
-        child.sequences[k, s, c] ^= True
+        child.half, moved = mutate_channels(hg, child.half, rng, n)
+        if child.contraction is not None and rng.random() < 0.5:
+            o = int(rng.integers(hg.n_orbits))
+            levels = hg.truss.actuator.contraction_levels
+            child.contraction[o] = np.clip(child.contraction[o] + rng.choice([-1, 1]), 1, levels)
+            moved += 1
+    if not moved or child.key() == gene.key():  # two moves may undo each other
+        K, S, C = child.sequences.shape
+        k = int(rng.integers(K))
+        n = min(S * C, 1 + int(rng.poisson(spec.extra_bit_flips)))
+        bits = rng.choice(S * C, size=n, replace=False)
+        child.sequences[k].reshape(-1)[bits] ^= True
+    return child
+
+
+def crossover(a: Gene, b: Gene, rng: np.random.Generator) -> Gene:
+    """A's channels with each task's sequence taken from A or B (at least one from B)."""
+    child = a.copy()
+    K = a.sequences.shape[0]
+    take = rng.random(K) < 0.5
+    take[int(rng.integers(K))] = True
+    child.sequences[take] = b.sequences[take]
     return child

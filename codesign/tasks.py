@@ -210,7 +210,7 @@ def turn_task(target_deg: float = 90.0, name: str = "turn_left", seconds: float 
         description=f"turn {target_deg:g} degrees {'left' if target_deg >= 0 else 'right'}",
         score=lambda m: -m["turn_error_deg"],
         units="deg",
-        fall_penalty=360.0,
+        fall_penalty=720.0,
         extra=lambda m: {"turn_error_deg": np.abs(m["heading_deg"] - target_deg)},
     )
 
@@ -236,7 +236,7 @@ register_task(
         f"minus {HEADING_COST_M_PER_DEG} m per degree of drift beyond {HEADING_SLACK_DEG:g}",
         score=_forward_score,
         units="m",
-        fall_penalty=1.0,
+        fall_penalty=5.0,
         extra=lambda m: {"forward_m_per_min": m["forward_m"] * 60.0 / m["duration_s"]},
     )
 )

@@ -102,3 +102,23 @@ def test_growth_reaches_every_channel(name: str) -> None:
     assert set(half_graph(truss).expand(half)[~truss.passive].tolist()) == set(
         range(truss.n_channels)
     )
+
+
+def test_mutation_changes_channels_or_one_sequence_and_crossover_mixes_tasks() -> None:
+    from codesign.gene import crossover
+
+    hg = half_graph(TRUSSES["table"])
+    rng = np.random.default_rng(11)
+    a, b = random_gene(hg, SPEC, rng), random_gene(hg, SPEC, rng)
+    for _ in range(30):
+        c = mutate(hg, a, SPEC, rng)
+        changed_tasks = [k for k in range(4) if (c.sequences[k] != a.sequences[k]).any()]
+        if (c.half != a.half).any():
+            assert changed_tasks == []
+        else:
+            assert len(changed_tasks) == 1
+    x = crossover(a, b, rng)
+    assert (x.half == a.half).all()
+    from_b = [(x.sequences[k] == b.sequences[k]).all() for k in range(4)]
+    from_a = [(x.sequences[k] == a.sequences[k]).all() for k in range(4)]
+    assert any(from_b) and all(p or q for p, q in zip(from_a, from_b, strict=True))

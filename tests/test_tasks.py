@@ -128,7 +128,7 @@ def test_body_touching_the_ground_is_cheating_even_if_it_recovers() -> None:
     low = START.copy()
     low[0, 2] = 0.0005  # a body joint scraped the ground at some point
     tr = _traj([START[None], low[None], (START + [0.5, 0, 0])[None]])
-    assert get_task("forward").objective(TABLE, tr)[0] == -1.0
+    assert get_task("forward").objective(TABLE, tr)[0] == -get_task("forward").fall_penalty
 
 
 def test_custom_task_without_touching_the_ga() -> None:

@@ -15,7 +15,7 @@ import click
 import numpy as np
 
 from codesign.evaluate import EvalConfig, Evaluator, replay
-from codesign.ga import GA, GAConfig, pick
+from codesign.ga import GA, GAConfig, pick, pick_order
 from codesign.gene import Gene, GeneSpec
 from codesign.refine import refine_sequences
 from codesign.symmetry import half_graph
@@ -26,7 +26,7 @@ from sim.truss import Truss, load_truss
 
 PARETO_FORMAT = "truss-pareto/1"
 DEFAULT_TASKS = "forward,turn_left,lower,tilt"
-GA_SHARE = 0.85  # of --max-minutes for the GA; the rest is kept for refinement and replays
+GA_SHARE = 0.7  # of --max-minutes for the GA; the rest is kept for refinement and replays
 
 
 def design_files(truss: Truss, gene: Gene, tasks: tuple[str, ...]):
@@ -122,27 +122,31 @@ def _write_rrd(path: Path, truss: Truss, history: Path, cmap, trajs: dict) -> No
 
 
 def _refine(
-    ga: GA, ev: Evaluator, rule: str, rounds: int, t0: float, max_minutes: float
+    ga: GA, ev: Evaluator, rule: str, rounds: int, n_cand: int, deadline: float
 ) -> tuple[int, list[dict]]:
-    """Pick the design, hill-climb its sequences, put the refined design in its place."""
+    """Hill-climb the sequences of the rule's first `n_cand` picks (each refined design
+    replaces its original in the front), then pick again among them. Each candidate gets an
+    equal share of the time left before `deadline` (monotonic seconds, inf = none)."""
     tasks = ga.spec.tasks
-    i = pick(ga.archive.F, tasks, rule)
-    before = ga.archive.F[i].copy()
-
-    def late() -> bool:
-        return max_minutes > 0 and time.monotonic() - t0 > max_minutes * 60
-
-    gene, F, n, log = refine_sequences(
-        ga.archive.genes[i], before, tasks, ev, ga.seed, rounds, should_stop=late
-    )
-    ga.archive.genes[i] = gene
-    ga.archive.F[i] = F
-    ga.evaluations += n
-    ga.best_ever = np.maximum(ga.best_ever, F)
-    pairs = "  ".join(f"{t} {a:.3g}->{b:.3g}" for t, a, b in zip(tasks, before, F, strict=True))
-    click.echo(f"refined the chosen design's sequences ({len(log)} rounds, {n} evaluations): "
-               + pairs)  # fmt: skip
-    return i, log
+    order = pick_order(ga.archive.F, tasks, rule)[:n_cand]
+    logs: dict[int, list[dict]] = {}
+    for n, i in enumerate(order.tolist()):
+        until = time.monotonic() + (deadline - time.monotonic()) / (len(order) - n)
+        before = ga.archive.F[i].copy()
+        gene, F, used, log = refine_sequences(
+            ga.archive.genes[i], before, tasks, ev, ga.seed + n, rounds,
+            should_stop=lambda until=until: time.monotonic() > until,
+        )  # fmt: skip
+        ga.archive.genes[i], ga.archive.F[i] = gene, F
+        ga.evaluations += used
+        ga.best_ever = np.maximum(ga.best_ever, F)
+        logs[i] = log
+        pairs = "  ".join(f"{t} {a:.3g}->{b:.3g}" for t, a, b in zip(tasks, before, F, strict=True))
+        click.echo(f"refined candidate {n + 1}/{len(order)} ({len(log)} rounds, {used} "
+                   f"evaluations): {pairs}")  # fmt: skip
+    sub = pick(ga.archive.F[order], tasks, rule)
+    chosen = int(order[sub])
+    return chosen, [{"candidate": int(i), **r} for i, lg in logs.items() for r in lg]
 
 
 def _line(h: dict, total: int, dt: float) -> str:
@@ -157,9 +161,13 @@ def _line(h: dict, total: int, dt: float) -> str:
     "--tasks", default=DEFAULT_TASKS, show_default=True, help="Comma-separated task names."
 )
 @click.option(
-    "--population", type=int, default=32, show_default=True, help="Designs per generation pool."
+    "--population",
+    type=int,
+    default=GAConfig.population,
+    show_default=True,
+    help="Designs per generation pool.",
 )
-@click.option("--generations", type=int, default=100, show_default=True)
+@click.option("--generations", type=int, default=GAConfig.generations, show_default=True)
 @click.option(
     "--loop",
     "loop_generations",
@@ -209,10 +217,17 @@ def _line(h: dict, total: int, dt: float) -> str:
     show_default=True,
     help="Rounds of per-task sequence hill climbing on the chosen design (0 = off).",
 )
+@click.option(
+    "--refine-candidates",
+    type=int,
+    default=3,
+    show_default=True,
+    help="How many of the rule's first picks to refine before the final pick.",
+)
 @click.option("--no-rrd", is_flag=True, help="Skip evolve.rrd.")
 def evolve(truss_path, tasks, population, generations, loop_generations, n_steps, contraction,
            seed, workers, out_dir, resume, rule, max_minutes, random_search, refine_rounds,
-           no_rrd) -> None:  # fmt: skip
+           refine_candidates, no_rrd) -> None:  # fmt: skip
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
     truss = load_truss(truss_path)
     names = tuple(t.strip() for t in tasks.split(",") if t.strip())
@@ -273,7 +288,8 @@ def evolve(truss_path, tasks, population, generations, loop_generations, n_steps
         if stopped != "Ctrl-C" and refine_rounds > 0:
             snapshot = (list(ga.archive.genes), ga.archive.F.copy(), ga.evaluations)
             try:
-                chosen, log = _refine(ga, ev, rule, refine_rounds, t0, max_minutes)
+                deadline = t0 + max_minutes * 60 if max_minutes > 0 else float("inf")
+                chosen, log = _refine(ga, ev, rule, refine_rounds, refine_candidates, deadline)
             except KeyboardInterrupt:
                 stopped = "Ctrl-C"
                 ga.archive.genes, ga.archive.F, ga.evaluations = snapshot
