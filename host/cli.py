@@ -122,11 +122,309 @@ def sil(
         harness=harness,
     )
     emu.run()
-    rtf = emu.realtime_factor()
     click.echo(
-        f"sil: plant ran {emu.plant.sim.time:.2f} s simulated, real-time factor {rtf:.1f}",
+        f"sil: plant ran {emu.plant.sim.time:.2f} s simulated at {emu.achieved_speed():.2f}x "
+        f"real time; it could run {emu.realtime_factor():.1f}x",
         err=True,
     )
+
+
+def port_option(f):
+    """--port and --reconnect, shared by every command that talks to a device."""
+    f = click.option(
+        "--reconnect",
+        default=3.0,
+        show_default=True,
+        help="seconds to try reopening a port that disappeared",
+    )(f)
+    return click.option("--port", required=True, help="serial port, pty or socket://host:port")(f)
+
+
+def control_options(f):
+    """--clear and --deadman, for the commands that take control of the valves."""
+    f = click.option(
+        "--deadman",
+        "deadman_ms",
+        type=click.IntRange(50, 2000),
+        help="deadman timeout in ms for this session (default: the device's, 500)",
+    )(f)
+    return click.option(
+        "--clear", is_flag=True, help="clear a latched ESTOP or watchdog fault first"
+    )(f)
+
+
+def open_link(
+    port: str,
+    reconnect: float,
+    channels: int = 0,
+    control: bool | None = None,
+    deadman_ms: int | None = None,
+):
+    """A connected DeviceLink (HELLO checked) with its keep-alive running. `control` (not
+    None) takes control of the device, clearing an earlier session's deadman fault (and
+    ESTOP/watchdog faults when True), and sets the session's deadman timeout."""
+    from host.link import DeviceLink
+
+    sys.setswitchinterval(0.001)  # the keep-alive thread gets in while the twin computes
+    link = DeviceLink(port, reconnect_s=reconnect)
+    try:
+        link.connect(channels=channels)
+        if control is not None:
+            link.take_control(clear=control)
+            if deadman_ms is not None:
+                link.set_deadman(deadman_ms)
+    except BaseException:
+        link._drop_port()
+        raise
+    link.start_keepalive()
+    return link
+
+
+def recorder_for(truss, channels, rrd: str | None, spawn: bool):
+    """A RunRecorder when --rrd or --spawn was given."""
+    if not (rrd or spawn):
+        return None
+    from host.rrlog import RunRecorder
+
+    return RunRecorder(truss, channels, rrd, spawn)
+
+
+@cli.command()
+@port_option
+@click.option("--policy", "policy_path", required=True, type=click.Path(dir_okay=False))
+@click.option("--steps", type=int, help="control steps (default: the policy's episode)")
+@click.option("--rrd", type=click.Path(dir_okay=False), help="write a rerun recording here")
+@click.option("--spawn", is_flag=True, help="stream to a rerun viewer instead")
+@click.option(
+    "--observer",
+    type=click.Choice(["twin", "plant"]),
+    default="twin",
+    show_default=True,
+    help="observation source (plant: SIL emulator only)",
+)
+@click.option("--link", "link_path", help="the SIL emulator's plant socket (sil --link)")
+@click.option("--speed", default=1.0, show_default=True, help="match the emulator's --speed")
+@control_options
+def run(
+    port: str,
+    reconnect: float,
+    clear: bool,
+    deadman_ms: int | None,
+    policy_path: str,
+    steps: int | None,
+    rrd: str | None,
+    spawn: bool,
+    observer: str,
+    link_path: str | None,
+    speed: float,
+) -> None:
+    """Closed loop: run an ONNX policy on the device, observing through the digital twin."""
+    from host.designs import load_policy_file
+    from host.link import vent_on_exit
+    from host.runner import run_policy
+    from host.twin import PlantLink
+
+    if rrd and spawn:
+        raise UserError("give --rrd or --spawn, not both")
+    if observer == "plant" and not link_path:
+        raise UserError("--observer plant needs --link PATH (the SIL emulator's --link)")
+    if steps is not None and steps < 1:
+        raise UserError(f"--steps {steps}: give at least 1")
+    policy = load_policy_file(policy_path)
+    plant = PlantLink(link_path) if link_path else None
+    recorder = recorder_for(policy.truss, policy.channels, rrd, spawn)
+    try:
+        with vent_on_exit(open_link(port, reconnect, policy.n_channels, clear, deadman_ms)) as link:
+            result = run_policy(link, policy, steps, speed, observer, plant, recorder)
+        summarize(result)
+    finally:
+        if recorder is not None:
+            recorder.close()
+        if plant is not None:
+            plant.close()
+
+
+def summarize(result) -> None:
+    """The run's closing lines: steps, loop timing medians, device counters."""
+    med = result.timing_medians()
+    parts = ", ".join(f"{k} {v:.2f} ms" for k, v in med.items())
+    click.echo(f"done: {len(result.steps)} steps; median {parts}")
+    st = result.final_status
+    if st is not None:
+        click.echo(
+            f"device: rx_frames {st.rx_frames} crc_errors {st.crc_errors} framing_errors "
+            f"{st.framing_errors} overruns {st.overruns} rejected {st.rejected}; valves vented"
+        )
+
+
+def sibling(path: str, given: str | None, name: str, option: str) -> str:
+    """An explicit path, else `name` next to `path`; an error saying which option to give."""
+    from pathlib import Path
+
+    if given:
+        return given
+    candidate = Path(path).with_name(name)
+    if candidate.exists():
+        return str(candidate)
+    raise UserError(f"no {name} next to {path}; give {option}")
+
+
+@cli.command()
+@port_option
+@click.option("--sequences", "seq_path", required=True, type=click.Path(dir_okay=False))
+@click.option("--task", required=True, help="task name in the sequences file")
+@click.option("--loops", type=int, help="times through the pattern (default: its seconds)")
+@click.option(
+    "--truss",
+    "truss_path",
+    type=click.Path(dir_okay=False),
+    help="truss file (default: truss.json next to the sequences)",
+)
+@click.option(
+    "--channels",
+    "channels_path",
+    type=click.Path(dir_okay=False),
+    help="channel map (default: channels.json next to the sequences)",
+)
+@click.option("--rrd", type=click.Path(dir_okay=False), help="write a rerun recording here")
+@click.option("--spawn", is_flag=True, help="stream to a rerun viewer instead")
+@click.option("--link", "link_path", help="the SIL emulator's plant socket (sil --link)")
+@click.option("--speed", default=1.0, show_default=True, help="match the emulator's --speed")
+@control_options
+def play(
+    port: str,
+    reconnect: float,
+    clear: bool,
+    deadman_ms: int | None,
+    seq_path: str,
+    task: str,
+    loops: int | None,
+    truss_path: str | None,
+    channels_path: str | None,
+    rrd: str | None,
+    spawn: bool,
+    link_path: str | None,
+    speed: float,
+) -> None:
+    """Open loop: play a task's valve sequence from sequences.json."""
+    from export.design_files import load_channels, load_sequences
+    from host.link import vent_on_exit
+    from host.runner import play_sequence
+    from host.twin import PlantLink, Twin
+    from sim.truss import load_truss
+
+    if rrd and spawn:
+        raise UserError("give --rrd or --spawn, not both")
+    truss = load_truss(sibling(seq_path, truss_path, "truss.json", "--truss"))
+    cmap = load_channels(sibling(seq_path, channels_path, "channels.json", "--channels"), truss)
+    seqs = load_sequences(seq_path, truss, cmap)
+    if task not in seqs:
+        raise UserError(f"{seq_path}: no task {task!r} (it has {', '.join(sorted(seqs))})")
+    seq = seqs[task]
+    rows = len(seq.pattern)
+    n_loops = loops if loops is not None else max(1, round(seq.seconds / (rows * seq.step_seconds)))
+    if n_loops < 1:
+        raise UserError(f"--loops {loops}: give at least 1")
+    plant = PlantLink(link_path) if link_path else None
+    recorder = recorder_for(truss, cmap.channels, rrd, spawn)
+    try:
+        with vent_on_exit(open_link(port, reconnect, truss.n_channels, clear, deadman_ms)) as link:
+            twin = Twin(truss, cmap.channels, cmap.contraction)
+            result = play_sequence(
+                link, twin, seq.pattern, seq.step_seconds, n_loops, speed, plant, recorder
+            )
+        summarize(result)
+    finally:
+        if recorder is not None:
+            recorder.close()
+        if plant is not None:
+            plant.close()
+
+
+@cli.command()
+@port_option
+def info(port: str, reconnect: float) -> None:
+    """Print what the device's HELLO and STATUS say."""
+    from host import protocol as P
+    from host.link import vent_on_exit
+
+    with vent_on_exit(open_link(port, reconnect)) as link:
+        h = link.info
+        st = link.status()
+    assert h is not None
+    faults = ", ".join(P.fault_names(st.faults)) or "none"
+    click.echo(f"port: {port}")
+    click.echo(f"protocol: {h.protocol}  firmware: {h.fw_major}.{h.fw_minor}  board: {h.board}")
+    click.echo(f"channels: {h.channels}  deadman: {h.deadman_ms} ms")
+    click.echo(f"reset cause: {h.reset_cause_name} (MCUSR 0x{h.mcusr:02x})")
+    click.echo(f"definition hash: 0x{h.definition_hash:08x} (matches this host)")
+    click.echo(f"valves: 0x{st.mask:02x}  faults: {faults}  uptime: {st.uptime_ms} ms")
+    click.echo(
+        f"counters: rx_frames {st.rx_frames} crc_errors {st.crc_errors} framing_errors "
+        f"{st.framing_errors} overruns {st.overruns} rejected {st.rejected}"
+    )
+
+
+@cli.command()
+@port_option
+@click.argument("mask")
+@click.option(
+    "--for",
+    "seconds",
+    type=float,
+    default=None,
+    help="hold this long, then vent (default: until Ctrl-C)",
+)
+@control_options
+def valves(
+    port: str,
+    reconnect: float,
+    mask: str,
+    seconds: float | None,
+    clear: bool,
+    deadman_ms: int | None,
+) -> None:
+    """Hold a valve mask (bench test); vents on exit."""
+    import time
+
+    from host.link import vent_on_exit
+
+    m = parse_mask(mask)
+    with vent_on_exit(open_link(port, reconnect, control=clear, deadman_ms=deadman_ms)) as link:
+        ack = link.set_valves(m)
+        click.echo(f"holding 0x{ack.mask:02x}" + (f" for {seconds:g} s" if seconds else ""))
+        end = None if seconds is None else time.monotonic() + seconds
+        while end is None or time.monotonic() < end:
+            time.sleep(0.05)
+            link.check()
+            link.set_valves(m)
+    click.echo("vented")
+
+
+@cli.command()
+@port_option
+@click.option("--interval", default=0.5, show_default=True, help="seconds between lines")
+@click.option("--count", type=int, help="stop after this many lines")
+def monitor(port: str, reconnect: float, interval: float, count: int | None) -> None:
+    """Stream STATUS: mask, faults, uptime and counters, one line each."""
+    import time
+
+    from host import protocol as P
+    from host.link import vent_on_exit
+
+    with vent_on_exit(open_link(port, reconnect)) as link:
+        k = 0
+        while count is None or k < count:
+            st = link.status()
+            faults = ",".join(P.fault_names(st.faults)) or "-"
+            click.echo(
+                f"uptime {st.uptime_ms / 1000:9.3f} s mask 0x{st.mask:02x} faults {faults} "
+                f"rx {st.rx_frames} crc {st.crc_errors} framing {st.framing_errors} "
+                f"overruns {st.overruns} rejected {st.rejected} rtt {link.health.last_rtt_ms:.1f} ms"
+            )
+            k += 1
+            time.sleep(interval)
+            link.check()
 
 
 def main() -> None:

@@ -30,9 +30,12 @@ def valves_to_mask(valves: np.ndarray) -> int:
     return int(np.dot(v, 1 << np.arange(v.size)))
 
 
-def settled_simulator(truss: Truss, channels: np.ndarray) -> Simulator:
+def settled_simulator(
+    truss: Truss, channels: np.ndarray, contraction: np.ndarray | None = None
+) -> Simulator:
     """One-design simulator at the settled, vented pose (the same start as the GA's rollouts)."""
-    sim = Simulator(truss, np.asarray(channels, dtype=np.int64)[None])
+    con = None if contraction is None else np.asarray(contraction)[None]
+    sim = Simulator(truss, np.asarray(channels, dtype=np.int64)[None], contraction=con)
     sim.reset(settled_start(truss))
     sim.track_contacts = False
     return sim
@@ -41,10 +44,12 @@ def settled_simulator(truss: Truss, channels: np.ndarray) -> Simulator:
 class Plant:
     """The simulated truss driven by a valve mask, advanced to a given simulated time."""
 
-    def __init__(self, truss: Truss, channels: np.ndarray) -> None:
+    def __init__(
+        self, truss: Truss, channels: np.ndarray, contraction: np.ndarray | None = None
+    ) -> None:
         self.truss = truss
         self.channels = np.asarray(channels, dtype=np.int64)
-        self.sim = settled_simulator(truss, self.channels)
+        self.sim = settled_simulator(truss, self.channels, contraction)
         self.mask = 0
 
     def set_mask(self, mask: int) -> None:

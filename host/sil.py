@@ -56,6 +56,8 @@ STATE_FORMAT = "truss-sil-state/1"
 WATCHDOG_S = 0.25  # the firmware's wdt_enable(WDTO_250MS): a stalled loop resets after this
 TX_QUEUE = 8192  # bytes the device holds for a host that does not read (as the harness does)
 PLANT_LAG_S = 0.005  # the plant is brought up to the wall clock at least this often
+PLANT_BUDGET_S = 0.002  # compute per loop pass for the plant, so the wire is served meanwhile
+MAX_LAG_S = 0.2  # simulated seconds (at least 50 ms of wall time) the plant may lag
 CAUSE_NAMES = {1: "power_on", 2: "external", 3: "brown_out", 4: "watchdog"}
 DEFAULT_HARNESS = Path(__file__).resolve().parent.parent / "build" / "firmware" / "truss-fw-sim"
 
@@ -305,6 +307,9 @@ class Emulator:
         self.reset_requested = False
         self._reset_done = False
         self.plant_wall_s = 0.0
+        self.slip_s = 0.0
+        self.step_cost_s = 5e-5
+        self.warned_slow = False
         self.device: PythonDevice | FirmwareDevice
         self.master = self.slave = None
         if firmware and self.faults.reset_after_s is not None:
@@ -331,15 +336,37 @@ class Emulator:
 
     # --------------------------------------------------------------- helpers
     def sim_target(self, now: float) -> float:
-        return (now - self.t0) * self.speed
+        """Plant time due at `now`: speed x wall time, less what the plant could not keep up."""
+        return (now - self.t0) * self.speed - self.slip_s
 
-    def _sync_plant(self, now: float, budget_steps: int | None = None) -> None:
+    def _sync_plant(self, now: float, budget_s: float = PLANT_BUDGET_S) -> None:
+        """Advance the plant toward its due time, spending at most about `budget_s` of compute.
+        A plant more than MAX_LAG_S behind lets its clock slip (it runs slower than `speed`)."""
+        behind = self.sim_target(now) - self.plant.sim.time
+        max_lag = max(MAX_LAG_S, 0.05 * self.speed)
+        if behind > max_lag:
+            self.slip_s += behind - max_lag
+            if not self.warned_slow and self.slip_s > 0.02 * self.sim_target(now):
+                self.warned_slow = True
+                print(
+                    f"truss-host sil: the plant cannot keep up with --speed {self.speed:g}; "
+                    "it runs slower (see the real-time factor at exit)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+        steps = max(1, int(budget_s / self.step_cost_s))
         t = time.perf_counter()
-        self.plant.advance_to(self.sim_target(now), budget_steps)
-        self.plant_wall_s += time.perf_counter() - t
+        n = self.plant.advance_to(self.sim_target(now), steps)
+        if n:
+            spent = time.perf_counter() - t
+            self.plant_wall_s += spent
+            self.step_cost_s = 0.8 * self.step_cost_s + 0.2 * spent / n
+
+    def plant_behind(self, now: float) -> bool:
+        return self.sim_target(now) - self.plant.sim.time >= self.plant.sim.dt
 
     def _apply_mask(self, now: float) -> None:
-        """Bring the plant to now, then switch its valves when the device's mask changed."""
+        """Bring the plant up to now, then switch its valves when the device's mask changed."""
         mask = self.device.mask
         if mask != self.plant.mask:
             self._sync_plant(now)
@@ -390,7 +417,6 @@ class Emulator:
                 line, _, rest = bytes(buf).partition(b"\n")
                 buf[:] = rest
                 if line.strip() == b"state":
-                    self._sync_plant(time.monotonic())
                     reply = {"format": STATE_FORMAT, **self.plant.state()}
                 else:
                     reply = {"error": f"unknown request {line.strip()[:40]!r}; send 'state'"}
@@ -440,7 +466,11 @@ class Emulator:
             f = self.faults
             if f.reset_after_s is not None and not self._reset_done:
                 wake.append(self.t0 + f.reset_after_s)
-            timeout = max(0.0, min(wake) - now) if not self.pending_tx else 0.001
+            timeout = max(0.0, min(wake) - now)
+            if self.pending_tx:
+                timeout = min(timeout, 0.001)
+            if self.plant_behind(now):
+                timeout = 0.0
             fds: list = [] if self.master is None else [self.master]
             if fw is not None:
                 fds.append(fw.out_fd)
@@ -490,7 +520,7 @@ class Emulator:
             self._write_host()
             if self.server is not None:
                 self._serve_link(readable)
-            self._sync_plant(now, budget_steps=max(1, int(0.002 / max(step_wall, 1e-6))))
+            self._sync_plant(now)
         return 0
 
     def _reset(self, now: float) -> None:
@@ -500,8 +530,13 @@ class Emulator:
             print("truss-host sil: reset is not available with --firmware", file=sys.stderr)
 
     def realtime_factor(self) -> float:
-        """Simulated plant seconds per second of plant compute so far."""
+        """Simulated plant seconds per second of plant compute so far (the speed it could do)."""
         return self.plant.sim.time / self.plant_wall_s if self.plant_wall_s else float("inf")
+
+    def achieved_speed(self) -> float:
+        """Simulated plant seconds per wall second since the start."""
+        wall = time.monotonic() - self.t0
+        return self.plant.sim.time / wall if wall > 0 else 0.0
 
     def shutdown(self) -> None:
         """Vent every valve, report it, close everything."""

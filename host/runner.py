@@ -1,0 +1,274 @@
+"""The control loops: closed-loop `run_policy` and open-loop `play_sequence`.
+
+Each control step: observe (twin or plant), decide (policy or sequence row), command the
+device and wait for its ack, step the twin with the acknowledged mask, log, print a status
+line, then sleep to the next period. Periods are wall-clock seconds divided by `speed`
+(match the SIL emulator's `--speed`; 1 for a real board). The caller owns the link and vents
+it on every exit path (`host.link.vent_on_exit`).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, TextIO
+
+import numpy as np
+
+from host.device import NoReplyError
+from host.link import DeviceFaulted, DeviceLink
+from host.plant import valves_to_mask
+from host.rrlog import RunRecorder
+from host.twin import PlantLink, PlantObserver, Twin
+
+
+@dataclass
+class StepRecord:
+    """What one control step did, for tests and summaries."""
+
+    step: int
+    commanded: int
+    acked: int
+    loop_ms: float
+    timing_ms: dict[str, float]
+
+
+@dataclass
+class RunResult:
+    steps: list[StepRecord] = field(default_factory=list)
+    final_status: Any = None
+    twin_positions: np.ndarray | None = None
+    plant_positions: np.ndarray | None = None
+
+    def timing_medians(self) -> dict[str, float]:
+        """Median milliseconds per step of each part of the loop."""
+        if not self.steps:
+            return {}
+        keys = self.steps[0].timing_ms.keys()
+        return {k: float(np.median([s.timing_ms[k] for s in self.steps])) for k in keys}
+
+
+class StatusLine:
+    """One line per step: rewritten in place on a terminal, appended otherwise."""
+
+    def __init__(self, out: TextIO | None = None) -> None:
+        self.out = out or sys.stdout
+        self.tty = self.out.isatty()
+
+    def show(self, text: str) -> None:
+        if self.tty:
+            self.out.write("\r\x1b[2K" + text)
+        else:
+            self.out.write(text + "\n")
+        self.out.flush()
+
+    def done(self) -> None:
+        if self.tty:
+            self.out.write("\n")
+            self.out.flush()
+
+
+def link_counters(link: DeviceLink) -> dict[str, float]:
+    """Host-side and device-side link counters as numbers."""
+    h, s = link.health, link.stats
+    out = {
+        "rtt_ms": h.last_rtt_ms,
+        "retransmits": s.retransmits,
+        "stale_replies": s.stale_replies,
+        "bad_frames": s.bad_frames,
+        "keepalives": h.keepalives,
+        "reconnects": h.reconnects,
+    }
+    if h.device is not None:
+        out.update(
+            crc_errors=h.device.crc_errors,
+            framing_errors=h.device.framing_errors,
+            overruns=h.device.overruns,
+            rejected=h.device.rejected,
+        )
+    return out
+
+
+def health_text(link: DeviceLink) -> str:
+    c = link_counters(link)
+    dev = ""
+    if "crc_errors" in c:
+        dev = f" dev crc {c['crc_errors']:.0f} framing {c['framing_errors']:.0f}"
+    return (
+        f"link rtt {c['rtt_ms']:.1f} ms retx {c['retransmits']:.0f} bad {c['bad_frames']:.0f}{dev}"
+    )
+
+
+class Loop:
+    """Shared machinery of run and play: twin, optional plant link, recorder, pacing."""
+
+    def __init__(
+        self,
+        link: DeviceLink,
+        twin: Twin,
+        period_s: float,
+        speed: float = 1.0,
+        recorder: RunRecorder | None = None,
+        plant: PlantLink | None = None,
+        status: StatusLine | None = None,
+    ) -> None:
+        if speed <= 0:
+            raise ValueError(f"speed must be positive, got {speed}")
+        self.link = link
+        self.twin = twin
+        self.period_s = period_s
+        self.wall_period = period_s / speed
+        self.recorder = recorder
+        self.plant = plant
+        self.status = status or StatusLine()
+        self.result = RunResult()
+        self.t0 = time.monotonic()
+
+    def command(self, mask: int) -> tuple[int, float]:
+        """SET_VALVES and its ack; a device that latched a fault ends the run."""
+        self.link.check()
+        t = time.perf_counter()
+        ack = self.link.set_valves(mask)
+        ms = (time.perf_counter() - t) * 1000.0
+        if ack.faults:
+            raise DeviceFaulted(f"{self.link.url}: the device reports latched faults {ack.faults}")
+        return ack.mask, ms
+
+    def finish_step(
+        self,
+        k: int,
+        n: int,
+        commanded: int,
+        acked: int,
+        timing: dict[str, float],
+        started: float,
+        plant_state: dict | None,
+    ) -> None:
+        """Step the twin, log, show the status line, sleep to the next period."""
+        t = time.perf_counter()
+        self.twin.step(acked, self.period_s)
+        timing["twin"] = (time.perf_counter() - t) * 1000.0
+        loop_ms = (time.perf_counter() - started) * 1000.0
+        timing["loop"] = loop_ms
+        self.result.steps.append(StepRecord(k, commanded, acked, loop_ms, dict(timing)))
+        self.link.refresh_status()
+        if self.plant is not None and plant_state is None:
+            plant_state = self.plant.state()
+        if self.recorder is not None:
+            self.recorder.log_step(
+                k,
+                time.monotonic() - self.t0,
+                self.twin.state()[0],
+                commanded,
+                acked,
+                timing,
+                link_counters(self.link),
+                None if plant_state is None else plant_state["positions"],
+                None if plant_state is None else plant_state["mask"],
+            )
+        parts = " ".join(f"{key} {v:.2f}" for key, v in timing.items() if key != "loop")
+        self.status.show(
+            f"step {k + 1}/{n} mask 0x{acked:02x} loop {loop_ms:.1f} ms ({parts}) "
+            f"{health_text(self.link)}"
+        )
+        self.sleep_until(k + 1)
+
+    def sleep_until(self, k: int) -> None:
+        """Sleep to the start of step k, checking the link while waiting."""
+        deadline = self.t0 + k * self.wall_period
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            time.sleep(min(left, 0.05))
+            self.link.check()
+
+    def end(self) -> RunResult:
+        """Final device status and poses; the caller vents."""
+        self.status.done()
+        try:
+            self.result.final_status = self.link.status()
+        except NoReplyError:
+            self.result.final_status = None
+        self.result.twin_positions = self.twin.state()[0]
+        if self.plant is not None:
+            self.result.plant_positions = self.plant.state()["positions"]
+        if self.recorder is not None:
+            self.recorder.log_event(
+                len(self.result.steps), time.monotonic() - self.t0, "run ended: valves vented"
+            )
+        return self.result
+
+
+def run_policy(
+    link: DeviceLink,
+    policy: Any,
+    steps: int | None = None,
+    speed: float = 1.0,
+    observer: str = "twin",
+    plant: PlantLink | None = None,
+    recorder: RunRecorder | None = None,
+    status: StatusLine | None = None,
+    on_step: Callable[[StepRecord], None] | None = None,
+) -> RunResult:
+    """Closed loop: observation -> policy -> SET_VALVES -> ack -> twin, every control period."""
+    truss = policy.truss
+    cmap = policy.channel_map
+    twin = Twin(truss, cmap.channels, cmap.contraction)
+    period = policy.control_period
+    n_episode = max(1, round(policy.episode_seconds / period))
+    n = steps if steps is not None else n_episode
+    if observer == "plant":
+        if plant is None:
+            raise ValueError("--observer plant needs the SIL emulator's --link socket")
+        source: PlantObserver | None = PlantObserver(truss, plant)
+    elif observer == "twin":
+        source = None
+    else:
+        raise ValueError(f"observer must be 'twin' or 'plant', got {observer!r}")
+    loop = Loop(link, twin, period, speed, recorder, plant, status)
+    for k in range(n):
+        started = time.perf_counter()
+        progress = min(1.0, k / n_episode)
+        t = time.perf_counter()
+        plant_state = None
+        if source is not None:
+            obs = source.observation(twin.mask, progress)
+            plant_state = source.last
+        else:
+            obs = twin.observation(progress)
+        t_obs = (time.perf_counter() - t) * 1000.0
+        t = time.perf_counter()
+        mask = valves_to_mask(policy(obs))
+        t_policy = (time.perf_counter() - t) * 1000.0
+        acked, t_link = loop.command(mask)
+        timing = {"observe": t_obs, "policy": t_policy, "link": t_link}
+        loop.finish_step(k, n, mask, acked, timing, started, plant_state)
+        if on_step is not None:
+            on_step(loop.result.steps[-1])
+    return loop.end()
+
+
+def play_sequence(
+    link: DeviceLink,
+    twin: Twin,
+    pattern: np.ndarray,
+    step_seconds: float,
+    loops: int,
+    speed: float = 1.0,
+    plant: PlantLink | None = None,
+    recorder: RunRecorder | None = None,
+    status: StatusLine | None = None,
+) -> RunResult:
+    """Open loop: each row of `pattern` (S, C) held for `step_seconds`, `loops` times over."""
+    rows = np.asarray(pattern, dtype=bool)
+    loop = Loop(link, twin, step_seconds, speed, recorder, plant, status)
+    n = loops * len(rows)
+    for k in range(n):
+        started = time.perf_counter()
+        mask = valves_to_mask(rows[k % len(rows)])
+        acked, t_link = loop.command(mask)
+        loop.finish_step(k, n, mask, acked, {"link": t_link}, started, None)
+    return loop.end()

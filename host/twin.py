@@ -1,0 +1,118 @@
+"""Digital twin: the simulator stepped with the valve states the device acknowledged.
+
+A real board has no position sensors, so the policy's observation comes from the twin: it
+starts at the same settled pose the policy was trained from and holds each acknowledged mask
+for one control period. Against the SIL emulator, `PlantObserver` reads the plant's true state
+from the emulator's side channel instead, to measure behaviour under model mismatch.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import numpy as np
+
+from host.plant import mask_to_valves, settled_simulator
+from sim.observation import build_observation
+from sim.truss import Truss
+
+
+class Twin:
+    """The host's model of the truss, advanced by control periods."""
+
+    def __init__(
+        self, truss: Truss, channels: np.ndarray, contraction: np.ndarray | None = None
+    ) -> None:
+        self.truss = truss
+        self.channels = np.asarray(channels, dtype=np.int64)
+        self.sim = settled_simulator(truss, self.channels, contraction)
+        self.start = self.sim.positions
+        self.mask = 0
+
+    def step(self, acked_mask: int, seconds: float) -> None:
+        """Hold the acknowledged mask for `seconds` of simulated time."""
+        self.mask = int(acked_mask)
+        self.sim.set_valves(mask_to_valves(acked_mask, self.truss.n_channels))
+        self.sim.run(seconds)
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint positions and velocities (V, 3)."""
+        return self.sim.positions[0], self.sim.velocities[0]
+
+    def observation(self, progress: float) -> np.ndarray:
+        """The policy's observation vector (D,) float32 from the twin's state."""
+        pos, vel = self.state()
+        return observe(self.truss, pos, vel, self.mask, progress, self.start[0])
+
+
+def observe(
+    truss: Truss,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    mask: int,
+    progress: float,
+    start: np.ndarray,
+) -> np.ndarray:
+    """`sim.observation.build_observation` for one truss state (D,)."""
+    valves = mask_to_valves(mask, truss.n_channels)[None]
+    return build_observation(
+        truss, positions[None], velocities[None], valves, np.array([progress]), start[None]
+    )[0]
+
+
+class PlantLinkError(RuntimeError):
+    """The SIL emulator's side channel cannot be reached or answered nonsense."""
+
+
+class PlantLink:
+    """Client of the SIL emulator's side channel (`truss-host sil --link PATH`)."""
+
+    def __init__(self, path: str, timeout: float = 2.0) -> None:
+        self.path = path
+        try:
+            self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            self.sock.settimeout(timeout)
+            self.sock.connect(path)
+        except OSError as e:
+            raise PlantLinkError(
+                f"cannot reach the SIL emulator's plant link {path} ({e.strerror or e}); start "
+                f"it with `truss-host sil --link {path}`"
+            ) from None
+        self._buf = b""
+
+    def state(self) -> dict:
+        """The plant's state: sim_time_s, mask, positions (V, 3), velocities (V, 3) arrays."""
+        try:
+            self.sock.sendall(b"state\n")
+            while b"\n" not in self._buf:
+                chunk = self.sock.recv(65536)
+                if not chunk:
+                    raise PlantLinkError(f"the SIL emulator closed its plant link {self.path}")
+                self._buf += chunk
+        except OSError as e:
+            raise PlantLinkError(f"plant link {self.path}: {e}") from None
+        line, _, self._buf = self._buf.partition(b"\n")
+        doc = json.loads(line)
+        if "error" in doc:
+            raise PlantLinkError(f"plant link {self.path}: {doc['error']}")
+        doc["positions"] = np.asarray(doc["positions"], dtype=np.float64)
+        doc["velocities"] = np.asarray(doc["velocities"], dtype=np.float64)
+        return doc
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class PlantObserver:
+    """Observations from the plant's true state (SIL only); valves from the acked mask."""
+
+    def __init__(self, truss: Truss, link: PlantLink) -> None:
+        self.truss = truss
+        self.link = link
+        self.start = link.state()["positions"]
+        self.last: dict | None = None
+
+    def observation(self, mask: int, progress: float) -> np.ndarray:
+        self.last = s = self.link.state()
+        return observe(self.truss, s["positions"], s["velocities"], mask, progress, self.start)

@@ -1,0 +1,323 @@
+"""`truss-host run` and `play` against the SIL emulator (and the firmware in simavr): a few
+control steps, a faulty wire, a killed host, a pulled link, and the recording read back."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from host_helpers import (
+    ELF,
+    HARNESS,
+    POLICY,
+    ROOT,
+    SMALL,
+    dedup,
+    host,
+    is_subsequence,
+    spawn_host,
+    start_sil,
+    step_masks,
+)
+
+from sim.rrlog import summarize_rrd
+
+SPEED = "10"
+pytestmark = pytest.mark.timeout(180)
+
+
+@pytest.fixture
+def sil_factory(tmp_path):
+    started = []
+
+    def make(*args: str):
+        sil = start_sil(*args, stderr_path=tmp_path / f"sil{len(started)}.stderr")
+        started.append(sil)
+        return sil
+
+    yield make
+    for sil in started:
+        sil.stop()
+
+
+def test_run_policy_against_sil_with_recording(sil_factory, tmp_path):
+    sock = str(tmp_path / "plant.sock")
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
+                      "--link", sock)  # fmt: skip
+    rrd = tmp_path / "run.rrd"
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "6", "--speed",
+             SPEED, "--rrd", str(rrd), "--link", sock)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    masks = step_masks(r.stdout)
+    assert len(masks) == 6
+    assert "step 6/6" in r.stdout and "loop" in r.stdout and "link rtt" in r.stdout
+    assert "valves vented" in r.stdout
+    # The pins followed the acknowledged masks in order and ended vented.
+    assert sil.wait_pins(lambda p: p.mask == 0, 2.0, start=len(sil.pins()) - 1) is not None
+    pins = dedup(sil.masks())
+    assert pins[-1] == 0
+    assert is_subsequence([m for m in pins if m], dedup(masks))
+    summary = summarize_rrd(rrd)
+    for entity in ("/twin/joints", "/twin/beams", "/plant/joints", "/valves/commanded",
+                   "/valves/acked", "/timing/loop_ms", "/timing/policy_ms", "/timing/twin_ms",
+                   "/timing/link_ms", "/link/rtt_ms", "/link/crc_errors"):  # fmt: skip
+        assert entity in summary, f"{entity} missing from {sorted(summary)}"
+        assert {"step", "wall_time"} <= summary[entity]["timelines"]
+    assert summary["/twin/joints"]["rows"] == 6
+    assert summary["/valves/acked"]["rows"] == 6
+
+
+def test_run_with_plant_observer(sil_factory, tmp_path):
+    sock = str(tmp_path / "plant.sock")
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
+                      "--link", sock)  # fmt: skip
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "3", "--speed",
+             SPEED, "--observer", "plant", "--link", sock)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert len(step_masks(r.stdout)) == 3
+
+
+def test_run_at_real_time_keeps_the_deadman_fed(sil_factory):
+    # The small policy's control period (1 s) is twice the deadman timeout: only the
+    # keep-alive thread keeps the device from venting between steps.
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY))
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "3")
+    assert r.returncode == 0, r.stderr
+    assert "latched" not in r.stderr
+
+
+def _small_design_files(tmp_path: Path) -> Path:
+    """truss.json, channels.json (the policy's map) and sequences.json side by side."""
+    from export.design_files import Sequence, save_channels, save_sequences
+    from export.policy import load_policy
+    from sim.truss import load_truss, save_truss
+
+    truss = load_truss(SMALL)
+    cmap = load_policy(POLICY).channel_map
+    save_truss(truss, tmp_path / "truss.json")
+    save_channels(tmp_path / "channels.json", truss, cmap)
+    pattern = np.array([[1, 0, 0], [1, 1, 0], [0, 1, 1]], dtype=bool)
+    seqs = {"forward": Sequence(pattern, 9.0, 3.0)}
+    save_sequences(tmp_path / "sequences.json", truss, cmap, seqs)
+    return tmp_path / "sequences.json"
+
+
+def test_play_sequence_against_sil(sil_factory, tmp_path):
+    seq = _small_design_files(tmp_path)
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", "30")
+    rrd = tmp_path / "play.rrd"
+    r = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "forward",
+             "--loops", "2", "--speed", "30", "--rrd", str(rrd))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert step_masks(r.stdout) == [0b001, 0b011, 0b110] * 2
+    sil.wait_pins(lambda p: p.mask == 0, 2.0, start=len(sil.pins()) - 1)
+    assert dedup(sil.masks()) == [0b001, 0b011, 0b110, 0b001, 0b011, 0b110, 0]
+    assert summarize_rrd(rrd)["/twin/joints"]["rows"] == 6
+    bad = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "moonwalk")
+    assert bad.returncode == 1
+    assert bad.stderr.strip().splitlines()[-1].startswith("error: ")
+    assert "no task 'moonwalk'" in bad.stderr
+
+
+def test_faulty_wire_run_completes_and_no_corrupt_frame_moves_a_valve(sil_factory):
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
+                      "--drop", "0.05", "--corrupt", "0.01", "--seed", "3")  # fmt: skip
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "30", "--speed",
+             SPEED)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    masks = step_masks(r.stdout)
+    assert len(masks) == 30
+    # Every valve change the device made is one the host commanded, in the order it did.
+    pins = dedup(sil.masks())
+    assert set(pins) <= set(masks) | {0}
+    assert is_subsequence([m for m in pins if m], dedup(masks))
+    # The faults really happened: the device counted damaged frames, the host retransmitted.
+    last = r.stdout.strip().splitlines()[-1]
+    counts = dict(zip(last.split()[1::2], last.split()[2::2], strict=False))
+    damaged = int(counts["crc_errors"]) + int(counts["framing_errors"])
+    assert damaged > 0, last
+    assert "retx 0 " not in r.stdout.strip().splitlines()[-3]
+
+
+def _wait_for_hold(sil, mask: int, timeout: float = 15.0):
+    ev = sil.wait_pins(lambda p: p.mask == mask, timeout)
+    assert ev is not None, f"the valves never showed 0x{mask:02x}: {sil.masks()}"
+    return ev
+
+
+@pytest.mark.parametrize("deadman_ms", [500, 200])
+def test_sigkill_of_the_host_vents_within_the_deadman(sil_factory, deadman_ms):
+    sil = sil_factory("--truss", str(SMALL))
+    extra = [] if deadman_ms == 500 else ["--deadman", str(deadman_ms)]
+    proc = spawn_host("valves", "--port", sil.port, "0x05", *extra)
+    try:
+        _wait_for_hold(sil, 0x05)
+        time.sleep(0.3)
+        n = len(sil.pins())
+        proc.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        ev = sil.wait_pins(lambda p: p.mask == 0, 2.0, start=n)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert ev is not None, "the device never vented after the host was killed"
+    assert ev.seen - killed <= deadman_ms / 1000 * 1.1 + 0.1
+    rxend = [r for r in sil.reports if r.kind == "RXEND" and r.t_us < ev.t_us]
+    quiet_ms = (ev.t_us - rxend[-1].t_us) / 1000
+    assert deadman_ms <= quiet_ms <= deadman_ms * 1.1, quiet_ms
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_to_the_host_vents_before_it_exits(sil_factory, sig):
+    sil = sil_factory("--truss", str(SMALL))
+    proc = spawn_host("valves", "--port", sil.port, "0x03")
+    try:
+        _wait_for_hold(sil, 0x03)
+        n = len(sil.pins())
+        proc.send_signal(sig)
+        sent = time.monotonic()
+        _, err = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    ev = sil.wait_pins(lambda p: p.mask == 0, 1.0, start=n)
+    assert ev is not None
+    assert ev.seen - sent < 0.3, "vented by the deadman, not by the host"
+    assert proc.returncode != 0
+
+
+def test_pulled_link_ends_with_a_clear_message_and_vented_valves(sil_factory):
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED)
+    proc = spawn_host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "200",
+                      "--speed", SPEED, "--reconnect", "1")  # fmt: skip
+    try:
+        assert sil.wait_pins(lambda p: p.mask != 0, 20.0) is not None
+        time.sleep(0.3)
+        sil.stop(signal.SIGTERM)
+        t = time.monotonic()
+        out, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1
+    assert time.monotonic() - t < 5.0
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("error: lost the device on "), err
+    assert "could not reconnect within 1 s" in last
+    assert "vents by itself" in last
+    assert sil.masks()[-1] == 0, "the emulator did not vent when it stopped"
+
+
+def test_device_reset_mid_run_is_noticed(sil_factory):
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--reset-after", "1.2")
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "3")
+    assert r.returncode == 0, r.stderr
+    assert "the device reset" in r.stderr
+    assert any(x.startswith("RESET") and "external" in x for x in sil.lines)
+
+
+def test_too_few_device_channels_is_refused(sil_factory):
+    sil = sil_factory("--truss", str(SMALL), "--board-channels", "2")
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "1")
+    assert r.returncode == 1
+    assert r.stderr.strip().splitlines()[-1].startswith("error: ")
+    assert "drives 2 valves, the truss needs 3 channels" in r.stderr
+
+
+def test_info_valves_monitor(sil_factory):
+    sil = sil_factory("--truss", str(SMALL))
+    r = host("info", "--port", sil.port)
+    assert r.returncode == 0, r.stderr
+    assert "channels: 8" in r.stdout and "reset cause: power_on" in r.stdout
+    r = host("valves", "--port", sil.port, "0b101", "--for", "0.3")
+    assert r.returncode == 0, r.stderr
+    assert "holding 0x05" in r.stdout and "vented" in r.stdout
+    assert dedup(sil.masks())[-2:] == [0x05, 0]
+    r = host("monitor", "--port", sil.port, "--count", "2", "--interval", "0.05")
+    assert r.returncode == 0, r.stderr
+    assert len([x for x in r.stdout.splitlines() if x.startswith("uptime")]) == 2
+    r = host("valves", "--port", sil.port, "0x1ff")
+    assert r.returncode == 1 and r.stderr.strip() == "error: valve mask 0x1ff is outside 0..0xFF"
+
+
+def test_next_session_clears_a_deadman_latch_but_not_an_estop(sil_factory):
+    from host.device import DeviceClient
+
+    sil = sil_factory("--truss", str(SMALL))
+    assert host("valves", "--port", sil.port, "0x01", "--for", "0.1").returncode == 0
+    time.sleep(0.7)  # the deadman trips after the first session ended
+    r = host("valves", "--port", sil.port, "0x02", "--for", "0.1")
+    assert r.returncode == 0, r.stderr
+    assert "cleared the latched deadman fault" in r.stderr
+    with DeviceClient(sil.port) as c:
+        c.estop()
+    r = host("valves", "--port", sil.port, "0x04", "--for", "0.1")
+    assert r.returncode == 1
+    assert "estop latched" in r.stderr and "--clear" in r.stderr
+    assert 0x04 not in sil.masks()
+    r = host("valves", "--port", sil.port, "0x04", "--for", "0.1", "--clear")
+    assert r.returncode == 0, r.stderr
+    assert dedup(sil.masks())[-2:] == [0x04, 0]
+
+
+def test_missing_port_is_one_error_line():
+    r = host("info", "--port", "/dev/does-not-exist", "--reconnect", "0")
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: cannot open /dev/does-not-exist")
+
+
+@pytest.mark.skipif(not (HARNESS.exists() and ELF.exists()),
+                    reason="firmware harness not built (make firmware)")  # fmt: skip
+def test_run_and_play_against_the_firmware_in_the_loop(sil_factory, tmp_path):
+    # simavr needs most of a core to keep real time: a slow plant leaves it that core. On a
+    # loaded machine simavr still falls behind and, catching up, compresses wall time into
+    # bursts of simulated time: a long deadman keeps such a burst from passing for silence.
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", "2",
+                      "--firmware", str(ELF))  # fmt: skip
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "4", "--speed",
+             "2", "--deadman", "2000")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    masks = step_masks(r.stdout)
+    assert sil.wait_pins(lambda p: p.mask == 0, 2.0, start=len(sil.pins()) - 1) is not None
+    pins = dedup(sil.masks())
+    assert is_subsequence([m for m in pins if m], dedup(masks))
+    seq = _small_design_files(tmp_path)
+    r = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "forward",
+             "--loops", "1", "--speed", "2", "--deadman", "2000")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert step_masks(r.stdout) == [0b001, 0b011, 0b110]
+
+
+@pytest.mark.skipif(not (HARNESS.exists() and ELF.exists()),
+                    reason="firmware harness not built (make firmware)")  # fmt: skip
+def test_firmware_in_the_loop_through_a_faulty_wire(sil_factory):
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", "2",
+                      "--firmware", str(ELF), "--drop", "0.05", "--corrupt", "0.01")  # fmt: skip
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "8", "--speed",
+             "2", "--deadman", "2000")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    masks = step_masks(r.stdout)
+    pins = dedup(sil.masks())
+    assert set(pins) <= set(masks) | {0}
+
+
+def test_host_imports_without_torch_or_codesign():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "sys.modules['torch'] = None\n"
+        "sys.modules['codesign'] = None\n"
+        "import host.cli, host.link, host.runner, host.twin, host.rrlog, host.sil, host.designs\n"
+        "import export.policy, export.design_files\n"
+        "host.cli.cli.main(['--help'], standalone_mode=False)\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'codesign', 'gymnasium')"
+        " and sys.modules[m] is not None]\n"
+        "assert not bad, bad\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "run" in r.stdout and "sil" in r.stdout
