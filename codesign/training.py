@@ -98,9 +98,16 @@ def env_config(design: Design, task: Task, randomize: bool, **overrides: Any) ->
     return EnvConfig(**{**base, **overrides})
 
 
-def open_loop_actions(seq: Sequence, n_steps: int) -> np.ndarray:
-    """Action integers (n_steps,) that replay the sequence, looping its rows."""
-    rows = np.arange(n_steps) % len(seq.pattern)
+def open_loop_actions(seq: Sequence, n_steps: int, period: float | None = None) -> np.ndarray:
+    """Action integers (n_steps,) that replay the sequence, looping its rows, at a control
+    period that divides the sequence's step (default: the step itself)."""
+    period = period or seq.step_seconds
+    per_row = seq.step_seconds / period
+    if abs(per_row - round(per_row)) > 1e-9 or round(per_row) < 1:
+        raise ValueError(
+            f"control period {period:g} s does not divide the sequence step {seq.step_seconds:g} s"
+        )
+    rows = (np.arange(n_steps) // round(per_row)) % len(seq.pattern)
     return encode_valves(seq.pattern[rows])
 
 
@@ -118,7 +125,7 @@ def default_ppo_config(task: Task, num_updates: int, seed: int, n_steps: int) ->
         gae_lambda=0.95,
         num_minibatches=4,
         update_epochs=4,
-        ent_coef=0.003,
+        ent_coef=0.01,
         hidden_size=64,
     )
 
@@ -146,7 +153,7 @@ def warm_start(
     that the warm-started policy replays the sequence exactly from the nominal start.
     """
     agent, n = trainer.agent, env.num_envs
-    acts = open_loop_actions(seq, env.core.n_steps)
+    acts = open_loop_actions(seq, env.core.n_steps, env.core.period)
     xs, ys, gs = [], [], []
     obs, _ = env.reset()
     for _ in range(episodes):
@@ -246,7 +253,7 @@ def run_episodes(
                       design.channel_map.contraction, record_every_s=record_every_s)  # fmt: skip
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(num)]
     obs = core.reset(rngs)
-    acts = open_loop_actions(design.sequence(task.name), core.n_steps)
+    acts = open_loop_actions(design.sequence(task.name), core.n_steps, core.period)
     done = False
     while not done:
         if policy is None:
@@ -269,14 +276,21 @@ HEADLINE = {
 
 
 def evaluation(
-    design: Design, task: Task, policy: Agent, episodes: int = EVAL_EPISODES, seed: int = EVAL_SEED
+    design: Design,
+    task: Task,
+    policy: Agent,
+    control_period_s: float,
+    episodes: int = EVAL_EPISODES,
+    seed: int = EVAL_SEED,
 ) -> dict[str, dict[str, np.ndarray]]:
     """Measures of open-loop and policy, nominal (1 episode) and perturbed (`episodes` in one
-    batch, the same worlds for both: random yaw and offset, friction +-30 %, speed +-20 %)."""
-    nominal = env_config(design, task, randomize=False)
-    perturbed = env_config(design, task, randomize=True, ranges=EVALUATION_RANGES)
+    batch, the same worlds for both: random yaw and offset, friction +-30 %, speed +-20 %).
+    The open-loop sequence is played at its own step, the policy at its control period."""
     out = {}
-    for who, pol in (("open-loop", None), ("policy", policy)):
+    for who, pol, period in (("open-loop", None, None), ("policy", policy, control_period_s)):
+        extra = {} if period is None else {"control_period_s": period}
+        nominal = env_config(design, task, randomize=False, **extra)
+        perturbed = env_config(design, task, randomize=True, ranges=EVALUATION_RANGES, **extra)
         out[f"{who} nominal"] = run_episodes(design, task, nominal, 1, seed, pol)[0]
         out[f"{who} perturbed"] = run_episodes(design, task, perturbed, episodes, seed, pol)[0]
     return out

@@ -23,6 +23,6 @@ def evaluate(design_dir, task_name, episodes, seed, truss_path) -> None:
     design = load_design(folder, truss_path)
     task = get_task(task_name)
     design.sequence(task.name)
-    agent, _ = load_policy_file(folder / f"policy_{task.name}.pt", design, task.name)
-    results = evaluation(design, task, agent, episodes, seed)
+    agent, meta = load_policy_file(folder / f"policy_{task.name}.pt", design, task.name)
+    results = evaluation(design, task, agent, meta["control_period_s"], episodes, seed)
     click.echo(format_table(task, results, episodes))

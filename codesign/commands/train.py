@@ -37,13 +37,19 @@ def default_updates(task_seconds: float, num_envs: int = 32) -> int:
     show_default=True,
     help="Objective increments every step, or the objective at the end only.",
 )
+@click.option(
+    "--control-period",
+    type=float,
+    default=None,
+    help="Seconds per action; must divide the sequence step [the sequence step].",
+)
 @click.option("--no-warm-start", is_flag=True, help="Start PPO from scratch, not from the GA.")
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
 @click.option("--fresh", is_flag=True, help="Ignore an existing checkpoint and start over.")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
 def train(
-    design_dir, task_name, updates, seed, randomize, reward, no_warm_start, truss_path, fresh,
-    threads,
+    design_dir, task_name, updates, seed, randomize, reward, control_period, no_warm_start,
+    truss_path, fresh, threads,
 ) -> None:  # fmt: skip
     """Train a closed-loop PPO policy for one task on the GA design in DIR."""
     from codesign.cli import UserError
@@ -63,7 +69,8 @@ def train(
     folder = Path(design_dir)
     design = load_design(folder, truss_path)
     task = get_task(task_name)
-    cfg = env_config(design, task, randomize, reward=reward)
+    period = {} if control_period is None else {"control_period_s": control_period}
+    cfg = env_config(design, task, randomize, reward=reward, **period)
     env = TrussVecEnv(design.truss, design.channel_map.channels, task, 32, cfg,
                       design.channel_map.contraction, seed=seed)  # fmt: skip
     updates = updates or default_updates(task.seconds)
@@ -74,7 +81,7 @@ def train(
     side = folder / f"train_{task.name}.json"
     scale = env.return_scale
     record = {"task": task.name, "updates": updates, "seed": seed, "randomize": randomize,
-              "reward": reward, "warm_start": None, "curve": [], "seconds": 0.0}  # fmt: skip
+              "reward": reward, "control_period_s": cfg.control_period_s, "warm_start": None, "curve": [], "seconds": 0.0}  # fmt: skip
     if ckpt.is_file() and not fresh:
         try:
             trainer.load(ckpt)
@@ -85,7 +92,7 @@ def train(
             ) from None
         if side.is_file():
             saved = read_json(side)
-            for key in ("seed", "randomize", "reward"):
+            for key in ("seed", "randomize", "reward", "control_period_s"):
                 if saved.get(key) != record[key]:
                     raise UserError(
                         f"{ckpt} was trained with {key}={saved.get(key)!r}, not {record[key]!r};"
@@ -126,11 +133,11 @@ def train(
     policy_path = folder / f"policy_{task.name}.pt"
     save_policy(policy_path, trainer, design, task, cfg, {"train_seconds": record["seconds"]})
     agent = trainer.agent.eval()
-    nominal = env_config(design, task, randomize=False)
     rollouts = {
-        who: run_episodes(design, task, nominal, 1, seed, pol, record_every_s=0.1)
-        for who, pol in (("policy", agent), ("open_loop", None))
-    }
+        who: run_episodes(design, task, env_config(design, task, False, **extra), 1, seed, pol,
+                          record_every_s=0.1)
+        for who, pol, extra in (("policy", agent, period), ("open_loop", None, {}))
+    }  # fmt: skip
     rrd = folder / f"train_{task.name}.rrd"
     _write_rrd(rrd, design, record["curve"], rollouts)
     m_pol, m_ol = rollouts["policy"][0], rollouts["open_loop"][0]
