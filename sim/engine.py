@@ -137,11 +137,10 @@ class Simulator:
         self._ends = np.concatenate([truss.beams[:, 0], truss.beams[:, 1]])  # (2E,)
         # Half-edges sorted by node: node forces are segment sums over this gather.
         he_node = np.concatenate([truss.beams[:, 0], truss.beams[:, 1]])
-        he_beam = np.concatenate([np.arange(E), np.arange(E)])
-        he_sign = np.concatenate([np.ones(E), -np.ones(E)])
+        # Half-edge h of beam e reads row e (+q d, the force on end i) or row E + e (-q d, on j).
+        he_row = np.concatenate([np.arange(E), E + np.arange(E)])
         order = np.argsort(he_node, kind="stable")
-        self._he_beam = he_beam[order]
-        self._he_sign = he_sign[order][:, None, None].astype(self.dtype)
+        self._he_row = he_row[order]
         self._he_start = np.searchsorted(he_node[order], np.arange(V))
 
         off = contracted_lengths(truss, contraction)
@@ -166,7 +165,7 @@ class Simulator:
             "ends": np.zeros((2 * E, 3, B), self.dtype),
             "diff": np.zeros((E, 3, B), self.dtype),
             "eb": np.zeros((4, E, B), self.dtype),
-            "fv": np.zeros((E, 3, B), self.dtype),
+            "fv": np.zeros((2 * E, 3, B), self.dtype),
             "he": np.zeros((2 * E, 3, B), self.dtype),
             "force": np.zeros((V, 3, B), self.dtype),
             "vb": np.zeros((4, V, B), self.dtype),
@@ -285,10 +284,10 @@ class Simulator:
         ext += tmp
         np.divide(ext, length, out=q)
         np.copyto(self._len_prev, length)
-        np.multiply(d, q[:, None, :], out=b["fv"])
+        np.multiply(d, q[:, None, :], out=b["fv"][:E])
+        np.negative(b["fv"][:E], out=b["fv"][E:])
         # Node forces: signed segment sums over half-edges sorted by node.
-        np.take(b["fv"], self._he_beam, axis=0, out=b["he"])
-        b["he"] *= self._he_sign
+        np.take(b["fv"], self._he_row, axis=0, out=b["he"])
         force = b["force"]
         np.add.reduceat(b["he"], self._he_start, axis=0, out=force)
         if self.external_force is not None:
