@@ -80,6 +80,15 @@ def cli() -> None:
 @click.option("--silent-for", type=float, help="... for this long (default: for good)")
 @click.option("--reset-after", type=float, help="reset the device once after this many seconds")
 @click.option("--seed", default=0, show_default=True, help="seed of the fault injection")
+@click.option(
+    "--friction-scale",
+    default=1.0,
+    show_default=True,
+    help="plant friction x nominal (model mismatch against the twin)",
+)
+@click.option("--mass-scale", default=1.0, show_default=True, help="plant masses x nominal")
+@click.option("--stiffness-scale", default=1.0, show_default=True, help="beam stiffness x nominal")
+@click.option("--actuator-scale", default=1.0, show_default=True, help="actuator speed x nominal")
 def sil(
     truss_path: str,
     channels_path: str | None,
@@ -97,11 +106,16 @@ def sil(
     silent_for: float | None,
     reset_after: float | None,
     seed: int,
+    friction_scale: float,
+    mass_scale: float,
+    stiffness_scale: float,
+    actuator_scale: float,
 ) -> None:
     """SIL emulator: prints its pty path, then PINS/RESET/RXEND report lines."""
-    from host.designs import plant_channels
+    from host.designs import plant_design
     from host.plant import Plant
     from host.sil import Emulator, Faults
+    from sim.engine import Variation
     from sim.truss import load_truss
 
     for name, rate in (("drop", drop), ("corrupt", corrupt), ("delay", delay)):
@@ -109,11 +123,16 @@ def sil(
             raise UserError(f"--{name} {rate} is not a rate in 0..1")
     if not 1 <= board_channels <= 8:
         raise UserError(f"--board-channels {board_channels} is outside 1..8")
+    scales = {"friction": friction_scale, "mass": mass_scale, "stiffness": stiffness_scale,
+              "speed": actuator_scale}  # fmt: skip
+    for name, x in scales.items():
+        if not x > 0:
+            raise UserError(f"--{name}-scale {x}: give a positive multiplier")
     truss = load_truss(truss_path)
-    channels = plant_channels(truss, channels_path, policy_path)
+    channels, contraction = plant_design(truss, channels_path, policy_path)
     faults = Faults(drop, corrupt, delay, delay_ms, silent_after, silent_for, reset_after, seed)
     emu = Emulator(
-        Plant(truss, channels),
+        Plant(truss, channels, contraction, Variation(**scales)),
         speed=speed,
         faults=faults,
         link_path=link_path,
@@ -249,6 +268,9 @@ def summarize(result) -> None:
     med = result.timing_medians()
     parts = ", ".join(f"{k} {v:.2f} ms" for k, v in med.items())
     click.echo(f"done: {len(result.steps)} steps; median {parts}")
+    for who, moved in (("twin", result.twin_travel), ("plant", result.plant_travel)):
+        if moved is not None:
+            click.echo(f"{who}: moved {moved[0]:+.3f} m forward, {moved[1]:+.3f} m left")
     st = result.final_status
     if st is not None:
         click.echo(

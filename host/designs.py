@@ -16,13 +16,6 @@ def channel_array(obj: Any) -> np.ndarray:
     return np.asarray(getattr(obj, "channels", obj), dtype=np.int64)
 
 
-def load_channel_map(path: str, truss: Truss) -> np.ndarray:
-    """channels.json -> (E,) channel of every beam (-1 for passive beams)."""
-    from export.design_files import load_channels
-
-    return channel_array(load_channels(path, truss))
-
-
 def load_policy_file(path: str) -> Any:
     """An exported ONNX policy (export.policy.load_policy)."""
     from export.policy import load_policy
@@ -30,14 +23,22 @@ def load_policy_file(path: str) -> Any:
     return load_policy(path)
 
 
-def plant_channels(truss: Truss, channels_path: str | None, policy_path: str | None) -> np.ndarray:
-    """The channel map the emulator's plant is built with: channels.json, else the policy's,
-    else `default_channels`."""
+def plant_design(
+    truss: Truss, channels_path: str | None, policy_path: str | None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Channel map (E,) and contraction settings (E,) or None the emulator's plant is built
+    with: channels.json, else the policy's, else `default_channels`."""
     if channels_path:
-        return load_channel_map(channels_path, truss)
+        from export.design_files import load_channels
+
+        cmap = load_channels(channels_path, truss)
+        return channel_array(cmap), cmap.contraction
     if policy_path:
         pol = load_policy_file(policy_path)
-        if getattr(pol.truss, "hash", pol.truss) != truss.hash:
-            raise ValueError(f"{policy_path}: the policy was made for another truss")
-        return channel_array(pol.channels)
-    return default_channels(truss)
+        if pol.truss.hash != truss.hash:
+            raise ValueError(
+                f"{policy_path}: the policy was made for truss {pol.truss.name!r} "
+                f"(hash {pol.truss.hash}), not {truss.name!r} (hash {truss.hash})"
+            )
+        return channel_array(pol.channels), pol.channel_map.contraction
+    return default_channels(truss), None

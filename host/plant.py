@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.engine import Simulator, settled_start
+from sim.engine import Simulator, Variation, settled_start
 from sim.truss import Truss
 
 
@@ -31,11 +31,17 @@ def valves_to_mask(valves: np.ndarray) -> int:
 
 
 def settled_simulator(
-    truss: Truss, channels: np.ndarray, contraction: np.ndarray | None = None
+    truss: Truss,
+    channels: np.ndarray,
+    contraction: np.ndarray | None = None,
+    variation: Variation | None = None,
 ) -> Simulator:
-    """One-design simulator at the settled, vented pose (the same start as the GA's rollouts)."""
+    """One-design simulator at the settled, vented pose (the same start as the GA's rollouts);
+    `variation` scales friction, stiffness, actuator speed or mass (model mismatch)."""
     con = None if contraction is None else np.asarray(contraction)[None]
-    sim = Simulator(truss, np.asarray(channels, dtype=np.int64)[None], contraction=con)
+    sim = Simulator(
+        truss, np.asarray(channels, dtype=np.int64)[None], contraction=con, variation=variation
+    )
     sim.reset(settled_start(truss))
     sim.track_contacts = False
     return sim
@@ -45,11 +51,15 @@ class Plant:
     """The simulated truss driven by a valve mask, advanced to a given simulated time."""
 
     def __init__(
-        self, truss: Truss, channels: np.ndarray, contraction: np.ndarray | None = None
+        self,
+        truss: Truss,
+        channels: np.ndarray,
+        contraction: np.ndarray | None = None,
+        variation: Variation | None = None,
     ) -> None:
         self.truss = truss
         self.channels = np.asarray(channels, dtype=np.int64)
-        self.sim = settled_simulator(truss, self.channels, contraction)
+        self.sim = settled_simulator(truss, self.channels, contraction, variation)
         self.mask = 0
 
     def set_mask(self, mask: int) -> None:

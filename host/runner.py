@@ -35,12 +35,20 @@ class StepRecord:
     timing_ms: dict[str, float]
 
 
+def travel(truss: Any, start: np.ndarray, end: np.ndarray) -> tuple[float, float]:
+    """Displacement of the joints' centroid (forward along the truss's front, left), m."""
+    d = (np.asarray(end) - np.asarray(start)).mean(axis=0)
+    front = np.asarray(truss.front, dtype=np.float64)
+    left = np.array([-front[1], front[0], 0.0])
+    return float(d @ front), float(d @ left)
+
+
 @dataclass
 class RunResult:
     steps: list[StepRecord] = field(default_factory=list)
     final_status: Any = None
-    twin_positions: np.ndarray | None = None
-    plant_positions: np.ndarray | None = None
+    twin_travel: tuple[float, float] | None = None  # (forward, left) m since the start
+    plant_travel: tuple[float, float] | None = None
 
     def timing_medians(self) -> dict[str, float]:
         """Median milliseconds per step of each part of the loop."""
@@ -124,6 +132,7 @@ class Loop:
         self.plant = plant
         self.status = status or StatusLine()
         self.result = RunResult()
+        self.plant_start = None if plant is None else plant.state()["positions"]
         self.t0 = time.monotonic()
 
     def command(self, mask: int) -> tuple[int, float]:
@@ -192,9 +201,12 @@ class Loop:
             self.result.final_status = self.link.status()
         except NoReplyError:
             self.result.final_status = None
-        self.result.twin_positions = self.twin.state()[0]
+        truss = self.twin.truss
+        self.result.twin_travel = travel(truss, self.twin.start[0], self.twin.state()[0])
         if self.plant is not None:
-            self.result.plant_positions = self.plant.state()["positions"]
+            self.result.plant_travel = travel(
+                truss, self.plant_start, self.plant.state()["positions"]
+            )
         if self.recorder is not None:
             self.recorder.log_event(
                 len(self.result.steps), time.monotonic() - self.t0, "run ended: valves vented"

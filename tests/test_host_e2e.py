@@ -3,6 +3,7 @@ control steps, a faulty wire, a killed host, a pulled link, and the recording re
 
 from __future__ import annotations
 
+import re
 import signal
 import time
 from pathlib import Path
@@ -70,14 +71,18 @@ def test_run_policy_against_sil_with_recording(sil_factory, tmp_path):
     assert summary["/valves/acked"]["rows"] == 6
 
 
-def test_run_with_plant_observer(sil_factory, tmp_path):
+def test_run_with_plant_observer_under_model_mismatch(sil_factory, tmp_path):
     sock = str(tmp_path / "plant.sock")
     sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
-                      "--link", sock)  # fmt: skip
-    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "3", "--speed",
+                      "--link", sock, "--friction-scale", "0.3", "--actuator-scale", "1.5")  # fmt: skip
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "5", "--speed",
              SPEED, "--observer", "plant", "--link", sock)  # fmt: skip
     assert r.returncode == 0, r.stderr
-    assert len(step_masks(r.stdout)) == 3
+    assert len(step_masks(r.stdout)) == 5
+    moved = dict(re.findall(r"^(twin|plant): moved ([-+.\d]+) m forward", r.stdout, re.M))
+    assert set(moved) == {"twin", "plant"}
+    # The slippery, faster plant does not follow the nominal twin.
+    assert moved["twin"] != moved["plant"]
 
 
 def test_run_at_real_time_keeps_the_deadman_fed(sil_factory):
@@ -207,6 +212,30 @@ def test_pulled_link_ends_with_a_clear_message_and_vented_valves(sil_factory):
     assert "could not reconnect within 1 s" in last
     assert "vents by itself" in last
     assert sil.masks()[-1] == 0, "the emulator did not vent when it stopped"
+
+
+def test_port_that_comes_back_is_reconnected(sil_factory, tmp_path):
+    # A udev-style symlink re-pointed to a new emulator stands for a board that re-enumerated.
+    port = tmp_path / "ttyTRUSS"
+    first = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED)
+    port.symlink_to(first.port)
+    proc = spawn_host("run", "--port", str(port), "--policy", str(POLICY), "--steps", "25",
+                      "--speed", SPEED, "--reconnect", "10")  # fmt: skip
+    try:
+        assert first.wait_pins(lambda p: p.mask != 0, 20.0) is not None
+        first.stop(signal.SIGTERM)
+        time.sleep(0.3)
+        second = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED)
+        port.unlink()
+        port.symlink_to(second.port)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert "link lost" in err and "reconnected" in err
+    assert len(step_masks(out)) == 25
+    assert first.masks()[-1] == 0
+    assert any(second.masks()) and second.masks()[-1] == 0
 
 
 def test_device_reset_mid_run_is_noticed(sil_factory):
