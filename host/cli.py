@@ -21,11 +21,16 @@ class UserError(click.ClickException):
 
 def run_cli(group: click.Group) -> None:
     """Run a click group, printing known errors as `error: ...` with exit code 1."""
+    from host.link import Terminated
+
     try:
         group.main(standalone_mode=False)
     except click.exceptions.Abort:
-        click.echo("aborted", err=True)
+        click.echo("stopped by Ctrl-C", err=True)
         sys.exit(130)
+    except Terminated as e:
+        click.echo(f"stopped by {e}", err=True)
+        sys.exit(143 if str(e) == "SIGTERM" else 129)
     except click.UsageError as e:
         e.show()
         sys.exit(e.exit_code)

@@ -344,18 +344,24 @@ class DeviceLink(DeviceClient):
 @contextlib.contextmanager
 def vent_on_exit(link: DeviceLink) -> Iterator[DeviceLink]:
     """Connected link whose valves are vented on every exit path; SIGTERM/SIGHUP raise
-    `Terminated` in the main thread so the venting `finally` runs."""
+    `Terminated` in the main thread so the venting `finally` runs, and while it runs further
+    SIGINT/SIGTERM/SIGHUP are ignored so a second Ctrl-C cannot cut the venting short."""
 
     def _raise(signum: int, frame: object) -> None:
         raise Terminated(signal.Signals(signum).name)
 
-    old = {}
-    if threading.current_thread() is threading.main_thread():
+    main = threading.current_thread() is threading.main_thread()
+    stops = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    old = {sig: signal.getsignal(sig) for sig in stops} if main else {}
+    if main:
         for sig in (signal.SIGTERM, signal.SIGHUP):
-            old[sig] = signal.signal(sig, _raise)
+            signal.signal(sig, _raise)
     try:
         yield link
     finally:
+        if main:
+            for sig in stops:
+                signal.signal(sig, signal.SIG_IGN)
         try:
             link.close()
         finally:

@@ -190,7 +190,9 @@ def test_signal_to_the_host_vents_before_it_exits(sil_factory, sig):
     ev = sil.wait_pins(lambda p: p.mask == 0, 1.0, start=n)
     assert ev is not None
     assert ev.seen - sent < 0.3, "vented by the deadman, not by the host"
-    assert proc.returncode != 0
+    assert proc.returncode == {signal.SIGTERM: 143, signal.SIGINT: 130}[sig]
+    want = "stopped by SIGTERM" if sig == signal.SIGTERM else "stopped by Ctrl-C"
+    assert err.strip().splitlines()[-1] == want
 
 
 def test_pulled_link_ends_with_a_clear_message_and_vented_valves(sil_factory):
@@ -350,3 +352,19 @@ def test_host_imports_without_torch_or_codesign():
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "run" in r.stdout and "sil" in r.stdout
+
+
+def test_an_exception_in_the_loop_vents_the_valves(sil_factory):
+    from host.link import DeviceLink, vent_on_exit
+
+    sil = sil_factory("--truss", str(SMALL))
+    link = DeviceLink(sil.port)
+    link.connect()
+    link.start_keepalive()
+    with pytest.raises(ZeroDivisionError), vent_on_exit(link):
+        link.set_valves(0x07)
+        assert sil.wait_pins(lambda p: p.mask == 0x07, 2.0) is not None
+        n = len(sil.pins())
+        _ = 1 / 0
+    assert sil.wait_pins(lambda p: p.mask == 0, 0.3, start=n) is not None
+    assert link._port is None
