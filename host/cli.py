@@ -74,7 +74,11 @@ def cli() -> None:
 )
 @click.option("--speed", default=1.0, show_default=True, help="plant speed x real time")
 @click.option("--link", "link_path", help="Unix socket reporting the plant's true state")
-@click.option("--firmware", help="run this firmware ELF in the simavr harness as the device")
+@click.option(
+    "--firmware",
+    envvar="TRUSS_SIL_FIRMWARE",
+    help="run this firmware ELF in the simavr harness as the device [env TRUSS_SIL_FIRMWARE]",
+)
 @click.option("--harness", help="simavr harness binary (default build/firmware/truss-fw-sim)")
 @click.option("--board-channels", default=8, show_default=True, help="channels HELLO reports")
 @click.option("--drop", default=0.0, help="rate of bytes lost (both directions)")

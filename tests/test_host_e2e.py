@@ -334,6 +334,34 @@ def test_firmware_in_the_loop_through_a_faulty_wire(sil_factory):
     assert set(pins) <= set(masks) | {0}
 
 
+@pytest.mark.skipif(not (HARNESS.exists() and ELF.exists()),
+                    reason="firmware harness not built (make firmware)")  # fmt: skip
+def test_conformance_suite_passes_with_the_firmware_in_the_loop():
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "TRUSS_SIL_FIRMWARE": str(ELF)}
+    r = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/conformance",
+         "--target", "sil"],
+        cwd=ROOT, capture_output=True, text=True, env=env, timeout=170,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout[-3000:]
+    assert " passed" in r.stdout and "skipped" not in r.stdout
+
+
+def test_bad_files_are_one_error_line(tmp_path):
+    r = host("run", "--port", "/dev/null", "--policy", str(tmp_path / "none.onnx"))
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "none.onnx" in lines[0]
+    r = host("sil", "--truss", str(tmp_path / "none.json"))
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ")
+
+
 def test_host_imports_without_torch_or_codesign():
     import subprocess
     import sys
