@@ -5,7 +5,7 @@ Choices the paper leaves open, written down here:
 
 - Control period = the GA sequence's step duration (3 s on the table), so the open-loop
   sequence is one particular policy of the same env: action t = its row t (looped).
-- Warm start. Before PPO, the actor is fitted by cross-entropy (label smoothing 0.2, so it
+- Warm start. Before PPO, the actor is fitted by cross-entropy (label smoothing 0.1, so it
   keeps exploring) to the GA sequence's actions on the observations that sequence produces,
   and the critic to their returns-to-go. The paper trains RL "on top of" the GA's design; we
   also start it on top of the GA's sequence, so that a few minutes of CPU refine the sequence
@@ -17,6 +17,7 @@ Choices the paper leaves open, written down here:
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import math
 from dataclasses import dataclass
@@ -30,13 +31,15 @@ from codesign.env import EVALUATION_RANGES, EnvConfig, TrussBatch, TrussVecEnv
 from codesign.ppo import Agent, PPOConfig, Trainer
 from codesign.tasks import Task
 from export.design_files import ChannelMap, Sequence, load_channels, load_sequences
-from sim.jsonio import FileFormatError, read_json
+from sim.jsonio import FileFormatError, atomic_write_bytes, read_json
 from sim.observation import encode_valves
 from sim.truss import Truss, load_truss
 
 POLICY_TORCH_FORMAT = "truss-policy-torch/1"
 EVAL_EPISODES = 50
 EVAL_SEED = 2026
+VALIDATION_EPISODES = 32
+VALIDATION_SEED = 7919
 
 
 @dataclass
@@ -175,7 +178,7 @@ def warm_start(
     agent.obs_norm.update(x)
     xn = agent.obs_norm(x)
     opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
-    ce = torch.nn.CrossEntropyLoss(label_smoothing=0.2)
+    ce = torch.nn.CrossEntropyLoss(label_smoothing=0.1)
     for _ in range(300):
         loss = ce(agent.actor(xn), y) + 0.5 * ((agent.value(xn) - g) ** 2).mean()
         opt.zero_grad()
@@ -189,19 +192,86 @@ def warm_start(
             "transitions": int(len(y))}  # fmt: skip
 
 
-def save_policy(
-    path: Path, trainer: Trainer, design: Design, task: Task, cfg: EnvConfig, extra: dict
-) -> None:
-    """Write the trained agent and what it was trained for (torch file, atomically)."""
-    import io
-
-    from sim.jsonio import atomic_write_bytes
-
+def _atomic_torch_save(obj: Any, path: Path) -> None:
     buf = io.BytesIO()
-    torch.save(
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+class Validator:
+    """Deterministic (argmax) validation on fixed worlds, keeping the best agent on disk.
+
+    Worlds: the nominal start and `VALIDATION_EPISODES` perturbed ones drawn like
+    `evaluate`'s but from another seed, so the choice is not fitted to the reported table.
+    Best = the highest perturbed mean among candidates that do at least as well as the
+    open-loop sequence from the nominal start (among all, if none does). The warm-started
+    agent is candidate 0, so a run never ends worse than the sequence it refines.
+    """
+
+    def __init__(self, design: Design, task: Task, period: float, seed: int, path: Path) -> None:
+        self.design, self.task, self.path = design, task, path
+        self.nominal = env_config(design, task, False, control_period_s=period)
+        self.worlds = env_config(
+            design, task, True, ranges=EVALUATION_RANGES, control_period_s=period
+        )
+        self.seed = VALIDATION_SEED + seed
+        open_loop = run_episodes(design, task, env_config(design, task, False), 1, 0, None)[0]
+        self.baseline = float(open_loop["objective"][0])
+        self.best: dict[str, Any] | None = None
+
+    @staticmethod
+    def _key(row: dict[str, Any]) -> tuple[bool, float]:
+        return bool(row["meets_nominal"]), float(row["perturbed"])
+
+    def __call__(self, agent: Agent, update: int) -> dict[str, Any]:
+        """Validate `agent`; save it as the best when it is. Returns the validation row."""
+        nominal = run_episodes(self.design, self.task, self.nominal, 1, self.seed, agent)[0]
+        worlds = run_episodes(
+            self.design, self.task, self.worlds, VALIDATION_EPISODES, self.seed, agent
+        )[0]
+        obj = np.asarray(worlds["objective"], dtype=np.float64)
+        row = {
+            "update": int(update),
+            "nominal": float(nominal["objective"][0]),
+            "perturbed": float(obj.mean()),
+            "perturbed_std": float(obj.std()),
+            "meets_nominal": bool(nominal["objective"][0] >= self.baseline - 1e-9),
+        }
+        if self.best is None or self._key(row) > self._key(self.best):
+            _atomic_torch_save({"row": row, "agent": agent.state_dict()}, self.path)
+            self.best = row
+        return row
+
+    def restore(self) -> None:
+        """Take up the best agent saved by an earlier part of this run (the file holds its row,
+        so it is the truth even if the run stopped between writes)."""
+        if not self.path.is_file():
+            raise FileFormatError(f"{self.path}: missing; rerun with --fresh")
+        self.best = torch.load(self.path, map_location="cpu", weights_only=True)["row"]
+
+    def best_agent(self, trainer: Trainer) -> Agent:
+        """The best validated agent (a fresh module; the trainer's agent is left alone)."""
+        cfg = trainer.config
+        agent = Agent(trainer.obs_dim, trainer.num_actions, cfg.hidden_size, cfg.clip_obs)
+        saved = torch.load(self.path, map_location="cpu", weights_only=True)
+        agent.load_state_dict(saved["agent"])
+        return agent.eval()
+
+
+def save_policy(
+    path: Path,
+    agent: Agent,
+    trainer: Trainer,
+    design: Design,
+    task: Task,
+    cfg: EnvConfig,
+    extra: dict,
+) -> None:
+    """Write the chosen agent and what it was trained for (torch file, atomically)."""
+    _atomic_torch_save(
         {
             "format": POLICY_TORCH_FORMAT,
-            "agent": trainer.agent.state_dict(),
+            "agent": agent.state_dict(),
             "obs_dim": trainer.obs_dim,
             "num_actions": trainer.num_actions,
             "hidden_size": trainer.config.hidden_size,
@@ -215,9 +285,8 @@ def save_policy(
             "env_config": json.loads(json.dumps(dataclasses.asdict(cfg))),
             "extra": extra,
         },
-        buf,
+        path,
     )
-    atomic_write_bytes(path, buf.getvalue())
 
 
 def load_policy_file(path: Path, design: Design, task: str) -> tuple[Agent, dict]:

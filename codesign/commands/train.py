@@ -8,6 +8,7 @@ and the nominal evaluation rollouts of the policy and of the open-loop sequence 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -47,9 +48,12 @@ def default_updates(task_seconds: float, num_envs: int = 32) -> int:
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
 @click.option("--fresh", is_flag=True, help="Ignore an existing checkpoint and start over.")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
+@click.option(
+    "--validate-every", type=int, default=3, show_default=True, help="Updates between validations."
+)
 def train(
     design_dir, task_name, updates, seed, randomize, reward, control_period, no_warm_start,
-    truss_path, fresh, threads,
+    truss_path, fresh, threads, validate_every,
 ) -> None:  # fmt: skip
     """Train a closed-loop PPO policy for one task on the GA design in DIR."""
     from codesign.cli import UserError
@@ -57,6 +61,7 @@ def train(
     from codesign.ppo import Trainer
     from codesign.tasks import get_task
     from codesign.training import (
+        Validator,
         default_ppo_config,
         env_config,
         load_design,
@@ -75,13 +80,16 @@ def train(
                       design.channel_map.contraction, seed=seed)  # fmt: skip
     updates = updates or default_updates(task.seconds)
     ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
-    ppo = type(ppo)(**{**ppo.__dict__, "torch_threads": threads})
-    trainer = Trainer(env, ppo)
+    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads))
     ckpt = folder / f"train_{task.name}.ckpt"
     side = folder / f"train_{task.name}.json"
+    validator = Validator(
+        design, task, cfg.control_period_s, seed, folder / f"train_{task.name}.best.pt"
+    )
     scale = env.return_scale
     record = {"task": task.name, "updates": updates, "seed": seed, "randomize": randomize,
-              "reward": reward, "control_period_s": cfg.control_period_s, "warm_start": None, "curve": [], "seconds": 0.0}  # fmt: skip
+              "reward": reward, "control_period_s": cfg.control_period_s, "warm_start": None,
+              "curve": [], "validation": [], "seconds": 0.0}  # fmt: skip
     if ckpt.is_file() and not fresh:
         try:
             trainer.load(ckpt)
@@ -90,27 +98,34 @@ def train(
                 f"{ckpt} does not continue this run ({e}); rerun with its --updates/--seed/"
                 "--randomize/--reward, or --fresh to start over"
             ) from None
-        if side.is_file():
-            saved = read_json(side)
-            for key in ("seed", "randomize", "reward", "control_period_s"):
-                if saved.get(key) != record[key]:
-                    raise UserError(
-                        f"{ckpt} was trained with {key}={saved.get(key)!r}, not {record[key]!r};"
-                        " rerun with the same options, or --fresh to start over"
-                    )
-            record = {**record, **saved}
+        saved = read_json(side) if side.is_file() else {}
+        for key in ("seed", "randomize", "reward", "control_period_s"):
+            if key in saved and saved[key] != record[key]:
+                raise UserError(
+                    f"{ckpt} was trained with {key}={saved[key]!r}, not {record[key]!r}; "
+                    "rerun with the same options, or --fresh to start over"
+                )
+        record = {**record, **saved}
         record["curve"] = record["curve"][: trainer.update]
+        record["validation"] = [v for v in record["validation"] if v["update"] <= trainer.update]
+        validator.restore()
         click.echo(f"resuming {ckpt} at update {trainer.update}/{updates}")
-    elif not no_warm_start:
+    else:
         t0 = time.perf_counter()
-        record["warm_start"] = warm_start(trainer, env, design.sequence(task.name), design, task)
+        if not no_warm_start:
+            record["warm_start"] = warm_start(
+                trainer, env, design.sequence(task.name), design, task
+            )
+            click.echo(f"warm start from the GA sequence: {record['warm_start']}")
+        record["validation"].append(validator(trainer.agent, 0))
         record["seconds"] += time.perf_counter() - t0
-        click.echo(f"warm start from the GA sequence: {record['warm_start']}")
 
     def show(stats) -> str:
         if stats is None:
             return ""
-        return f"mean return {stats.recent_return * scale:.4g} {task.units}"
+        best = validator.best
+        return (f"return {stats.recent_return * scale:.4g} {task.units}, best validated "
+                f"{best['perturbed']:.4g} (update {best['update']})")  # fmt: skip
 
     remaining = updates - trainer.update
     with click.progressbar(
@@ -120,6 +135,8 @@ def train(
             t0 = time.perf_counter()
             stats = trainer.train(1)[0]
             trainer.save(ckpt)
+            if stats.update % validate_every == 0 or stats.update == updates:
+                record["validation"].append(validator(trainer.agent, stats.update))
             record["seconds"] += time.perf_counter() - t0
             record["curve"].append({
                 "update": stats.update, "global_step": stats.global_step,
@@ -130,28 +147,33 @@ def train(
             atomic_write_json(side, record)
             bar.update(1, stats)
 
+    best = validator.best
+    agent = validator.best_agent(trainer)
     policy_path = folder / f"policy_{task.name}.pt"
-    save_policy(policy_path, trainer, design, task, cfg, {"train_seconds": record["seconds"]})
-    agent = trainer.agent.eval()
+    save_policy(policy_path, agent, trainer, design, task, cfg,
+                {"train_seconds": record["seconds"], "chosen": best})  # fmt: skip
     rollouts = {
         who: run_episodes(design, task, env_config(design, task, False, **extra), 1, seed, pol,
                           record_every_s=0.1)
         for who, pol, extra in (("policy", agent, period), ("open_loop", None, {}))
     }  # fmt: skip
     rrd = folder / f"train_{task.name}.rrd"
-    _write_rrd(rrd, design, record["curve"], rollouts)
+    _write_rrd(rrd, design, record["curve"], record["validation"], rollouts)
     m_pol, m_ol = rollouts["policy"][0], rollouts["open_loop"][0]
     click.echo(
         f"trained {task.name} for {trainer.update} updates ({trainer.global_step} env steps) in "
-        f"{record['seconds']:.0f} s; nominal objective: policy "
-        f"{float(m_pol['objective'][0]):.4g} {task.units}, open-loop "
-        f"{float(m_ol['objective'][0]):.4g} {task.units}"
+        f"{record['seconds']:.0f} s; kept the policy of update {best['update']} (validation: "
+        f"nominal {best['nominal']:.4g}, perturbed mean {best['perturbed']:.4g} {task.units}); "
+        f"nominal objective: policy {float(m_pol['objective'][0]):.4g} {task.units}, "
+        f"open-loop {float(m_ol['objective'][0]):.4g} {task.units}"
     )
     for path in (policy_path, rrd):
         click.echo(f"wrote {path}")
 
 
-def _write_rrd(path: Path, design, curve: list[dict], rollouts: dict) -> None:
+def _write_rrd(
+    path: Path, design, curve: list[dict], validation: list[dict], rollouts: dict
+) -> None:
     """Learning curve on the `update` timeline, evaluation rollouts in 3D on `sim_time`."""
     import rerun as rr
 
@@ -163,6 +185,10 @@ def _write_rrd(path: Path, design, curve: list[dict], rollouts: dict) -> None:
         for key in ("mean_return", "recent_return", "entropy"):
             if np.isfinite(row[key]):
                 rec.log(f"curve/{key}", rr.Scalars(float(row[key])))
+    for row in validation:
+        rec.set_time("update", sequence=int(row["update"]))
+        for key in ("nominal", "perturbed"):
+            rec.log(f"validation/{key}", rr.Scalars(float(row[key])))
     log_ground(rec)
     for who, (_, core) in rollouts.items():
         log_trajectory(rec, design.truss, core.fine_trajectory(), design.channel_map.channels,
