@@ -87,6 +87,7 @@ class DeviceLink(DeviceClient):
         self._background_error: DeviceError | None = None
         self.required_channels = 0
         self._deadman_restore: int | None = None
+        self._deadman_ms: int | None = None  # this session's deadman, when set_deadman chose it
 
     def note(self, msg: str) -> None:
         self.health.notes.append(msg)
@@ -229,6 +230,8 @@ class DeviceLink(DeviceClient):
                     f"{self.url}: reconnected, but the device latched "
                     f"{', '.join(P.fault_names(st.faults))} and vented while the link was down"
                 )
+            if self._deadman_ms is not None and st.deadman_ms != self._deadman_ms:
+                self.config(self._deadman_ms)  # a board that reset forgot this session's
             return
         dm = self.info.deadman_ms if self.info else P.DEADMAN_DEFAULT_MS
         raise LinkLost(
@@ -265,6 +268,7 @@ class DeviceLink(DeviceClient):
         period follows it."""
         before = self.request(P.Status(), P.StatusInfo, retries=100).deadman_ms
         self.config(ms)
+        self._deadman_ms = ms
         if self._deadman_restore is None:
             self._deadman_restore = before
         self.keepalive_s = ms / 10000.0

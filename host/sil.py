@@ -302,7 +302,8 @@ class Emulator:
         rng = np.random.default_rng(self.faults.seed)
         self.rx = ByteChannel(self.faults, rng)
         self.tx = ByteChannel(self.faults, rng)
-        self.pending_tx = bytearray()
+        self.pending_tx = bytearray()  # device -> host bytes the pty did not take yet
+        self.pending_fw = bytearray()  # host -> harness bytes (firmware mode with a proxy)
         self.stop_requested = False
         self.reset_requested = False
         self._reset_done = False
@@ -467,7 +468,7 @@ class Emulator:
             if f.reset_after_s is not None and not self._reset_done:
                 wake.append(self.t0 + f.reset_after_s)
             timeout = max(0.0, min(wake) - now)
-            if self.pending_tx:
+            if self.pending_tx or self.pending_fw:
                 timeout = min(timeout, 0.001)
             if self.plant_behind(now):
                 timeout = 0.0
@@ -511,8 +512,11 @@ class Emulator:
                 if incoming:
                     self.tx.push(self.device.feed(incoming, now), now)
                 self.device.tick(now)
-            elif incoming and fw.fd is not None:
-                os.write(fw.fd, incoming)
+            elif fw.fd is not None:
+                self.pending_fw += incoming
+                if self.pending_fw:
+                    with contextlib.suppress(BlockingIOError):
+                        del self.pending_fw[: os.write(fw.fd, self.pending_fw)]
             self._apply_mask(now)
             outgoing = self.tx.pop_due(now)
             if outgoing and not self._silent(now):
