@@ -3,8 +3,11 @@ control steps, a faulty wire, a killed host, a pulled link, and the recording re
 
 from __future__ import annotations
 
+import os
 import re
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -337,10 +340,6 @@ def test_firmware_in_the_loop_through_a_faulty_wire(sil_factory):
 @pytest.mark.skipif(not (HARNESS.exists() and ELF.exists()),
                     reason="firmware harness not built (make firmware)")  # fmt: skip
 def test_conformance_suite_passes_with_the_firmware_in_the_loop():
-    import os
-    import subprocess
-    import sys
-
     env = {**os.environ, "TRUSS_SIL_FIRMWARE": str(ELF)}
     r = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/conformance",
@@ -363,9 +362,6 @@ def test_bad_files_are_one_error_line(tmp_path):
 
 
 def test_host_imports_without_torch_or_codesign():
-    import subprocess
-    import sys
-
     code = (
         "import sys\n"
         "sys.modules['torch'] = None\n"
@@ -396,3 +392,23 @@ def test_an_exception_in_the_loop_vents_the_valves(sil_factory):
         _ = 1 / 0
     assert sil.wait_pins(lambda p: p.mask == 0, 0.3, start=n) is not None
     assert link._port is None
+
+
+TABLE_FORWARD = os.environ.get("TRUSS_TABLE_FORWARD")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not TABLE_FORWARD, reason="set TRUSS_TABLE_FORWARD to a table forward.onnx "
+                    "(truss-codesign train/export on a GA design of examples/table.json)")  # fmt: skip
+def test_table_forward_policy_walks_the_emulated_table_forward(sil_factory, tmp_path):
+    sock = str(tmp_path / "plant.sock")
+    table = str(ROOT / "examples" / "table.json")
+    sil = sil_factory("--truss", table, "--policy", TABLE_FORWARD, "--speed", "5", "--link", sock)
+    rrd = tmp_path / "forward.rrd"
+    r = host("run", "--port", sil.port, "--policy", TABLE_FORWARD, "--speed", "5", "--link",
+             sock, "--rrd", str(rrd))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    moved = dict(re.findall(r"^(twin|plant): moved ([-+.\d]+) m forward", r.stdout, re.M))
+    assert float(moved["twin"]) > 0.05 and float(moved["plant"]) > 0.05, r.stdout
+    summary = summarize_rrd(rrd)
+    assert summary["/plant/joints"]["rows"] == summary["/twin/joints"]["rows"] > 0
