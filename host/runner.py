@@ -134,6 +134,14 @@ class Loop:
         self.result = RunResult()
         self.plant_start = None if plant is None else plant.state()["positions"]
         self.t0 = time.monotonic()
+        if recorder is not None:
+            shown = link.on_note
+
+            def note(msg: str) -> None:
+                shown(msg)
+                recorder.log_event(len(self.result.steps), time.monotonic() - self.t0, msg)
+
+            link.on_note = note
 
     def command(self, mask: int) -> tuple[int, float]:
         """SET_VALVES and its ack; a device that latched a fault ends the run."""
@@ -155,7 +163,11 @@ class Loop:
         started: float,
         plant_state: dict | None,
     ) -> None:
-        """Step the twin, log, show the status line, sleep to the next period."""
+        """Step the twin, log, show the status line, sleep to the next period. The recording
+        shows twin and plant as they were when this step's mask was applied."""
+        pose = self.twin.state()[0]
+        if self.plant is not None and plant_state is None:
+            plant_state = self.plant.state()
         t = time.perf_counter()
         self.twin.step(acked, self.period_s)
         timing["twin"] = (time.perf_counter() - t) * 1000.0
@@ -163,13 +175,11 @@ class Loop:
         timing["loop"] = loop_ms
         self.result.steps.append(StepRecord(k, commanded, acked, loop_ms, dict(timing)))
         self.link.refresh_status()
-        if self.plant is not None and plant_state is None:
-            plant_state = self.plant.state()
         if self.recorder is not None:
             self.recorder.log_step(
                 k,
                 time.monotonic() - self.t0,
-                self.twin.state()[0],
+                pose,
                 commanded,
                 acked,
                 timing,
@@ -202,15 +212,26 @@ class Loop:
         except NoReplyError:
             self.result.final_status = None
         truss = self.twin.truss
-        self.result.twin_travel = travel(truss, self.twin.start[0], self.twin.state()[0])
-        if self.plant is not None:
-            self.result.plant_travel = travel(
-                truss, self.plant_start, self.plant.state()["positions"]
-            )
+        pose = self.twin.state()[0]
+        plant = None if self.plant is None else self.plant.state()
+        self.result.twin_travel = travel(truss, self.twin.start[0], pose)
+        if plant is not None:
+            self.result.plant_travel = travel(truss, self.plant_start, plant["positions"])
         if self.recorder is not None:
-            self.recorder.log_event(
-                len(self.result.steps), time.monotonic() - self.t0, "run ended: valves vented"
+            k, wall = len(self.result.steps), time.monotonic() - self.t0
+            last = self.result.steps[-1].acked if self.result.steps else 0
+            self.recorder.log_step(
+                k,
+                wall,
+                pose,
+                last,
+                last,
+                {},
+                link_counters(self.link),
+                None if plant is None else plant["positions"],
+                None if plant is None else plant["mask"],
             )
+            self.recorder.log_event(k, wall, "run ended; venting the valves")
         return self.result
 
 

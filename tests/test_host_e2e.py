@@ -70,8 +70,11 @@ def test_run_policy_against_sil_with_recording(sil_factory, tmp_path):
                    "/timing/link_ms", "/link/rtt_ms", "/link/crc_errors"):  # fmt: skip
         assert entity in summary, f"{entity} missing from {sorted(summary)}"
         assert {"step", "wall_time"} <= summary[entity]["timelines"]
-    assert summary["/twin/joints"]["rows"] == 6
-    assert summary["/valves/acked"]["rows"] == 6
+    # One frame per step as its mask was applied, and the final pose.
+    assert summary["/twin/joints"]["rows"] == 7
+    assert summary["/plant/joints"]["rows"] == 7
+    assert summary["/valves/acked"]["rows"] == 7
+    assert "/events" in summary
 
 
 def test_run_with_plant_observer_under_model_mismatch(sil_factory, tmp_path):
@@ -123,7 +126,7 @@ def test_play_sequence_against_sil(sil_factory, tmp_path):
     assert step_masks(r.stdout) == [0b001, 0b011, 0b110] * 2
     sil.wait_pins(lambda p: p.mask == 0, 2.0, start=len(sil.pins()) - 1)
     assert dedup(sil.masks()) == [0b001, 0b011, 0b110, 0b001, 0b011, 0b110, 0]
-    assert summarize_rrd(rrd)["/twin/joints"]["rows"] == 6
+    assert summarize_rrd(rrd)["/twin/joints"]["rows"] == 7
     bad = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "moonwalk")
     assert bad.returncode == 1
     assert bad.stderr.strip().splitlines()[-1].startswith("error: ")
