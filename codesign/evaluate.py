@@ -24,6 +24,7 @@ from sim.engine import Simulator, Trajectory, Variation, rollout, settled_start
 from sim.truss import Truss
 
 SETTLE_SECONDS = 3.0  # designs with their own contraction settle this long before a task
+RECORD_EVERY_S = 1.0  # frame interval of GA rollouts: tasks read the largest tilt and drift
 
 
 @dataclass(frozen=True)
@@ -91,8 +92,9 @@ def evaluate_batch(
         task = get_task(name)
         patterns = np.stack([g.sequences[k] for g in genes])
         traj = simulate_task(
-            truss, channels, patterns, task.seconds, con, var, dtype=np.dtype(cfg.dtype).type
-        )
+            truss, channels, patterns, task.seconds, con, var,
+            dtype=np.dtype(cfg.dtype).type, record_every_s=RECORD_EVERY_S,
+        )  # fmt: skip
         out[:, k] = task.objective(truss, traj)
     return out
 

@@ -44,7 +44,7 @@ class GAConfig:
     """Sizes and schedule of the GA."""
 
     population: int = 64
-    generations: int = 50
+    generations: int = 40
     loop_generations: int = 20
     archive_size: int = 64
     random_search: bool = False

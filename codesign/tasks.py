@@ -5,11 +5,13 @@ A `Task` turns a `Trajectory` (positions (T, B, V, 3) of B designs) into physica
 measures (`body_measures`) so reports and the RL reward read the same numbers:
 
 - heading: yaw of the body group from a 2-D best-fit (Kabsch) rotation of its joints' (x, y)
-  against the start pose, unwrapped over the recorded frames (left turns positive);
+  against the start pose, unwrapped over the recorded frames (left turns positive), at the
+  end and its largest magnitude over the frames (`max_abs_heading_deg`);
 - forward/lateral: displacement of the body's centroid along/across the truss's front, where
   the front is the file's `front` turned by the start pose's yaw against the build geometry;
 - tilt: angle of the tabletop's best-fit 3-D rotation from the start pose applied to the
-  vertical (the standing table's tabletop is level, so this is its tilt to the horizontal);
+  vertical (the standing table's tabletop is level, so this is its tilt to the horizontal),
+  at the end and its largest value over the frames (`max_tilt_deg`);
 - height: mean height of the tabletop joints, and its drop as metres and as a fraction;
 - cheating: `clearance_m` is the lowest any non-leg joint came during the rollout
   (`Trajectory.z_min`); below `CONTACT_M` the body touched the ground. `fallen` is that, or the
@@ -97,7 +99,8 @@ def body_measures(truss: Truss, traj: Trajectory) -> Measures:
 
     # Heading per frame against the start, unwrapped so a long turn is not folded back.
     per_frame = yaw_deg(start[None, :, body, :2], pos[:, :, body, :2])  # (T, B)
-    heading = np.degrees(np.unwrap(np.radians(per_frame), axis=0))[-1]
+    headings = np.degrees(np.unwrap(np.radians(per_frame), axis=0))
+    heading = headings[-1]
 
     build_yaw = yaw_deg(truss.nodes[body, :2], start[:, body, :2])  # (B,)
     th = np.radians(build_yaw)
@@ -110,7 +113,8 @@ def body_measures(truss: Truss, traj: Trajectory) -> Measures:
 
     h0 = start[:, top, 2].mean(axis=1)
     h1 = end[:, top, 2].mean(axis=1)
-    tilt = tilt_of(start[:, top], end[:, top])
+    tilts = tilt_of(np.broadcast_to(start[None][:, :, top], pos[:, :, top].shape), pos[:, :, top])
+    tilt = tilts[-1]
     body_tilt = tilt_of(start[:, body], end[:, body]) if len(body) >= 3 else np.zeros_like(h0)
 
     nonleg = non_leg_nodes(truss)
@@ -124,7 +128,9 @@ def body_measures(truss: Truss, traj: Trajectory) -> Measures:
         "forward_m": forward,
         "lateral_m": lateral,
         "heading_deg": heading,
+        "max_abs_heading_deg": np.abs(headings).max(axis=0),
         "tilt_deg": tilt,
+        "max_tilt_deg": tilts.max(axis=0),
         "height_m": h1,
         "start_height_m": h0,
         "drop_m": h0 - h1,
@@ -193,12 +199,12 @@ LEVEL_COST_M_PER_DEG = 0.01  # drop score lost per degree of tilt beyond the sla
 
 
 def _forward_score(m: Measures) -> np.ndarray:
-    drift = np.maximum(np.abs(m["heading_deg"]) - HEADING_SLACK_DEG, 0.0)
+    drift = np.maximum(m["max_abs_heading_deg"] - HEADING_SLACK_DEG, 0.0)
     return m["forward_m"] - HEADING_COST_M_PER_DEG * drift
 
 
 def _lower_score(m: Measures) -> np.ndarray:
-    off_level = np.maximum(m["tilt_deg"] - LEVEL_SLACK_DEG, 0.0)
+    off_level = np.maximum(m["max_tilt_deg"] - LEVEL_SLACK_DEG, 0.0)
     return m["drop_m"] - LEVEL_COST_M_PER_DEG * off_level
 
 
@@ -233,7 +239,8 @@ register_task(
         name="forward",
         seconds=24.0,
         description="walk along the truss's front keeping its heading; score = metres forward "
-        f"minus {HEADING_COST_M_PER_DEG} m per degree of drift beyond {HEADING_SLACK_DEG:g}",
+        f"minus {HEADING_COST_M_PER_DEG} m per degree of the largest heading drift beyond "
+        f"{HEADING_SLACK_DEG:g}",
         score=_forward_score,
         units="m",
         fall_penalty=5.0,
@@ -246,7 +253,7 @@ register_task(
         name="lower",
         seconds=12.0,
         description="lower the tabletop keeping it level; score = metres of drop minus "
-        f"{LEVEL_COST_M_PER_DEG} m per degree of tilt beyond {LEVEL_SLACK_DEG:g}",
+        f"{LEVEL_COST_M_PER_DEG} m per degree of the largest tilt beyond {LEVEL_SLACK_DEG:g}",
         score=_lower_score,
         units="m",
         fall_penalty=1.0,

@@ -166,3 +166,24 @@ def test_measures_on_a_real_batched_rollout() -> None:
 def test_yaw_of_identical_points_is_zero() -> None:
     p = np.random.default_rng(0).normal(size=(5, 2))
     assert yaw_deg(p, p) == pytest.approx(0.0)
+
+
+def test_kept_heading_and_level_count_the_worst_moment_not_just_the_end() -> None:
+    """Swerving 30 degrees mid-walk costs forward score; tipping mid-lowering costs drop."""
+    mid = _rot_z(START + [0.5, 0, 0], 30.0)
+    tr = _traj([START[None], mid[None], (START + [1.0, 0, 0])[None]])
+    m = get_task("forward").measure(TABLE, tr)
+    assert m["heading_deg"][0] == pytest.approx(0.0, abs=1e-9)
+    assert m["max_abs_heading_deg"][0] == pytest.approx(30.0)
+    assert get_task("forward").objective(TABLE, tr)[0] == pytest.approx(1.0 - 0.01 * 25.0)
+    top = top_nodes(TABLE)
+    tipped, low = START.copy(), START.copy()
+    c = tipped[top].mean(axis=0)
+    t = np.radians(20.0)
+    r = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+    tipped[top] = (tipped[top] - c) @ r.T + c
+    low[top, 2] -= 0.1
+    m = get_task("lower").measure(TABLE, _traj([START[None], tipped[None], low[None]]))
+    assert m["tilt_deg"][0] == pytest.approx(0.0, abs=1e-6)
+    assert m["max_tilt_deg"][0] == pytest.approx(20.0)
+    assert m["score"][0] == pytest.approx(0.1 - 0.01 * 17.0)

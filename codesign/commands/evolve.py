@@ -8,6 +8,7 @@ channels.json, sequences.json, pareto.json and evolve.rrd.
 from __future__ import annotations
 
 import json
+import signal
 import time
 from pathlib import Path
 
@@ -149,6 +150,10 @@ def _refine(
     return chosen, [{"candidate": int(i), **r} for i, lg in logs.items() for r in lg]
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def _line(h: dict, total: int, dt: float) -> str:
     best = "  ".join(f"{t} {v:.3g}" for t, v in h["best_ever"].items())
     return (f"gen {h['generation']:4d}/{total}  evals {h['evaluations']:6d}  best: {best}  "
@@ -245,6 +250,7 @@ def evolve(truss_path, tasks, population, generations, loop_generations, n_steps
                    loop_generations=loop_generations, random_search=random_search)  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     hist = out / "history.jsonl"
+    signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as cleanly as Ctrl-C
     with Evaluator(truss, EvalConfig(names), workers=workers) as ev:
         ga = GA(truss, spec, cfg, seed, ev)
         if resume:
@@ -263,7 +269,7 @@ def evolve(truss_path, tasks, population, generations, loop_generations, n_steps
             while ga.generation < generations:
                 elapsed = time.monotonic() - t0
                 if max_minutes > 0 and elapsed + last > max_minutes * 60 * GA_SHARE:
-                    stopped = f"time limit of {max_minutes:g} min"
+                    stopped = f"the GA's share ({GA_SHARE:.0%}) of --max-minutes {max_minutes:g}"
                     break
                 g0 = time.monotonic()
                 h = ga.step()
@@ -307,8 +313,8 @@ def evolve(truss_path, tasks, population, generations, loop_generations, n_steps
 
 def format_measures(task: str, m: dict[str, float]) -> str:
     """One line of a task's physical measures."""
-    keys = ["objective", "forward_m", "heading_deg", "tilt_deg", "drop_m", "drop_frac",
-            "clearance_m"]  # fmt: skip
+    keys = ["objective", "forward_m", "heading_deg", "max_abs_heading_deg", "tilt_deg",
+            "max_tilt_deg", "drop_m", "drop_frac", "clearance_m"]  # fmt: skip
     extra = [k for k in m if k.endswith("_error_deg") or k == "forward_m_per_min"]
     parts = [f"{k}={m[k]:.3f}" for k in keys + extra if k in m]
     parts.append("FALLEN" if m.get("fallen") else "standing")
