@@ -153,6 +153,29 @@ def test_faulty_wire_run_completes_and_no_corrupt_frame_moves_a_valve(sil_factor
     assert "retx 0 " not in r.stdout.strip().splitlines()[-3]
 
 
+def test_delayed_bytes_only_slow_the_link(sil_factory):
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
+                      "--delay", "0.02", "--delay-ms", "30")  # fmt: skip
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "10", "--speed",
+             SPEED)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    pins = dedup(sil.masks())
+    assert is_subsequence([m for m in pins if m], dedup(step_masks(r.stdout)))
+
+
+def test_a_device_gone_silent_ends_the_run_with_vented_valves(sil_factory):
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
+                      "--silent-after", "3")  # fmt: skip
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "100", "--speed",
+             SPEED)  # fmt: skip
+    assert r.returncode == 1
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: ") and "no reply" in last, r.stderr
+    assert "could not confirm the valves vented" in r.stderr
+    # It still hears: the host's last SET_VALVES 0 (or its deadman) vented it.
+    assert sil.wait_pins(lambda p: p.mask == 0, 1.0, start=len(sil.pins()) - 1) is not None
+
+
 def _wait_for_hold(sil, mask: int, timeout: float = 15.0):
     ev = sil.wait_pins(lambda p: p.mask == mask, timeout)
     assert ev is not None, f"the valves never showed 0x{mask:02x}: {sil.masks()}"
