@@ -134,36 +134,58 @@ def default_ppo_config(task: Task, num_updates: int, seed: int, n_steps: int) ->
 
 
 def _play_sequence(
-    step, obs: np.ndarray, acts: np.ndarray
+    step,
+    obs: np.ndarray,
+    acts: np.ndarray,
+    rng: np.random.Generator | None = None,
+    epsilon: float = 0.0,
+    num_actions: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Play one episode of open-loop actions: observations (T, N, D), returns-to-go (T, N) and
-    the observation returned by the last step."""
+    """Play one episode of the open-loop actions, each env taking a random action instead with
+    probability `epsilon`: observations (T, N, D), returns-to-go (T, N) and the observation
+    returned by the last step."""
     ep_obs, ep_rew = [], []
+    n = len(obs)
     for a in acts:
         ep_obs.append(obs)
-        obs, rew = step(np.full(len(obs), a))[:2]
+        act = np.full(n, a)
+        if rng is not None and epsilon > 0:
+            swap = rng.random(n) < epsilon
+            act[swap] = rng.integers(0, num_actions, swap.sum())
+        obs, rew = step(act)[:2]
         ep_rew.append(rew)
     return np.stack(ep_obs), np.cumsum(np.stack(ep_rew)[::-1], axis=0)[::-1], obs
 
 
+WARM_CLEAN, WARM_NOISY, WARM_EPSILON = 2, 3, 0.25
+
+
 def warm_start(
-    trainer: Trainer, env: TrussVecEnv, seq: Sequence, design: Design, task: Task, episodes: int = 2
+    trainer: Trainer, env: TrussVecEnv, seq: Sequence, design: Design, task: Task
 ) -> dict:
     """Fit the actor to the open-loop sequence and the critic to its returns (module docstring).
 
-    Data: `episodes` batches of the sequence played in `env` (the trainer's own env, so its
-    generators move on as training would) plus the nominal episode, weighted like a batch, so
-    that the warm-started policy replays the sequence exactly from the nominal start.
+    The expert is the sequence itself: at step t its action is row t whatever the state. Data:
+    `WARM_CLEAN` batches of the sequence played in `env` (the trainer's own env, so its
+    generators move on as training would), `WARM_NOISY` batches where each env strays with a
+    random action with probability `WARM_EPSILON` (labelled with the sequence's action, as
+    DAgger would: the warm policy then replays the sequence from states it strays into too),
+    and the nominal episode weighted like a batch, so that the warm-started policy replays
+    the sequence exactly from the nominal start. The critic is fitted on clean episodes only.
     """
     agent, n = trainer.agent, env.num_envs
     acts = open_loop_actions(seq, env.core.n_steps, env.core.period)
-    xs, ys, gs = [], [], []
+    rng = np.random.default_rng(np.random.SeedSequence([trainer.config.seed, 5]))
+    xs, ys, gs, clean = [], [], [], []
     obs, _ = env.reset()
-    for _ in range(episodes):
-        o, g, obs = _play_sequence(lambda a: env.step(a)[:2], obs, acts)  # autoreset
+    for k in range(WARM_CLEAN + WARM_NOISY):
+        eps = 0.0 if k < WARM_CLEAN else WARM_EPSILON
+        step = lambda a: env.step(a)[:2]  # noqa: E731
+        o, g, obs = _play_sequence(step, obs, acts, rng, eps, trainer.num_actions)  # autoreset
         xs.append(o.reshape(-1, o.shape[-1]))
         ys.append(np.repeat(acts, n))
         gs.append(g.reshape(-1))
+        clean.append(np.full(g.size, eps == 0.0))
     nominal = TrussBatch(design.truss, design.channel_map.channels, task,
                          dataclasses.replace(env.core.config, randomize=False), 1,
                          design.channel_map.contraction)  # fmt: skip
@@ -172,15 +194,18 @@ def warm_start(
     xs.append(np.repeat(o.reshape(-1, o.shape[-1]), n, axis=0))
     ys.append(np.repeat(acts, n))
     gs.append(np.repeat(g.reshape(-1), n))
+    clean.append(np.ones(len(acts) * n, dtype=bool))
     x = torch.as_tensor(np.concatenate(xs))
     y = torch.as_tensor(np.concatenate(ys))
     g = torch.as_tensor(np.concatenate(gs), dtype=torch.float32)
+    mask = torch.as_tensor(np.concatenate(clean))
     agent.obs_norm.update(x)
     xn = agent.obs_norm(x)
     opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
     ce = torch.nn.CrossEntropyLoss(label_smoothing=0.1)
     for _ in range(300):
-        loss = ce(agent.actor(xn), y) + 0.5 * ((agent.value(xn) - g) ** 2).mean()
+        value_loss = ((agent.value(xn[mask]) - g[mask]) ** 2).mean()
+        loss = ce(agent.actor(xn), y) + 0.5 * value_loss
         opt.zero_grad()
         loss.backward()
         opt.step()
