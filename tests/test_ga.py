@@ -175,6 +175,12 @@ def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
     pareto = json.loads((out / "pareto.json").read_text())
     assert pareto["format"] == "truss-pareto/1" and pareto["members"]
     assert set(pareto["members"][pareto["chosen"]]["objectives"]) == set(TASK_NAMES)
+    from sim.rrlog import summarize_rrd
+
+    rrd = summarize_rrd(out / "evolve.rrd")
+    assert rrd["/objectives/_ga_turn/best"]["rows"] == 2
+    assert "generation" in rrd["/objectives/_ga_turn/best"]["timelines"]
+    assert "generation" not in rrd["/replay/_ga_turn/joints"]["timelines"]
     assert _invoke(_args(out, 2)).exit_code != 0  # refuses to overwrite without --resume
     r = _invoke([*_args(out, 3), "--resume"])
     assert r.exit_code == 0, r.output

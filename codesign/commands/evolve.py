@@ -116,6 +116,7 @@ def _write_rrd(path: Path, truss: Truss, history: Path, cmap, trajs: dict) -> No
     except ImportError:
         log_trajectory = None
     if log_trajectory is not None:
+        rec.reset_time()  # replays live on their own sim_time timeline, not at a generation
         log_ground(rec)
         for t, traj in trajs.items():
             log_trajectory(rec, truss, traj, cmap.channels, entity=f"replay/{t}")
