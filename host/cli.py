@@ -309,7 +309,7 @@ def sibling(path: str, given: str | None, name: str, option: str) -> str:
     "--truss",
     "truss_path",
     type=click.Path(dir_okay=False),
-    help="truss file (default: truss.json next to the sequences)",
+    help="truss file (default: found from channels.json, as truss-codesign does)",
 )
 @click.option(
     "--channels",
@@ -339,15 +339,16 @@ def play(
 ) -> None:
     """Open loop: play a task's valve sequence from sequences.json."""
     from export.design_files import load_channels, load_sequences
+    from host.designs import find_truss
     from host.link import vent_on_exit
     from host.runner import play_sequence
     from host.twin import PlantLink, Twin
-    from sim.truss import load_truss
 
     if rrd and spawn:
         raise UserError("give --rrd or --spawn, not both")
-    truss = load_truss(sibling(seq_path, truss_path, "truss.json", "--truss"))
-    cmap = load_channels(sibling(seq_path, channels_path, "channels.json", "--channels"), truss)
+    channels_file = sibling(seq_path, channels_path, "channels.json", "--channels")
+    truss = find_truss(channels_file, truss_path)
+    cmap = load_channels(channels_file, truss)
     seqs = load_sequences(seq_path, truss, cmap)
     if task not in seqs:
         raise UserError(f"{seq_path}: no task {task!r} (it has {', '.join(sorted(seqs))})")

@@ -3,6 +3,7 @@ loaders (which validate them against the truss)."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -42,3 +43,27 @@ def plant_design(
             )
         return channel_array(pol.channels), pol.channel_map.contraction
     return default_channels(truss), None
+
+
+def find_truss(channels_path: str, truss_path: str | None = None) -> Truss:
+    """The truss a design folder was made for: `truss_path`, else truss.json beside
+    channels.json, else the example truss named in channels.json (examples/<name>.json),
+    checked against the hash channels.json carries (the same search as truss-codesign)."""
+    from sim.jsonio import FileFormatError, read_json
+    from sim.truss import load_truss
+
+    if truss_path:
+        return load_truss(truss_path)
+    doc = read_json(channels_path)
+    name = str(doc.get("truss_name", "")) if isinstance(doc, dict) else ""
+    here = Path(channels_path).parent
+    root = Path(__file__).resolve().parents[1]
+    for path in (here / "truss.json", Path("examples") / f"{name}.json",
+                 root / "examples" / f"{name}.json"):  # fmt: skip
+        if path.is_file():
+            truss = load_truss(path)
+            if truss.hash == doc.get("truss_hash"):
+                return truss
+    raise FileFormatError(
+        f"{channels_path}: cannot find its truss (hash {doc.get('truss_hash')}); give --truss"
+    )
