@@ -101,14 +101,14 @@ def test_run_at_real_time_keeps_the_deadman_fed(sil_factory):
 
 
 def _small_design_files(tmp_path: Path) -> Path:
-    """truss.json, channels.json (the policy's map) and sequences.json side by side."""
+    """channels.json (the policy's map) and sequences.json side by side, as evolve writes
+    them: `play` finds the truss from the name in channels.json (examples/small.json)."""
     from export.design_files import Sequence, save_channels, save_sequences
     from export.policy import load_policy
-    from sim.truss import load_truss, save_truss
+    from sim.truss import load_truss
 
     truss = load_truss(SMALL)
     cmap = load_policy(POLICY).channel_map
-    save_truss(truss, tmp_path / "truss.json")
     save_channels(tmp_path / "channels.json", truss, cmap)
     pattern = np.array([[1, 0, 0], [1, 1, 0], [0, 1, 1]], dtype=bool)
     seqs = {"forward": Sequence(pattern, 9.0, 3.0)}
