@@ -86,6 +86,25 @@ def plant_rtf(truss_path: str, seconds: float = 5.0) -> tuple[float, float]:
     return rtf, plant.sim.dt / rtf * 1e6
 
 
+def emulator_flat_out(seconds: float = 4.0) -> dict:
+    """The whole `truss-host sil` process at --speed 100 on the table: the speed it achieved
+    (plant, wire loop and all), from its exit line."""
+    import re
+    import signal
+
+    proc = subprocess.Popen(
+        [*_truss_host(), "sil", "--truss", "examples/table.json", "--speed", "100"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    time.sleep(seconds)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=10)
+    m = re.search(r"at ([\d.]+)x real time", err)
+    return {"name": "SIL emulator flat out (table)", "value": float(m.group(1)) if m else 0.0,
+            "unit": "x real time", "detail": f"truss-host sil --speed 100 for {seconds:g} s, "
+            "speed achieved including startup"}  # fmt: skip
+
+
 def run() -> list[dict]:
     from export.policy import load_policy
 
@@ -138,6 +157,7 @@ def run() -> list[dict]:
         finally:
             _stop(proc)
 
+    out.append(emulator_flat_out())
     for name in ("table", "small"):
         rtf, us = plant_rtf(f"examples/{name}.json")
         out.append({"name": f"SIL plant real-time factor ({name})", "value": rtf,
