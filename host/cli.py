@@ -202,7 +202,7 @@ def open_link(
             if deadman_ms is not None:
                 link.set_deadman(deadman_ms)
     except BaseException:
-        link._drop_port()
+        link.release_port()
         raise
     link.start_keepalive()
     return link

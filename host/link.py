@@ -209,7 +209,7 @@ class DeviceLink(DeviceClient):
     def _reconnect(self, why: Exception) -> None:
         """Reopen the port and redo HELLO until reconnect_s passes; refuse a faulted device."""
         self.note(f"{self.url}: link lost ({why}); reconnecting for up to {self.reconnect_s:g} s")
-        self._drop_port()
+        self.release_port()
         deadline = time.monotonic() + self.reconnect_s
         last: Exception = why
         while time.monotonic() < deadline:
@@ -218,7 +218,7 @@ class DeviceLink(DeviceClient):
                 st = super().request(P.Status(), P.StatusInfo)
             except DeviceError as exc:
                 last = exc
-                self._drop_port()
+                self.release_port()
                 time.sleep(0.2)
                 continue
             self.health.reconnects += 1
@@ -240,7 +240,8 @@ class DeviceLink(DeviceClient):
             f"last command"
         )
 
-    def _drop_port(self) -> None:
+    def release_port(self) -> None:
+        """Stop the reader and close the port without venting (nothing to vent, or no port)."""
         self._stop_reader()
         port, self._port = self._port, None
         if port is not None:
@@ -342,7 +343,7 @@ class DeviceLink(DeviceClient):
         elif self._deadman_restore is not None:
             with contextlib.suppress(DeviceError):
                 self.config(self._deadman_restore)
-        self._drop_port()
+        self.release_port()
 
 
 @contextlib.contextmanager
