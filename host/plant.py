@@ -69,7 +69,7 @@ class Plant:
 
     def advance_to(self, sim_time: float, max_steps: int | None = None) -> int:
         """Step until `sim_time` seconds (at most `max_steps` steps); returns steps taken."""
-        due = int(sim_time / self.sim.dt) - self.sim.steps
+        due = int(sim_time / self.sim.dt + 1e-6) - self.sim.steps
         n = max(0, due if max_steps is None else min(due, max_steps))
         if n:
             self.sim.advance(n)
