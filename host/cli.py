@@ -208,6 +208,19 @@ def open_link(
     return link
 
 
+def loop_speed(speed: float | None, plant) -> float:
+    """--speed, else the emulator's (from its plant link), else 1 (a real board)."""
+    if speed is not None and not speed > 0:
+        raise UserError(f"--speed {speed}: give a positive factor")
+    emulated = float(plant.state().get("speed", 1.0)) if plant is not None else None
+    if speed is None:
+        return emulated or 1.0
+    if emulated is not None and abs(emulated - speed) > 1e-9:
+        click.echo(f"note: the emulator runs at {emulated:g}x, the loop at --speed {speed:g}",
+                   err=True)  # fmt: skip
+    return speed
+
+
 def recorder_for(truss, channels, rrd: str | None, spawn: bool):
     """A RunRecorder when --rrd or --spawn was given."""
     if not (rrd or spawn):
@@ -231,7 +244,11 @@ def recorder_for(truss, channels, rrd: str | None, spawn: bool):
     help="observation source (plant: SIL emulator only)",
 )
 @click.option("--link", "link_path", help="the SIL emulator's plant socket (sil --link)")
-@click.option("--speed", default=1.0, show_default=True, help="match the emulator's --speed")
+@click.option(
+    "--speed",
+    type=float,
+    help="control periods / this, to match the emulator's --speed [from --link, else 1]",
+)
 @control_options
 def run(
     port: str,
@@ -244,7 +261,7 @@ def run(
     spawn: bool,
     observer: str,
     link_path: str | None,
-    speed: float,
+    speed: float | None,
 ) -> None:
     """Closed loop: run an ONNX policy on the device, observing through the digital twin."""
     from host.designs import load_policy_file
@@ -260,6 +277,7 @@ def run(
         raise UserError(f"--steps {steps}: give at least 1")
     policy = load_policy_file(policy_path)
     plant = PlantLink(link_path) if link_path else None
+    speed = loop_speed(speed, plant)
     recorder = recorder_for(policy.truss, policy.channels, rrd, spawn)
     try:
         with vent_on_exit(open_link(port, reconnect, policy.n_channels, clear, deadman_ms)) as link:
@@ -320,7 +338,11 @@ def sibling(path: str, given: str | None, name: str, option: str) -> str:
 @click.option("--rrd", type=click.Path(dir_okay=False), help="write a rerun recording here")
 @click.option("--spawn", is_flag=True, help="stream to a rerun viewer instead")
 @click.option("--link", "link_path", help="the SIL emulator's plant socket (sil --link)")
-@click.option("--speed", default=1.0, show_default=True, help="match the emulator's --speed")
+@click.option(
+    "--speed",
+    type=float,
+    help="control periods / this, to match the emulator's --speed [from --link, else 1]",
+)
 @control_options
 def play(
     port: str,
@@ -335,7 +357,7 @@ def play(
     rrd: str | None,
     spawn: bool,
     link_path: str | None,
-    speed: float,
+    speed: float | None,
 ) -> None:
     """Open loop: play a task's valve sequence from sequences.json."""
     from export.design_files import load_channels, load_sequences
@@ -358,6 +380,7 @@ def play(
     if n_loops < 1:
         raise UserError(f"--loops {loops}: give at least 1")
     plant = PlantLink(link_path) if link_path else None
+    speed = loop_speed(speed, plant)
     recorder = recorder_for(truss, cmap.channels, rrd, spawn)
     try:
         with vent_on_exit(open_link(port, reconnect, truss.n_channels, clear, deadman_ms)) as link:

@@ -19,8 +19,8 @@ PINS reports. Fault injection (drop, corrupt or delay bytes, go silent, reset) w
 modes: in firmware mode the emulator then puts its own pty in front of the harness's.
 
 Side channel (`link_path`): a Unix stream socket. A client writes the line `state` and gets
-one JSON line back: `{"format": "truss-sil-state/1", "sim_time_s", "mask", "positions",
-"velocities", "rest_lengths"}` of the plant, so `truss-host run --observer plant` can observe
+one JSON line back: `{"format": "truss-sil-state/1", "speed", "sim_time_s", "mask",
+"positions", "velocities", "rest_lengths"}` of the plant, so `truss-host run --observer plant` can observe
 the true truss. Any other line is answered with `{"error": "..."}`.
 
 Signals: SIGTERM, SIGINT and SIGHUP vent every valve and stop; SIGUSR1 resets the device (as
@@ -418,7 +418,7 @@ class Emulator:
                 line, _, rest = bytes(buf).partition(b"\n")
                 buf[:] = rest
                 if line.strip() == b"state":
-                    reply = {"format": STATE_FORMAT, **self.plant.state()}
+                    reply = {"format": STATE_FORMAT, "speed": self.speed, **self.plant.state()}
                 else:
                     reply = {"error": f"unknown request {line.strip()[:40]!r}; send 'state'"}
                 with contextlib.suppress(OSError):

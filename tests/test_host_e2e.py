@@ -52,9 +52,12 @@ def test_run_policy_against_sil_with_recording(sil_factory, tmp_path):
     sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
                       "--link", sock)  # fmt: skip
     rrd = tmp_path / "run.rrd"
-    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "6", "--speed",
-             SPEED, "--rrd", str(rrd), "--link", sock)  # fmt: skip
+    t = time.monotonic()
+    # No --speed: the loop takes the emulator's from its plant link.
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "6", "--rrd",
+             str(rrd), "--link", sock)  # fmt: skip
     assert r.returncode == 0, r.stderr
+    assert time.monotonic() - t < 6 * 1.0 * 0.5, "the loop did not run at the emulator's speed"
     masks = step_masks(r.stdout)
     assert len(masks) == 6
     assert "step 6/6" in r.stdout and "loop" in r.stdout and "link rtt" in r.stdout
