@@ -99,13 +99,19 @@ def link_counters(link: DeviceLink) -> dict[str, float]:
     return out
 
 
-def health_text(link: DeviceLink) -> str:
+def health_text(link: DeviceLink, since: dict[str, float] | None = None) -> str:
+    """`link ok` or `link noisy` (retransmits or damaged frames since `since`), then counters."""
     c = link_counters(link)
+    word = "ok"
+    if since is not None:
+        lost = sum(c[k] - since.get(k, 0) for k in ("retransmits", "bad_frames"))
+        word = "ok" if lost == 0 else "noisy"
     dev = ""
     if "crc_errors" in c:
         dev = f" dev crc {c['crc_errors']:.0f} framing {c['framing_errors']:.0f}"
     return (
-        f"link rtt {c['rtt_ms']:.1f} ms retx {c['retransmits']:.0f} bad {c['bad_frames']:.0f}{dev}"
+        f"link {word} rtt {c['rtt_ms']:.1f} ms retx {c['retransmits']:.0f} "
+        f"bad {c['bad_frames']:.0f}{dev}"
     )
 
 
@@ -133,6 +139,7 @@ class Loop:
         self.status = status or StatusLine()
         self.result = RunResult()
         self.plant_start = None if plant is None else plant.state()["positions"]
+        self._counters = link_counters(link)
         self.t0 = time.monotonic()
         if recorder is not None:
             shown = link.on_note
@@ -188,9 +195,10 @@ class Loop:
                 None if plant_state is None else plant_state["mask"],
             )
         parts = " ".join(f"{key} {v:.2f}" for key, v in timing.items() if key != "loop")
+        counters, self._counters = self._counters, link_counters(self.link)
         self.status.show(
             f"step {k + 1}/{n} mask 0x{acked:02x} loop {loop_ms:.1f} ms ({parts}) "
-            f"{health_text(self.link)}"
+            f"{health_text(self.link, counters)}"
         )
         self.sleep_until(k + 1)
 

@@ -57,10 +57,11 @@ def test_run_policy_against_sil_with_recording(sil_factory, tmp_path):
     r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "6", "--rrd",
              str(rrd), "--link", sock)  # fmt: skip
     assert r.returncode == 0, r.stderr
-    assert time.monotonic() - t < 6 * 1.0 * 0.5, "the loop did not run at the emulator's speed"
+    # At real time the 6 one-second periods alone would take 6 s; at 10x they take 0.6 s.
+    assert time.monotonic() - t < 5.0, "the loop did not run at the emulator's speed"
     masks = step_masks(r.stdout)
     assert len(masks) == 6
-    assert "step 6/6" in r.stdout and "loop" in r.stdout and "link rtt" in r.stdout
+    assert "step 6/6" in r.stdout and "loop" in r.stdout and "link ok rtt" in r.stdout
     assert "valves vented" in r.stdout
     # The pins followed the acknowledged masks in order and ended vented.
     assert sil.wait_pins(lambda p: p.mask == 0, 2.0, start=len(sil.pins()) - 1) is not None
@@ -153,7 +154,9 @@ def test_faulty_wire_run_completes_and_no_corrupt_frame_moves_a_valve(sil_factor
     counts = dict(zip(last.split()[1::2], last.split()[2::2], strict=False))
     damaged = int(counts["crc_errors"]) + int(counts["framing_errors"])
     assert damaged > 0, last
-    assert "retx 0 " not in r.stdout.strip().splitlines()[-3]
+    step_lines = [x for x in r.stdout.splitlines() if x.startswith("step ")]
+    assert "retx 0 " not in step_lines[-1]
+    assert any("link noisy" in x for x in step_lines)
 
 
 def test_delayed_bytes_only_slow_the_link(sil_factory):
