@@ -16,13 +16,21 @@ from pathlib import Path
 import click
 import numpy as np
 
-SIM_SECONDS_BUDGET = 60_000.0
-"""Default training budget in simulated truss-seconds (all envs): ~8 min on 2 busy cores."""
+MAX_DEFAULT_PERIOD_S = 1.0
+SIM_SECONDS_BUDGET = 30_000.0
+"""Default training budget in simulated truss-seconds (all envs): ~5 min alone, ~10 min on 2 shared cores."""
 
 
 def default_updates(task_seconds: float, num_envs: int = 32) -> int:
     """Updates that fit the default budget (each update plays two episodes per env)."""
     return max(1, math.ceil(SIM_SECONDS_BUDGET / (2 * num_envs * task_seconds)))
+
+
+def default_control_period(step_seconds: float) -> float:
+    """The sequence step split into whole parts of at most `MAX_DEFAULT_PERIOD_S` (1 s of a
+    3 s step): a policy that can act within a GA step reacts to a perturbed world, which one
+    acting once per step could not do measurably better than the sequence (docs/policies.md)."""
+    return step_seconds / math.ceil(step_seconds / MAX_DEFAULT_PERIOD_S - 1e-9)
 
 
 @click.command()
@@ -42,7 +50,7 @@ def default_updates(task_seconds: float, num_envs: int = 32) -> int:
     "--control-period",
     type=float,
     default=None,
-    help="Seconds per action; must divide the sequence step [the sequence step].",
+    help="Seconds per action; must divide the sequence step [the step / ceil(step / 1 s)].",
 )
 @click.option("--no-warm-start", is_flag=True, help="Start PPO from scratch, not from the GA.")
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
@@ -74,7 +82,8 @@ def train(
     folder = Path(design_dir)
     design = load_design(folder, truss_path)
     task = get_task(task_name)
-    period = {} if control_period is None else {"control_period_s": control_period}
+    step = design.sequence(task.name).step_seconds
+    period = {"control_period_s": control_period or default_control_period(step)}
     cfg = env_config(design, task, randomize, reward=reward, **period)
     env = TrussVecEnv(design.truss, design.channel_map.channels, task, 32, cfg,
                       design.channel_map.contraction, seed=seed)  # fmt: skip
