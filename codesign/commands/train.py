@@ -18,7 +18,8 @@ import numpy as np
 
 MAX_DEFAULT_PERIOD_S = 1.0
 SIM_SECONDS_BUDGET = 30_000.0
-"""Default training budget in simulated truss-seconds (all envs): ~5 min alone, ~10 min on 2 shared cores."""
+"""Default training budget in simulated truss-seconds (all envs together): about 5 minutes
+alone on this machine's 2 cores, 10 when they are shared."""
 
 
 def default_updates(task_seconds: float, num_envs: int = 32) -> int:
