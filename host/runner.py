@@ -140,6 +140,7 @@ class Loop:
         self.result = RunResult()
         self.plant_start = None if plant is None else plant.state()["positions"]
         self._counters = link_counters(link)
+        self._warned_late = False
         self.t0 = time.monotonic()
         if recorder is not None:
             shown = link.on_note
@@ -181,6 +182,12 @@ class Loop:
         loop_ms = (time.perf_counter() - started) * 1000.0
         timing["loop"] = loop_ms
         self.result.steps.append(StepRecord(k, commanded, acked, loop_ms, dict(timing)))
+        if loop_ms > 1000.0 * self.wall_period and not self._warned_late:
+            self._warned_late = True
+            self.link.note(
+                f"note: a step took {loop_ms:.0f} ms, longer than the control period "
+                f"({1000.0 * self.wall_period:.0f} ms at this speed): the loop runs late"
+            )
         self.link.refresh_status()
         if self.recorder is not None:
             self.recorder.log_step(
