@@ -8,11 +8,21 @@ Imports only sim, export's loaders, numpy, pyserial, onnxruntime, rerun and clic
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import click
 
 from host.device import DeviceError
 from sim.jsonio import FileFormatError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from host.link import DeviceLink
+    from host.rrlog import RunRecorder
+    from host.twin import PlantLink
+    from sim.truss import Truss
 
 
 class UserError(click.ClickException):
@@ -157,7 +167,7 @@ def sil(
     )
 
 
-def port_option(f):
+def port_option(f: Callable) -> Callable:
     """--port and --reconnect, shared by every command that talks to a device."""
     f = click.option(
         "--reconnect",
@@ -168,7 +178,7 @@ def port_option(f):
     return click.option("--port", required=True, help="serial port, pty or socket://host:port")(f)
 
 
-def control_options(f):
+def control_options(f: Callable) -> Callable:
     """--clear and --deadman, for the commands that take control of the valves."""
     f = click.option(
         "--deadman",
@@ -187,7 +197,7 @@ def open_link(
     channels: int = 0,
     control: bool | None = None,
     deadman_ms: int | None = None,
-):
+) -> DeviceLink:
     """A connected DeviceLink (HELLO checked) with its keep-alive running. `control` (not
     None) takes control of the device, clearing an earlier session's deadman fault (and
     ESTOP/watchdog faults when True), and sets the session's deadman timeout."""
@@ -208,7 +218,7 @@ def open_link(
     return link
 
 
-def loop_speed(speed: float | None, plant) -> float:
+def loop_speed(speed: float | None, plant: PlantLink | None) -> float:
     """--speed, else the emulator's (from its plant link), else 1 (a real board)."""
     if speed is not None and not speed > 0:
         raise UserError(f"--speed {speed}: give a positive factor")
@@ -221,7 +231,9 @@ def loop_speed(speed: float | None, plant) -> float:
     return speed
 
 
-def recorder_for(truss, channels, rrd: str | None, spawn: bool):
+def recorder_for(
+    truss: Truss, channels: np.ndarray, rrd: str | None, spawn: bool
+) -> RunRecorder | None:
     """A RunRecorder when --rrd or --spawn was given."""
     if not (rrd or spawn):
         return None

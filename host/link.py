@@ -170,7 +170,7 @@ class DeviceLink(DeviceClient):
             self.keepalive_s = info.deadman_ms / 10000.0
         return info
 
-    def request(self, msg: P.Message, expect: type, retries: int | None = None, **kw: Any):
+    def request(self, msg: P.Message, expect: type, retries: int | None = None, **kw: Any) -> Any:
         """DeviceClient.request, reconnecting once when the port went away."""
         with self._lock:
             self._last_request = time.monotonic()
