@@ -189,11 +189,19 @@ class PythonDevice:
                 break
         return bytes(out)
 
-    def tick(self, now: float) -> None:
+    def tick(self, now: float) -> float:
+        """Run the device's timers up to `now`; returns when its outputs last changed (the
+        deadman trips at its deadline in device time even when this process woke late)."""
         if self.stall_until is not None and now >= self.stall_until:
-            self.reset(now, RESET_WATCHDOG)
-        elif self.stall_until is None:
-            self.core.tick(self.now_ms(now))
+            at = self.stall_until
+            self.reset(at, RESET_WATCHDOG)
+            return at
+        if self.stall_until is None:
+            due = self.core.deadline_ms()
+            if due is not None and self.now_ms(now) >= due:
+                self.core.tick(due)
+                return self.boot + due / 1000.0
+        return now
 
     def deadline(self) -> float | None:
         if self.stall_until is not None:
@@ -511,7 +519,8 @@ class Emulator:
                 assert isinstance(self.device, PythonDevice)
                 if incoming:
                     self.tx.push(self.device.feed(incoming, now), now)
-                self.device.tick(now)
+                self._apply_mask(now)
+                self._apply_mask(self.device.tick(now))
             elif fw.fd is not None:
                 self.pending_fw += incoming
                 if self.pending_fw:
