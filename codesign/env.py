@@ -5,6 +5,9 @@ One env step holds a valve state (the action, `Discrete(2**C)`, bit i = channel 
 `sim.observation` vector. Episodes last the task's `seconds` (a whole number of control
 periods) and always end `terminated` (the end is part of the task: progress is observed).
 
+The task measures read frames every `MEASURE_EVERY_S` (1 s, as the GA's rollouts: the largest
+tilt and heading drift over the rollout count) and at the end, whatever the control period.
+
 Reward. The paper pays the task objective once, at the end (`reward="terminal"`). The default
 `reward="shaped"` pays its increments instead: r_t = Phi(t+1) - Phi(t) with Phi(t) the task's
 objective of the trajectory so far (Phi(0) = 0), so the undiscounted return still equals the
@@ -42,6 +45,7 @@ from sim.truss import Truss
 
 REWARDS = ("terminal", "shaped")
 SETTLE_SECONDS = 3.0  # as long as `settled_start` lets the standing truss settle
+MEASURE_EVERY_S = 1.0  # frame interval the task measures read, as the GA's rollouts
 
 
 @dataclass(frozen=True)
@@ -172,6 +176,7 @@ class TrussBatch:
         self.draws: list[EpisodeDraw] = []
         self.t = 0
         self.frames: list[np.ndarray] = []
+        self.frame_times: list[float] = []
         self.frame_valves: list[np.ndarray] = []
         self.phi = np.zeros(num)
         self.record_every_s = record_every_s
@@ -199,6 +204,7 @@ class TrussBatch:
         self.sim.reset(starts)
         self.t = 0
         self.frames = [self.sim.positions]
+        self.frame_times = [0.0]
         self.frame_valves = [self.sim.valves.copy()]
         self.phi = np.zeros(self.num)
         self.fine = [(0.0, self.frames[0], self.frame_valves[0])]
@@ -209,7 +215,7 @@ class TrussBatch:
         progress = np.full(self.num, self.t / self.n_steps)
         return build_observation(
             self.truss,
-            self.frames[-1],
+            self.sim.positions,
             self.sim.velocities,
             self.sim.valves,
             progress,
@@ -217,9 +223,9 @@ class TrussBatch:
         )
 
     def trajectory(self) -> Trajectory:
-        """The episodes so far, one frame per control period."""
+        """The episodes so far: frames every `MEASURE_EVERY_S` and at the episode's end."""
         return Trajectory(
-            times=np.arange(len(self.frames)) * self.period,
+            times=np.array(self.frame_times),
             positions=np.stack(self.frames),
             valves=np.stack(self.frame_valves),
             z_min=self.sim.z_min.T.astype(np.float64),
@@ -240,20 +246,26 @@ class TrussBatch:
         """Hold the decoded valve states for one period; return obs, reward (B,), done."""
         a = np.asarray(actions, dtype=np.int64).reshape(self.num)
         self.sim.set_valves(decode_actions(a, self.truss.n_channels))
-        if self.record_every_s is None:
-            self.sim.run(self.period)
-        else:
-            total, sub = round(self.period / self.sim.dt), round(self.record_every_s / self.sim.dt)
-            done_steps = 0
-            while done_steps < total:
-                n = min(max(1, sub), total - done_steps)
-                self.sim.advance(n)
-                done_steps += n
-                t = (self.t * total + done_steps) * self.sim.dt
-                self.fine.append((t, self.sim.positions, self.sim.valves.copy()))
+        dt = self.sim.dt
+        total, every = round(self.period / dt), max(1, round(MEASURE_EVERY_S / dt))
+        s0 = self.t * total
+        s1 = s0 + total
+        fine = max(1, round(self.record_every_s / dt)) if self.record_every_s else 0
+        marks = {s1, *range(s0 - s0 % every + every, s1, every)}
+        if fine:
+            marks |= set(range(s0 - s0 % fine + fine, s1 + 1, fine))
+        at = s0
+        for mark in sorted(marks):
+            self.sim.advance(mark - at)
+            at = mark
+            pos, valves = self.sim.positions, self.sim.valves.copy()
+            if mark % every == 0 or (mark == s1 and self.t + 1 >= self.n_steps):
+                self.frame_times.append(mark * dt)
+                self.frames.append(pos)
+                self.frame_valves.append(valves)
+            if fine and (mark % fine == 0 or mark == s1):
+                self.fine.append((mark * dt, pos, valves))
         self.t += 1
-        self.frames.append(self.sim.positions)
-        self.frame_valves.append(self.sim.valves.copy())
         done = self.t >= self.n_steps
         if done or self.config.reward == "shaped":
             phi = self.task.objective(self.truss, self.trajectory()) / self.return_scale
@@ -366,7 +378,7 @@ class TrussVecEnv:
     def get_state(self) -> bytes:
         """Snapshot of the simulator, episode records, generators and return accumulators."""
         c = self.core
-        mutable = (c.sim, c.draws, c.t, c.frames, c.frame_valves, c.phi)
+        mutable = (c.sim, c.draws, c.t, c.frames, c.frame_times, c.frame_valves, c.phi, c.fine)
         return pickle.dumps((self.num_envs, mutable, self.rngs, self._return))
 
     def set_state(self, state: bytes) -> None:
@@ -375,7 +387,7 @@ class TrussVecEnv:
         if num != self.num_envs:
             raise ValueError(f"state holds {num} envs, this TrussVecEnv has {self.num_envs}")
         c = self.core
-        c.sim, c.draws, c.t, c.frames, c.frame_valves, c.phi = mutable
+        c.sim, c.draws, c.t, c.frames, c.frame_times, c.frame_valves, c.phi, c.fine = mutable
         self.rngs, self._return = rngs, ret
 
     def close(self) -> None:

@@ -199,3 +199,26 @@ def test_vec_env_state_round_trip_continues_exactly() -> None:
     for (obs_a, rew_a), (obs_b, rew_b) in zip(a, b, strict=True):
         np.testing.assert_array_equal(obs_a, obs_b)
         np.testing.assert_array_equal(rew_a, rew_b)
+
+
+def test_measures_read_the_same_frames_as_the_ga_at_any_control_period() -> None:
+    from codesign.env import MEASURE_EVERY_S
+    from codesign.evaluate import RECORD_EVERY_S
+
+    assert MEASURE_EVERY_S == RECORD_EVERY_S
+    lower = get_task("lower")
+    pattern = np.array([[1, 0, 1], [0, 1, 1]], dtype=bool)
+    sim = Simulator(SMALL, SMALL_CH[None])
+    sim.reset(settled_start(SMALL))
+    traj = rollout(sim, pattern[None], 12.0, step_seconds=3.0, record_every_s=RECORD_EVERY_S)
+    expect = float(lower.objective(SMALL, traj)[0])
+    for period in (3.0, 1.5, 1.0):
+        env = TrussEnv(
+            SMALL, SMALL_CH, lower, EnvConfig(control_period_s=period, reward="terminal")
+        )
+        env.reset(seed=0)
+        per_row = round(3.0 / period)
+        actions = encode_valves(pattern)[(np.arange(env.core.n_steps) // per_row) % 2]
+        ret = sum(env.step(int(a))[1] for a in actions) * env.return_scale
+        assert ret == pytest.approx(expect, rel=1e-6, abs=1e-7), period
+        np.testing.assert_allclose(env.core.trajectory().times, traj.times)
