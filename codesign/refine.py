@@ -3,7 +3,9 @@
 Given a channel map, task k's objective depends only on sequence k, so the sequences can be
 improved one task at a time without any trade-off between tasks. Each round evaluates every
 single-bit flip of every still-improving task's sequence as one batch and keeps the best
-flip when it beats the current sequence; a task stops at a local optimum. This is our
+flip when it beats the current sequence; a task stops at a local optimum. Pose tasks
+(`Task.pose`: lower, tilt) first try holding each of the 2^C valve states for the whole
+rollout, the smoothest way into a posture (a table lowering level). This is our
 addition to the paper's GA (a memetic polish of the design it picks); every evaluation is
 counted, so baselines get the same budget.
 """
@@ -15,6 +17,7 @@ from collections.abc import Callable
 import numpy as np
 
 from codesign.gene import Gene
+from codesign.tasks import get_task
 
 TaskEvaluate = Callable[[list[Gene], np.random.SeedSequence, tuple[str, ...]], np.ndarray]
 
@@ -26,6 +29,12 @@ def single_flips(seq: np.ndarray) -> np.ndarray:
     idx = np.arange(S * C)
     out[idx, idx // C, idx % C] ^= True
     return out
+
+
+def constant_patterns(n_steps: int, n_channels: int) -> np.ndarray:
+    """Every pattern (2^C, S, C) that holds one valve state for all S rows."""
+    states = (np.arange(2**n_channels)[:, None] >> np.arange(n_channels)) & 1
+    return np.repeat(states.astype(bool)[:, None, :], n_steps, axis=1)
 
 
 def refine_sequences(
@@ -44,6 +53,19 @@ def refine_sequences(
     active = list(range(len(tasks)))
     n_eval = 0
     log = []
+    S, C = gene.sequences.shape[1:]
+    for k, name in enumerate(tasks):
+        if not get_task(name).pose or should_stop():
+            continue
+        cands = constant_patterns(S, C)
+        genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
+        f = evaluate(genes, np.random.SeedSequence(seed, spawn_key=(3, k)), (name,))[:, 0]
+        n_eval += len(genes)
+        best = int(np.argmax(f))
+        if f[best] > F[k] + 1e-12:
+            gene.sequences[k] = cands[best]
+            F[k] = f[best]
+        log.append({"round": 0, "held_state": name, "objective": float(F[k])})
     for r in range(rounds):
         if not active or should_stop():
             break

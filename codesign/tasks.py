@@ -149,7 +149,9 @@ class Task:
 
     `score(measures) -> (B,)` is the honest objective in `units`; `objective` replaces it by
     `-fall_penalty` for designs that fell or touched the ground with a non-leg joint.
-    `extra(measures) -> dict` adds task-specific measures (errors to targets).
+    `extra(measures) -> dict` adds task-specific measures (errors to targets). `pose` marks a
+    task that asks for a posture rather than a gait (lower, tilt): refinement then also tries
+    holding every constant valve state.
     """
 
     name: str
@@ -159,6 +161,7 @@ class Task:
     units: str
     fall_penalty: float
     extra: Callable[[Measures], Measures] | None = field(default=None)
+    pose: bool = False
 
     def measure(self, truss: Truss, traj: Trajectory) -> Measures:
         """Physical measures (B,) per design, including this task's own errors and score."""
@@ -231,6 +234,7 @@ def tilt_task(target_deg: float = 45.0, name: str = "tilt", seconds: float = 12.
         units="deg",
         fall_penalty=180.0,
         extra=lambda m: {"tilt_error_deg": np.abs(m["tilt_deg"] - target_deg)},
+        pose=True,
     )
 
 
@@ -257,6 +261,7 @@ register_task(
         score=_lower_score,
         units="m",
         fall_penalty=1.0,
+        pose=True,
     )
 )
 register_task(tilt_task())

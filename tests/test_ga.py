@@ -233,7 +233,11 @@ def test_simulate_replays_a_designed_task(tmp_path: Path) -> None:
 
 
 def test_refinement_never_worsens_and_its_objectives_are_real() -> None:
-    from codesign.refine import refine_sequences, single_flips
+    from codesign.refine import constant_patterns, refine_sequences, single_flips
+
+    held = constant_patterns(2, 3)
+    assert held.shape == (8, 2, 3) and (held[:, 0] == held[:, 1]).all()
+    assert len({h.tobytes() for h in held}) == 8
 
     seq = np.zeros((2, 3), dtype=bool)
     flips = single_flips(seq)

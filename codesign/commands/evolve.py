@@ -16,7 +16,7 @@ import click
 import numpy as np
 
 from codesign.evaluate import EvalConfig, Evaluator, replay
-from codesign.ga import GA, GAConfig, pick, pick_order
+from codesign.ga import GA, GAConfig, front_of, pick, pick_order
 from codesign.gene import Gene, GeneSpec
 from codesign.refine import refine_sequences
 from codesign.symmetry import half_graph
@@ -127,8 +127,9 @@ def _refine(
     ga: GA, ev: Evaluator, rule: str, rounds: int, n_cand: int, deadline: float
 ) -> tuple[int, list[dict]]:
     """Hill-climb the sequences of the rule's first `n_cand` picks (each refined design
-    replaces its original in the front), then pick again among them. Each candidate gets an
-    equal share of the time left before `deadline` (monotonic seconds, inf = none)."""
+    replaces its original), drop front members the refined ones now dominate, and pick again
+    from the whole front. Each candidate gets an equal share of the time left before
+    `deadline` (monotonic seconds, inf = none)."""
     tasks = ga.spec.tasks
     order = pick_order(ga.archive.F, tasks, rule)[:n_cand]
     logs: dict[int, list[dict]] = {}
@@ -146,9 +147,13 @@ def _refine(
         pairs = "  ".join(f"{t} {a:.3g}->{b:.3g}" for t, a, b in zip(tasks, before, F, strict=True))
         click.echo(f"refined candidate {n + 1}/{len(order)} ({len(log)} rounds, {used} "
                    f"evaluations): {pairs}")  # fmt: skip
-    sub = pick(ga.archive.F[order], tasks, rule)
-    chosen = int(order[sub])
-    return chosen, [{"candidate": int(i), **r} for i, lg in logs.items() for r in lg]
+    refined = {ga.archive.genes[i].key() for i in order.tolist()}
+    ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what refinement beat
+    chosen = pick(ga.archive.F, tasks, rule)
+    log = [{"candidate": n + 1, **r} for n, lg in enumerate(logs.values()) for r in lg]
+    if ga.archive.genes[chosen].key() not in refined:
+        click.echo("note: the final pick is a front member that was not refined")
+    return chosen, log
 
 
 def _interrupt(signum: int, frame: object) -> None:
