@@ -115,3 +115,33 @@ def summarize_rrd(path: str | os.PathLike) -> dict[str, dict]:
         e["components"].update(n for n in names if ":" in n)
         e["timelines"].update(chunk.timeline_names)
     return out
+
+
+def read_points(
+    path: str | os.PathLike, entity: str, timeline: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points3D positions logged at `entity`, ordered by `timeline`: (T,) index values (seconds
+    for duration timelines, the integer for sequences) and (T, N, 3) positions."""
+    from rerun.chunk import RrdReader
+
+    want = "/" + entity.strip("/")
+    index, frames = [], []
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path != want or timeline not in chunk.timeline_names:
+            continue
+        rb = chunk.to_record_batch()
+        if "Points3D:positions" not in rb.schema.names:
+            continue
+        for t, pts in zip(
+            rb.column(timeline).to_pylist(),
+            rb.column("Points3D:positions").to_pylist(),
+            strict=True,
+        ):
+            if pts is None:
+                continue
+            index.append(t.total_seconds() if hasattr(t, "total_seconds") else float(t))
+            frames.append(np.asarray(pts, dtype=np.float64))
+    if not frames:
+        raise ValueError(f"{path}: no Points3D at {want!r} on timeline {timeline!r}")
+    order = np.argsort(index, kind="stable")
+    return np.asarray(index)[order], np.stack(frames)[order]

@@ -37,3 +37,18 @@ def test_simulate_rejects_bad_pattern():
     )  # fmt: skip
     assert out.returncode != 0
     assert "item 1 (9) is out of range 0..7 for 3 channels" in out.stderr
+
+
+def test_recorded_joints_read_back_match_the_trajectory(tmp_path):
+    from sim.rrlog import read_points
+
+    npz, rrd = tmp_path / "traj.npz", tmp_path / "traj.rrd"
+    subprocess.run(
+        [sys.executable, "-m", "codesign.cli", "simulate", "examples/small.json", "--valves", "1,2",
+         "--seconds", "3", "--sample-seconds", "0.5", "--out", str(npz), "--rrd", str(rrd)],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    times, frames = read_points(rrd, "truss/joints", "sim_time")
+    d = np.load(npz)
+    assert np.allclose(times, d["times"])
+    assert np.allclose(frames, d["positions"], atol=1e-6)  # logged as float32
