@@ -24,7 +24,7 @@ one JSON line back: `{"format": "truss-sil-state/1", "speed", "sim_time_s", "mas
 the true truss. Any other line is answered with `{"error": "..."}`.
 
 Signals: SIGTERM, SIGINT and SIGHUP vent every valve and stop; SIGUSR1 resets the device (as
-the reset button would).
+the reset button would); SIGUSR2 makes it go silent now (for `silent_for_s`, else for good).
 """
 
 from __future__ import annotations
@@ -315,6 +315,7 @@ class Emulator:
         self.stop_requested = False
         self.reset_requested = False
         self._reset_done = False
+        self.silent_from: float | None = None  # set by SIGUSR2
         self.plant_wall_s = 0.0
         self.slip_s = 0.0
         self.step_cost_s = 5e-5
@@ -385,10 +386,12 @@ class Emulator:
 
     def _silent(self, now: float) -> bool:
         f = self.faults
-        if f.silent_after_s is None:
+        start = self.silent_from
+        if start is None and f.silent_after_s is not None:
+            start = self.t0 + f.silent_after_s
+        if start is None or now < start:
             return False
-        since = now - self.t0 - f.silent_after_s
-        return since >= 0 and (f.silent_for_s is None or since < f.silent_for_s)
+        return f.silent_for_s is None or now - start < f.silent_for_s
 
     def _write_host(self) -> None:
         if self.master is None or not self.pending_tx:
@@ -441,6 +444,7 @@ class Emulator:
         for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
             handlers[sig] = signal.signal(sig, self._on_stop)
         handlers[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, self._on_reset)
+        handlers[signal.SIGUSR2] = signal.signal(signal.SIGUSR2, self._on_silence)
         code = 0
         try:
             self.reports.line(self.port)
@@ -458,6 +462,9 @@ class Emulator:
 
     def _on_reset(self, signum: int, frame: object) -> None:
         self.reset_requested = True
+
+    def _on_silence(self, signum: int, frame: object) -> None:
+        self.silent_from = time.monotonic()
 
     def _loop(self) -> int:
         fw = self.device if isinstance(self.device, FirmwareDevice) else None

@@ -171,10 +171,16 @@ def test_delayed_bytes_only_slow_the_link(sil_factory):
 
 
 def test_a_device_gone_silent_ends_the_run_with_vented_valves(sil_factory):
-    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
-                      "--silent-after", "3")  # fmt: skip
-    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "100", "--speed",
-             SPEED)  # fmt: skip
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED)
+    proc = spawn_host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "100",
+                      "--speed", SPEED)  # fmt: skip
+    try:
+        assert sil.wait_pins(lambda p: p.mask != 0, 30.0) is not None
+        sil.proc.send_signal(signal.SIGUSR2)  # its transmitter goes quiet
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    r = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     assert r.returncode == 1
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("error: ") and "no reply" in last, r.stderr
