@@ -47,7 +47,7 @@ bench: setup
 	$(PY) -m bench
 
 demo: setup
-	$(PY) -m codesign.demo
+	$(PY) -m codesign.pipeline
 
 firmware: toolchain
 	$(MAKE) -C firmware all

@@ -1,0 +1,199 @@
+"""The whole journey, as a user would type it: evolve -> train -> export -> SIL emulator ->
+`truss-host run`, then one table of measures. `make demo` runs it on the table with a budget of
+minutes; the end-to-end test runs it on the small truss with a budget of seconds.
+
+Every stage is the real command line in a subprocess, so the pipeline proves the commands, the
+files between them and the host's independence from torch, not just the library calls.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from codesign.tasks import get_task
+from sim.engine import Trajectory
+from sim.rrlog import read_points
+from sim.truss import load_truss
+
+BIN = Path(sys.executable).parent
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much search and learning the pipeline may spend."""
+
+    population: int
+    generations: int
+    evolve_minutes: float
+    updates: int | None  # PPO updates per task (None: the train command's budget)
+    sil_speed: float  # emulator speed, x real time
+    workers: int = 2
+    extra_evolve: tuple[str, ...] = field(default=())
+
+
+DEMO = Budget(population=32, generations=30, evolve_minutes=5.0, updates=None, sil_speed=10.0)
+TINY = Budget(population=8, generations=2, evolve_minutes=1.0, updates=2, sil_speed=20.0, workers=1)
+
+
+@dataclass
+class Row:
+    """One task's line of the final table; measures are the task objective in its units."""
+
+    task: str
+    units: str
+    open_loop: float
+    policy_sim: float
+    policy_emulator: float
+    recording: Path
+
+
+def say(text: str) -> None:
+    print(text, flush=True)
+
+
+def stage(title: str, args: list[str], env: dict | None = None) -> None:
+    """Run one command, echoing what it does and how long it took; fail loudly."""
+    say(f"\n==> {title}\n    $ {' '.join(args)}")
+    t0 = time.perf_counter()
+    subprocess.run(args, check=True, env=env)
+    say(f"    done in {time.perf_counter() - t0:.1f} s")
+
+
+def tool(name: str) -> str:
+    return str(BIN / name)
+
+
+def emulator_measure(truss_path: str, task_name: str, rrd: Path, period_s: float) -> float:
+    """The task objective of the plant's motion as the host run recorded it (`plant/joints`)."""
+    truss = load_truss(truss_path)
+    steps, frames = read_points(rrd, "plant/joints", "step")
+    traj = Trajectory(
+        times=steps * period_s,
+        positions=frames[:, None],
+        valves=np.zeros((len(steps), 1, truss.n_channels), dtype=bool),
+        z_min=frames[:, :, 2].min(axis=0)[None],
+    )
+    return float(get_task(task_name).objective(truss, traj)[0])
+
+
+def simulator_measures(design_dir: Path, task_name: str) -> tuple[float, float, float]:
+    """Nominal objective of the open-loop sequence and of the trained policy, and the policy's
+    control period (s)."""
+    from codesign.training import evaluation, load_design, load_policy_file
+
+    design = load_design(design_dir)
+    task = get_task(task_name)
+    agent, meta = load_policy_file(design_dir / f"policy_{task.name}.pt", design, task.name)
+    period = float(meta["control_period_s"])
+    res = evaluation(design, task, agent, period, episodes=1)
+    return (
+        float(res["open-loop nominal"]["objective"][0]),
+        float(res["policy nominal"]["objective"][0]),
+        period,
+    )
+
+
+class Emulator:
+    """`truss-host sil` in the background: its pty (first stdout line) and plant socket."""
+
+    def __init__(self, truss_path: str, channels: Path, speed: float, sock: Path) -> None:
+        args = [tool("truss-host"), "sil", "--truss", truss_path, "--channels", str(channels),
+                "--speed", str(speed), "--link", str(sock)]  # fmt: skip
+        say(f"    $ {' '.join(args)} &")
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline().strip()
+        if not line.startswith("/dev/"):
+            self.stop()
+            raise RuntimeError(f"the SIL emulator did not print its port (got {line!r})")
+        self.port = line
+        self.sock = sock
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def run_pipeline(
+    truss_path: str, out: Path, budget: Budget, tasks: tuple[str, ...], seed: int = 0
+) -> list[Row]:
+    """Evolve, train, export and run every task on the emulator; returns the table's rows."""
+    out.mkdir(parents=True, exist_ok=True)
+    design = out / "design"
+    policies = out / "policies"
+    stage(
+        f"evolving channels and sequences for {', '.join(tasks)} "
+        f"(population {budget.population}, up to {budget.generations} generations or "
+        f"{budget.evolve_minutes:g} min)",
+        [tool("truss-codesign"), "evolve", truss_path, "--tasks", ",".join(tasks),
+         "--population", str(budget.population), "--generations", str(budget.generations),
+         "--max-minutes", str(budget.evolve_minutes), "--seed", str(seed),
+         "--workers", str(budget.workers), "--out", str(design), *budget.extra_evolve],
+    )  # fmt: skip
+    for task in tasks:
+        upd = [] if budget.updates is None else ["--updates", str(budget.updates)]
+        stage(f"training a closed-loop policy for {task} (PPO, warm-started from the GA's sequence)",
+              [tool("truss-codesign"), "train", str(design), "--task", task, "--seed", str(seed), *upd])  # fmt: skip
+    stage("exporting every policy to ONNX (and the sequences for playback)",
+          [tool("truss-codesign"), "export", str(design), "--all", "--out", str(policies)])  # fmt: skip
+    rows = []
+    for task in tasks:
+        say(f"\n==> measuring {task} in the simulator")
+        open_loop, policy_sim, period = simulator_measures(design, task)
+        say(f"\n==> running {task} on the SIL emulator at {budget.sil_speed:g}x real time")
+        sock = out / f"plant_{task}.sock"
+        if sock.exists():
+            sock.unlink()
+        emu = Emulator(truss_path, design / "channels.json", budget.sil_speed, sock)
+        rrd = out / f"run_{task}.rrd"
+        try:
+            stage(f"truss-host run {task}",
+                  [tool("truss-host"), "run", "--port", emu.port, "--policy", str(policies / f"{task}.onnx"),
+                   "--link", str(sock), "--rrd", str(rrd)])  # fmt: skip
+        finally:
+            emu.stop()
+        rows.append(Row(task, get_task(task).units, open_loop, policy_sim,
+                        emulator_measure(truss_path, task, rrd, period), rrd))  # fmt: skip
+    return rows
+
+
+def format_rows(rows: list[Row]) -> str:
+    head = f"{'task':<12}{'units':<7}{'open-loop (sim)':>17}{'policy (sim)':>15}{'policy (emulator)':>19}"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(
+            f"{r.task:<12}{r.units:<7}{r.open_loop:>17.3f}{r.policy_sim:>15.3f}{r.policy_emulator:>19.3f}"
+        )
+    return "\n".join(lines)
+
+
+def main() -> int:
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    out = Path("demo_out")
+    t0 = time.perf_counter()
+    tasks = ("forward", "turn_left", "lower", "tilt")
+    rows = run_pipeline("examples/table.json", out, DEMO, tasks)
+    say("\n" + format_rows(rows))
+    say("\nMeasures are each task's objective: forward = metres along the front, turn_left and "
+        "tilt = minus the angle error in degrees, lower = tabletop drop in metres.")  # fmt: skip
+    say(f"\nrecordings (open with `.venv/bin/rerun FILE`):\n  {out / 'design' / 'evolve.rrd'}")
+    for r in rows:
+        say(f"  {out / 'design' / f'train_{r.task}.rrd'}\n  {r.recording}")
+    say(f"\ndemo finished in {(time.perf_counter() - t0) / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""The whole journey at tiny budgets on the small truss: evolve -> train -> export -> SIL
+emulator -> truss-host run, and every artefact checked."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from codesign.pipeline import TINY, format_rows, run_pipeline
+from export.design_files import load_channels, load_sequences
+from sim.rrlog import summarize_rrd
+from sim.truss import load_truss
+
+TRUSS = "examples/small.json"
+
+
+@pytest.mark.slow
+def test_pipeline_end_to_end_on_the_small_truss(tmp_path):
+    rows = run_pipeline(TRUSS, tmp_path, TINY, ("forward",))
+    truss = load_truss(TRUSS)
+    design = tmp_path / "design"
+    cmap = load_channels(design / "channels.json", truss)
+    seqs = load_sequences(design / "sequences.json", truss, cmap)
+    assert "forward" in seqs
+    for name in (
+        "pareto.json",
+        "history.jsonl",
+        "evolve.rrd",
+        "policy_forward.pt",
+        "train_forward.rrd",
+    ):
+        assert (design / name).is_file(), name
+    # The exported policy loads in a process where torch and codesign cannot be imported.
+    onnx = tmp_path / "policies" / "forward.onnx"
+    code = (
+        "import sys; sys.modules['torch'] = None; sys.modules['codesign'] = None\n"
+        "from export.policy import load_policy\n"
+        f"p = load_policy({str(onnx)!r}); p.check_device({truss.n_channels})\n"
+        "import numpy as np; print(p(np.zeros((1, p.observation_size), np.float32)).shape)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == f"(1, {truss.n_channels})"
+    # The host run on the emulator completed and its recording holds the truss, both ways.
+    (row,) = rows
+    assert row.task == "forward" and row.recording.is_file()
+    summary = summarize_rrd(row.recording)
+    for entity in (
+        "/twin/joints",
+        "/twin/beams",
+        "/plant/joints",
+        "/valves/acked",
+        "/valves/commanded",
+    ):
+        assert summary[entity]["rows"] >= 2, entity
+    assert abs(row.policy_emulator - row.policy_sim) < 0.05  # nominal plant = the simulator
+    assert "forward" in format_rows(rows)
