@@ -362,9 +362,9 @@ def run_episodes(
 
 
 HEADLINE = {
-    "forward": ("forward_m", "heading_deg"),
+    "forward": ("forward_m", "max_abs_heading_deg"),
     "turn_left": ("heading_deg", "turn_error_deg"),
-    "lower": ("drop_m", "tilt_deg"),
+    "lower": ("drop_m", "max_tilt_deg"),
     "tilt": ("tilt_deg", "tilt_error_deg"),
 }
 
@@ -393,10 +393,11 @@ def evaluation(
 def format_table(task: Task, results: dict[str, dict[str, np.ndarray]], episodes: int) -> str:
     """One text table: rows = measures, columns = open-loop / policy, nominal / perturbed."""
     units = {"forward_m": "m", "heading_deg": "deg", "turn_error_deg": "deg", "drop_m": "m",
-             "tilt_deg": "deg", "tilt_error_deg": "deg"}  # fmt: skip
+             "tilt_deg": "deg", "tilt_error_deg": "deg", "max_abs_heading_deg": "deg",
+             "max_tilt_deg": "deg"}  # fmt: skip
     rows = [("objective", task.units), *((k, units[k]) for k in HEADLINE.get(task.name, ()))]
     cols = ["open-loop nominal", "policy nominal", "open-loop perturbed", "policy perturbed"]
-    head = f"{'measure':<22}" + "".join(f"{c:>22}" for c in cols)
+    head = f"{'measure':<26}" + "".join(f"{c:>22}" for c in cols)
     lines = [f"task {task.name}: {task.description}",
              f"perturbed = {episodes} starts/worlds: random yaw and offset, friction +-30 %, "
              "actuator speed +-20 %; mean +- std", head, "-" * len(head)]  # fmt: skip
@@ -405,9 +406,9 @@ def format_table(task: Task, results: dict[str, dict[str, np.ndarray]], episodes
         for c in cols:
             v = np.asarray(results[c][key], dtype=np.float64)
             cells.append(f"{v[0]:.4g}" if "nominal" in c else f"{v.mean():.4g} +- {v.std():.3g}")
-        lines.append(f"{key + ' (' + unit + ')':<22}" + "".join(f"{x:>22}" for x in cells))
+        lines.append(f"{key + ' (' + unit + ')':<26}" + "".join(f"{x:>22}" for x in cells))
     fallen = [int(np.asarray(results[c]["fallen"]).sum()) for c in cols]
-    lines.append(f"{'fallen (count)':<22}" + "".join(f"{x:>22}" for x in fallen))
+    lines.append(f"{'fallen (count)':<26}" + "".join(f"{x:>22}" for x in fallen))
     return "\n".join(lines)
 
 
