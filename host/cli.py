@@ -218,6 +218,17 @@ def open_link(
     return link
 
 
+def describe(link: DeviceLink) -> str:
+    """The device in a few words, from its HELLO."""
+    h = link.info
+    if h is None:
+        return "no HELLO"
+    return (
+        f"board {h.board}, firmware {h.fw_major}.{h.fw_minor}, {h.channels} valves, "
+        f"deadman {h.deadman_ms} ms"
+    )
+
+
 def loop_speed(speed: float | None, plant: PlantLink | None) -> float:
     """--speed, else the emulator's (from its plant link), else 1 (a real board)."""
     if speed is not None and not speed > 0:
@@ -293,6 +304,11 @@ def run(
     recorder = recorder_for(policy.truss, policy.channels, rrd, spawn)
     try:
         with vent_on_exit(open_link(port, reconnect, policy.n_channels, clear, deadman_ms)) as link:
+            n = steps or max(1, round(policy.episode_seconds / policy.control_period))
+            click.echo(
+                f"run: {policy.task} policy, {n} steps of {policy.control_period:g} s at "
+                f"{speed:g}x, observer {observer}, on {port} ({describe(link)})"
+            )
             result = run_policy(link, policy, steps, speed, observer, plant, recorder)
         summarize(result)
     finally:
@@ -397,6 +413,10 @@ def play(
     try:
         with vent_on_exit(open_link(port, reconnect, truss.n_channels, clear, deadman_ms)) as link:
             twin = Twin(truss, cmap.channels, cmap.contraction)
+            click.echo(
+                f"play: {task}, {n_loops} x {rows} steps of {seq.step_seconds:g} s at "
+                f"{speed:g}x, on {port} ({describe(link)})"
+            )
             result = play_sequence(
                 link, twin, seq.pattern, seq.step_seconds, n_loops, speed, plant, recorder
             )

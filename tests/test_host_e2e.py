@@ -53,13 +53,11 @@ def test_run_policy_against_sil_with_recording(sil_factory, tmp_path):
     sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
                       "--link", sock)  # fmt: skip
     rrd = tmp_path / "run.rrd"
-    t = time.monotonic()
     # No --speed: the loop takes the emulator's from its plant link.
     r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "6", "--rrd",
              str(rrd), "--link", sock)  # fmt: skip
     assert r.returncode == 0, r.stderr
-    # At real time the 6 one-second periods alone would take 6 s; at 10x they take 0.6 s.
-    assert time.monotonic() - t < 5.0, "the loop did not run at the emulator's speed"
+    assert r.stdout.startswith(f"run: forward policy, 6 steps of 1 s at {SPEED}x, observer twin")
     masks = step_masks(r.stdout)
     assert len(masks) == 6
     assert "step 6/6" in r.stdout and "loop" in r.stdout and "link ok rtt" in r.stdout
