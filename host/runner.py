@@ -17,6 +17,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from host import protocol as P
 from host.device import NoReplyError
 from host.link import DeviceFaulted, DeviceLink
 from host.plant import valves_to_mask
@@ -222,8 +223,8 @@ class Loop:
     def end(self) -> RunResult:
         """Final device status and poses; the caller vents."""
         self.status.done()
-        try:
-            self.result.final_status = self.link.status()
+        try:  # STATUS is the longest reply: on a noisy line it needs many tries
+            self.result.final_status = self.link.request(P.Status(), P.StatusInfo, retries=100)
         except NoReplyError:
             self.result.final_status = None
         truss = self.twin.truss

@@ -149,7 +149,7 @@ def test_faulty_wire_run_completes_and_no_corrupt_frame_moves_a_valve(sil_factor
     assert set(pins) <= set(masks) | {0}
     assert is_subsequence([m for m in pins if m], dedup(masks))
     # The faults really happened: the device counted damaged frames, the host retransmitted.
-    last = r.stdout.strip().splitlines()[-1]
+    last = next(x for x in r.stdout.splitlines() if x.startswith("device: "))
     counts = dict(zip(last.split()[1::2], last.split()[2::2], strict=False))
     damaged = int(counts["crc_errors"]) + int(counts["framing_errors"])
     assert damaged > 0, last
