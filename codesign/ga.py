@@ -247,18 +247,35 @@ def _ranks_desc(F: np.ndarray) -> np.ndarray:
     return out
 
 
-def pick(F: np.ndarray, tasks: tuple[str, ...], rule: str = "worst-rank") -> int:
+def pick(
+    F: np.ndarray,
+    tasks: tuple[str, ...],
+    rule: str = "worst-rank",
+    resolution: np.ndarray | None = None,
+) -> int:
     """Index of the design a rule chooses from a front of maximised objectives (N, K)."""
-    return int(pick_order(F, tasks, rule)[0])
+    return int(pick_order(F, tasks, rule, resolution)[0])
 
 
-def pick_order(F: np.ndarray, tasks: tuple[str, ...], rule: str = "worst-rank") -> np.ndarray:
+def pick_order(
+    F: np.ndarray,
+    tasks: tuple[str, ...],
+    rule: str = "worst-rank",
+    resolution: np.ndarray | None = None,
+) -> np.ndarray:
     """Front members from most to least preferred by a rule, on maximised objectives (N, K).
 
     - `worst-rank` (default): smallest worst-case rank across objectives; ties by rank sum;
     - `rank-sum`: smallest sum of per-objective ranks;
     - `best:TASK`: best on one task, ties by worst-case rank.
+
+    Ranks are taken on objectives rounded to `resolution` (K,) (0 = exact), so differences
+    too small to matter (a tenth of a degree of tilt) do not outrank real ones.
     """
+    F = np.asarray(F, dtype=np.float64)
+    if resolution is not None:
+        res = np.asarray(resolution, dtype=np.float64)
+        F = np.where(res > 0, np.round(F / np.where(res > 0, res, 1.0)) * res, F)
     r = _ranks_desc(F)
     worst, total = r.max(axis=1), r.sum(axis=1)
     if rule == "worst-rank":

@@ -149,7 +149,9 @@ class Task:
 
     `score(measures) -> (B,)` is the honest objective in `units`; `objective` replaces it by
     `-fall_penalty` for designs that fell or touched the ground with a non-leg joint.
-    `extra(measures) -> dict` adds task-specific measures (errors to targets). `pose` marks a
+    `extra(measures) -> dict` adds task-specific measures (errors to targets). `resolution` is
+    the smallest objective difference a user would care about (pick rules rank on objectives
+    rounded to it). `pose` marks a
     task that asks for a posture rather than a gait (lower, tilt): refinement then also tries
     holding every constant valve state.
     """
@@ -162,6 +164,7 @@ class Task:
     fall_penalty: float
     extra: Callable[[Measures], Measures] | None = field(default=None)
     pose: bool = False
+    resolution: float = 0.0  # smallest objective difference that matters, for picking
 
     def measure(self, truss: Truss, traj: Trajectory) -> Measures:
         """Physical measures (B,) per design, including this task's own errors and score."""
@@ -219,6 +222,7 @@ def turn_task(target_deg: float = 90.0, name: str = "turn_left", seconds: float 
         description=f"turn {target_deg:g} degrees {'left' if target_deg >= 0 else 'right'}",
         score=lambda m: -m["turn_error_deg"],
         units="deg",
+        resolution=1.0,
         fall_penalty=720.0,
         extra=lambda m: {"turn_error_deg": np.abs(m["heading_deg"] - target_deg)},
     )
@@ -232,6 +236,7 @@ def tilt_task(target_deg: float = 45.0, name: str = "tilt", seconds: float = 12.
         description=f"tilt the tabletop to {target_deg:g} degrees",
         score=lambda m: -m["tilt_error_deg"],
         units="deg",
+        resolution=1.0,
         fall_penalty=180.0,
         extra=lambda m: {"tilt_error_deg": np.abs(m["tilt_deg"] - target_deg)},
         pose=True,
@@ -247,6 +252,7 @@ register_task(
         f"{HEADING_SLACK_DEG:g}",
         score=_forward_score,
         units="m",
+        resolution=0.01,
         fall_penalty=5.0,
         extra=lambda m: {"forward_m_per_min": m["forward_m"] * 60.0 / m["duration_s"]},
     )
@@ -260,6 +266,7 @@ register_task(
         f"{LEVEL_COST_M_PER_DEG} m per degree of the largest tilt beyond {LEVEL_SLACK_DEG:g}",
         score=_lower_score,
         units="m",
+        resolution=0.01,
         fall_penalty=1.0,
         pose=True,
     )

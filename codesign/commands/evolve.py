@@ -30,6 +30,11 @@ DEFAULT_TASKS = "forward,turn_left,lower,tilt"
 GA_SHARE = 0.7  # of --max-minutes for the GA; the rest is kept for refinement and replays
 
 
+def resolution(tasks: tuple[str, ...]) -> np.ndarray:
+    """Each task's objective resolution, for the pick rules."""
+    return np.array([get_task(t).resolution for t in tasks])
+
+
 def design_files(truss: Truss, gene: Gene, tasks: tuple[str, ...]):
     """ChannelMap and per-task Sequences of one gene."""
     hg = half_graph(truss)
@@ -62,7 +67,7 @@ def write_results(
     pareto.json and evolve.rrd. Returns the chosen design's replayed measures per task."""
     tasks = ga.spec.tasks
     front = ga.archive
-    i = pick(front.F, tasks, rule) if chosen_index is None else chosen_index
+    i = pick(front.F, tasks, rule, resolution(tasks)) if chosen_index is None else chosen_index
     chosen = front.genes[i]
     cmap, seqs = design_files(truss, chosen, tasks)
     save_channels(out / "channels.json", truss, cmap)
@@ -131,7 +136,7 @@ def _refine(
     from the whole front. Each candidate gets an equal share of the time left before
     `deadline` (monotonic seconds, inf = none)."""
     tasks = ga.spec.tasks
-    order = pick_order(ga.archive.F, tasks, rule)[:n_cand]
+    order = pick_order(ga.archive.F, tasks, rule, resolution(tasks))[:n_cand]
     logs: dict[int, list[dict]] = {}
     for n, i in enumerate(order.tolist()):
         until = time.monotonic() + (deadline - time.monotonic()) / (len(order) - n)
@@ -149,7 +154,7 @@ def _refine(
                    f"evaluations): {pairs}")  # fmt: skip
     refined = {ga.archive.genes[i].key() for i in order.tolist()}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what refinement beat
-    chosen = pick(ga.archive.F, tasks, rule)
+    chosen = pick(ga.archive.F, tasks, rule, resolution(tasks))
     log = [{"candidate": n + 1, **r} for n, lg in enumerate(logs.values()) for r in lg]
     if ga.archive.genes[chosen].key() not in refined:
         click.echo("note: the final pick is a front member that was not refined")
