@@ -63,6 +63,10 @@ def test_pick_rules() -> None:
     assert pick(F, tasks) == 1  # second-best on both beats best-on-one
     assert pick(F, tasks, "best:b") == 2
     assert pick(F, tasks, "rank-sum") == 1
+    # A tenth of a degree must not outrank half a metre once objectives are rounded.
+    G = np.array([[0.5, -0.1], [1.0, -0.3]])
+    assert pick(G, tasks) == 0  # exact ranks: a tie, broken by index
+    assert pick(G, tasks, resolution=np.array([0.0, 1.0])) == 1
     with pytest.raises(ValueError, match="unknown pick rule"):
         pick(F, tasks, "vibes")
     with pytest.raises(ValueError, match="not one of"):
