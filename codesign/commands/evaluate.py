@@ -14,7 +14,8 @@ import click
 @click.option("--episodes", type=int, default=50, show_default=True, help="Perturbed episodes.")
 @click.option("--seed", type=int, default=2026, show_default=True, help="Seed of the worlds.")
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
-def evaluate(design_dir, task_name, episodes, seed, truss_path) -> None:
+@click.option("--policy", "policy_path", default=None, help="Policy file [DIR/policy_<task>.pt].")
+def evaluate(design_dir, task_name, episodes, seed, truss_path, policy_path) -> None:
     """Print task measures (physical units) of open-loop sequence and policy, mean +- std."""
     from codesign.tasks import get_task
     from codesign.training import evaluation, format_table, load_design, load_policy_file
@@ -23,6 +24,7 @@ def evaluate(design_dir, task_name, episodes, seed, truss_path) -> None:
     design = load_design(folder, truss_path)
     task = get_task(task_name)
     design.sequence(task.name)
-    agent, meta = load_policy_file(folder / f"policy_{task.name}.pt", design, task.name)
+    path = Path(policy_path) if policy_path else folder / f"policy_{task.name}.pt"
+    agent, meta = load_policy_file(path, design, task.name)
     results = evaluation(design, task, agent, meta["control_period_s"], episodes, seed)
     click.echo(format_table(task, results, episodes))

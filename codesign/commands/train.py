@@ -2,8 +2,9 @@
 
 Reads DIR/channels.json and DIR/sequences.json; checkpoints after every update to
 DIR/train_<task>.ckpt (atomic; a rerun resumes from it) with the learning curve beside it in
-DIR/train_<task>.json; writes DIR/policy_<task>.pt and DIR/train_<task>.rrd (learning curve,
-and the nominal evaluation rollouts of the policy and of the open-loop sequence in 3D).
+DIR/train_<task>.json; writes DIR/policy_<task>.pt (the validated choice), the last update's
+agent as DIR/train_<task>.last.pt (`evaluate --policy` reads either) and DIR/train_<task>.rrd
+(learning curve, validation, and nominal rollouts of the policy and the sequence in 3D).
 """
 
 from __future__ import annotations
@@ -162,6 +163,9 @@ def train(
     policy_path = folder / f"policy_{task.name}.pt"
     save_policy(policy_path, agent, trainer, design, task, cfg,
                 {"train_seconds": record["seconds"], "chosen": best})  # fmt: skip
+    last = record["validation"][-1] if record["validation"] else None
+    save_policy(folder / f"train_{task.name}.last.pt", trainer.agent, trainer, design, task,
+                cfg, {"train_seconds": record["seconds"], "chosen": last})  # fmt: skip
     rollouts = {
         who: run_episodes(design, task, env_config(design, task, False, **extra), 1, seed, pol,
                           record_every_s=0.1)
