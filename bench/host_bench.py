@@ -131,7 +131,7 @@ def run() -> list[dict]:
     try:
         out.append({"name": "host link round trip (SIL emulator)", "value": _round_trip(port),
                     "unit": "ms", "detail": "SET_VALVES -> ACK over a pty, median of 200"})  # fmt: skip
-        link = DeviceLink(port, reconnect_s=0)
+        link = DeviceLink(port, reconnect_s=0, on_note=lambda msg: None)  # it runs late
         link.connect(channels=policy.n_channels)
         link.take_control()
         link.start_keepalive()
