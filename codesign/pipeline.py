@@ -39,7 +39,7 @@ class Budget:
     extra_evolve: tuple[str, ...] = field(default=())
 
 
-DEMO = Budget(population=32, generations=30, evolve_minutes=5.0, updates=None, sil_speed=10.0)
+DEMO = Budget(population=32, generations=30, evolve_minutes=4.0, updates=6, sil_speed=10.0)
 TINY = Budget(population=8, generations=2, evolve_minutes=1.0, updates=2, sil_speed=20.0, workers=1)
 
 
