@@ -108,3 +108,15 @@ def test_check_command_summarises_or_fails_with_one_line(tmp_path):
     assert out.stderr.strip().splitlines() == [
         f"error: {bad}: beams[12]: node 77 does not exist (the truss has nodes 0..5)"
     ]
+
+
+def test_atomic_writes_have_normal_permissions(tmp_path):
+    import os
+
+    from sim.jsonio import atomic_write_json
+
+    atomic_write_json(tmp_path / "x.json", {"a": 1})
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "x.json").stat().st_mode & 0o777 == 0o666 & ~umask
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]  # no temp file left behind
