@@ -40,7 +40,7 @@ class Budget:
 
 
 DEMO = Budget(population=32, generations=30, evolve_minutes=4.0, updates=6, sil_speed=10.0)
-TINY = Budget(population=8, generations=2, evolve_minutes=1.0, updates=2, sil_speed=20.0, workers=1)
+TINY = Budget(population=8, generations=2, evolve_minutes=1.0, updates=2, sil_speed=5.0, workers=1)
 
 
 @dataclass
