@@ -44,10 +44,11 @@ class GAConfig:
     """Sizes and schedule of the GA."""
 
     population: int = 64
-    generations: int = 40
+    generations: int = 60
     loop_generations: int = 20
     archive_size: int = 64
     random_search: bool = False
+    reuse: bool = True  # reuse simulated (channels, task, sequence) objectives, see `GA`
 
 
 @dataclass
@@ -102,11 +103,23 @@ def summary(F: np.ndarray, tasks: tuple[str, ...]) -> dict[str, dict[str, float]
     }
 
 
-Evaluate = Callable[[list[Gene], np.random.SeedSequence], np.ndarray]
+Evaluate = Callable[..., np.ndarray]  # (genes, seed[, tasks]) -> objectives (N, K)
 
 
 class GA:
-    """State and steps of one co-design run; `step()` runs one generation."""
+    """State and steps of one co-design run; `step()` runs one generation.
+
+    Reuse (`GAConfig.reuse`): given the channels (and contraction settings), task k's
+    objective depends on sequence k alone and nominal rollouts are deterministic, so the GA
+    remembers every simulated (channels, contraction, task, sequence) objective and simulates
+    only the tasks of a gene it has not seen. A child whose mutation changed one task's
+    sequence costs one task's rollout, not four. `evaluations` still counts designs (genes
+    whose every objective is known), `rollouts` the task rollouts actually simulated. The
+    memory is not checkpointed: a resumed run rebuilds it from its survivors, elites and
+    archive, and re-simulating a forgotten pair gives the same objective, so a resumed run
+    has the same designs and objectives as an uninterrupted one (it may simulate more).
+    Turn it off when evaluations are noisy (physics variation).
+    """
 
     def __init__(
         self, truss: Truss, spec: GeneSpec, cfg: GAConfig, seed: int, evaluate: Evaluate
@@ -120,16 +133,54 @@ class GA:
         self.elites = Pool(F=np.zeros((0, k)))
         self.archive = Pool(F=np.zeros((0, k)))
         self.generation = 0  # generations completed
-        self.evaluations = 0
+        self.evaluations = 0  # designs with every objective known
+        self.rollouts = 0  # task rollouts simulated (one design on one task)
         self.best_ever = np.full(k, -np.inf)
+        self.memo: dict[bytes, float] = {}
+
+    def _task_key(self, gene: Gene, k: int) -> bytes:
+        c = b"" if gene.contraction is None else gene.contraction.astype(np.int8).tobytes()
+        seq = np.packbits(gene.sequences[k]).tobytes()
+        return bytes([k]) + gene.half.astype(np.int8).tobytes() + c + seq
+
+    def remember(self, pool: Pool) -> None:
+        """Add a pool's known objectives to the reuse memory."""
+        if self.cfg.reuse:
+            for g, f in zip(pool.genes, pool.F, strict=True):
+                for k in range(len(self.spec.tasks)):
+                    self.memo[self._task_key(g, k)] = float(f[k])
 
     @property
     def n_keep(self) -> int:
         return max(1, self.cfg.population // 2)
 
     def _evaluate(self, genes: list[Gene]) -> Pool:
+        """Objectives of `genes`: remembered ones reused, the rest simulated in one batch per
+        task (a batch's cost grows with its size, so small batches would waste the reuse)."""
         seed = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation))
-        F = np.asarray(self.evaluate(genes, seed), dtype=np.float64)
+        tasks = self.spec.tasks
+        K = len(tasks)
+        if not self.cfg.reuse:
+            F = np.asarray(self.evaluate(genes, seed), dtype=np.float64)
+            self.rollouts += len(genes) * K
+        else:
+            F = np.full((len(genes), K), np.nan)
+            keys = [[self._task_key(g, k) for k in range(K)] for g in genes]
+            for i, ks in enumerate(keys):
+                for k, key in enumerate(ks):
+                    F[i, k] = self.memo.get(key, np.nan)
+            for k in range(K):  # one batch per task: every gene that task has not seen
+                rows = np.flatnonzero(np.isnan(F[:, k]))
+                if not len(rows):
+                    continue
+                sub = [Gene(genes[i].half, genes[i].sequences[k : k + 1], genes[i].contraction)
+                       for i in rows]  # fmt: skip
+                ss = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation, k + 1))
+                F[rows, k] = np.asarray(self.evaluate(sub, ss, (tasks[k],)))[:, 0]
+                self.rollouts += len(rows)
+            for i, ks in enumerate(keys):
+                for k, key in enumerate(ks):
+                    self.memo[key] = float(F[i, k])
         self.evaluations += len(genes)
         self.best_ever = np.maximum(self.best_ever, F.max(axis=0))
         return Pool(genes, F)
@@ -186,6 +237,7 @@ class GA:
         return {
             "generation": self.generation,
             "evaluations": self.evaluations,
+            "rollouts": self.rollouts,
             "elite_pool": len(self.elites),
             "front": len(self.archive),
             "objectives": summary(pool.F, self.spec.tasks),
@@ -203,6 +255,7 @@ class GA:
             "config": asdict(self.cfg),
             "generation": self.generation,
             "evaluations": self.evaluations,
+            "rollouts": self.rollouts,
             "best_ever": self.best_ever.tolist(),
             "rng": self.rng.bit_generator.state,
             "survivors": self.survivors.to_json(),
@@ -235,6 +288,10 @@ class GA:
         self.survivors = Pool.from_json(d["survivors"], k)
         self.elites = Pool.from_json(d["elites"], k)
         self.archive = Pool.from_json(d["archive"], k)
+        self.rollouts = int(d.get("rollouts", self.evaluations * k))
+        self.memo = {}
+        for pool in (self.survivors, self.elites, self.archive):
+            self.remember(pool)
 
 
 # ------------------------------------------------------------------- picking

@@ -21,6 +21,12 @@ Choices where the paper's pseudo-code is loose:
   channel is empty (the paper's loop has no exit once a move is found, and none when no move
   exists). When no move exists the channels stay as they are and a sequence mutates instead.
 - A mutation changes the channels or one task's sequence, not both (see `mutate`).
+- Our addition: a sequence mutation sometimes mirrors one channel's column onto its mirror
+  channel (`p_mirror_sequence`). On a mirror-symmetric truss with a symmetric channel layout
+  a sequence that drives every mirror pair alike moves the truss symmetrically: it keeps its
+  heading while walking and its tabletop free of roll while lowering, which random bit
+  flips find with odds of 2^-(steps x pairs) (1 in 256 on the table). It is one more move,
+  not a constraint: turning needs unlike pairs and bit flips still break the symmetry.
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ class GeneSpec:
     p_channel_mutation: float = 0.3  # chance that a mutation moves channels (else sequences)
     extra_bit_flips: float = 0.5  # Poisson mean of flips beyond the first in a sequence mutation
     p_crossover: float = 0.3  # chance that a child takes some tasks' sequences from a partner
+    p_mirror_sequence: float = 0.25  # chance that a sequence mutation mirrors a channel column
 
 
 @dataclass(eq=False)
@@ -221,9 +228,15 @@ def mutate(hg: HalfGraph, gene: Gene, spec: GeneSpec, rng: np.random.Generator) 
     if not moved or child.key() == gene.key():  # two moves may undo each other
         K, S, C = child.sequences.shape
         k = int(rng.integers(K))
-        n = min(S * C, 1 + int(rng.poisson(spec.extra_bit_flips)))
-        bits = rng.choice(S * C, size=n, replace=False)
-        child.sequences[k].reshape(-1)[bits] ^= True
+        pairs = [(a, int(b)) for a, b in enumerate(hg.channel_mirror.tolist()) if b != a]
+        seq = child.sequences[k]
+        if pairs and rng.random() < spec.p_mirror_sequence:
+            a, b = pairs[int(rng.integers(len(pairs)))]
+            seq[:, b] = seq[:, a]  # channel b now does what its mirror a does
+        if np.array_equal(seq, gene.sequences[k]):
+            n = min(S * C, 1 + int(rng.poisson(spec.extra_bit_flips)))
+            bits = rng.choice(S * C, size=n, replace=False)
+            seq.reshape(-1)[bits] ^= True
     return child
 
 

@@ -8,6 +8,8 @@ autoreset, final observations in ``info["final_obs"]``). Choices this file makes
   wrapper) and the rollout stores the normalised observation used for acting, so the probability
   ratio starts at exactly 1 in every update. ``Agent.actor_with_norm`` maps raw observations to
   logits, so its ONNX export carries the normalisation.
+- An optional ``SequencePrior`` (an open-loop plan indexed by episode progress) is added to the
+  actor's logits: the policy starts as the plan and learns a residual on top of it.
 - Time-limit truncation is not termination: a truncated step is bootstrapped with
   ``gamma * V(final_obs)``, the critic's value of the episode's real last observation (taken from
   ``info["final_obs"]``, normalised with the stats at that moment), and the advantage recursion is
@@ -131,15 +133,22 @@ class RunningMeanStd(nn.Module):
 
     Statistics are float64 buffers (saved in ``state_dict``); ``forward`` normalises in the
     input's dtype. Starts at mean 0, var 1 with a tiny pseudo-count, like Gymnasium's version.
+    Features listed in ``raw`` pass through unchanged (the episode progress a
+    ``SequencePrior`` reads).
     """
 
-    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8) -> None:
+    def __init__(
+        self, dim: int, clip: float = 10.0, eps: float = 1e-8, raw: tuple[int, ...] = ()
+    ) -> None:
         super().__init__()
         self.clip = clip
         self.eps = eps
         self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
         self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+        keep = torch.zeros(dim, dtype=torch.bool)
+        keep[list(raw)] = True
+        self.register_buffer("keep", keep)  # features passed through as they are
 
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
@@ -163,7 +172,7 @@ class RunningMeanStd(nn.Module):
         """Normalise raw observations and clip them."""
         mean = self.mean.to(x.dtype)
         std = torch.sqrt(self.var + self.eps).to(x.dtype)
-        return torch.clamp((x - mean) / std, -self.clip, self.clip)
+        return torch.where(self.keep, x, torch.clamp((x - mean) / std, -self.clip, self.clip))
 
 
 def layer_init(layer: nn.Linear, std: float, generator: torch.Generator | None) -> nn.Linear:
@@ -186,8 +195,61 @@ def mlp(
     )
 
 
+class SequencePrior(nn.Module):
+    """A logit bonus for the action an open-loop plan takes at this point of the episode.
+
+    ``actions`` (n,) is the plan, one action per control step; the step is read from one
+    observation feature, the episode progress t / n (``index``, passed through the observation
+    normaliser unnormalised), as ``round(progress * n)`` clamped to the plan. The bonus is
+    ``weight`` on the planned action and 0 elsewhere; ``weight`` is learned with the rest of the
+    actor. With the actor's near-zero initial head the argmax is the plan exactly, from any
+    state, so a policy starts as the open-loop sequence and PPO learns where to leave it
+    (residual policy learning on a discrete action space).
+    """
+
+    def __init__(self, actions: Any, num_actions: int, index: int, weight: float) -> None:
+        super().__init__()
+        plan = torch.as_tensor(np.asarray(actions), dtype=torch.int64).reshape(-1)
+        if len(plan) == 0 or int(plan.min()) < 0 or int(plan.max()) >= num_actions:
+            raise ValueError(f"SequencePrior: actions must be in [0, {num_actions}), got {plan}")
+        self.index = int(index)
+        self.register_buffer("actions", plan)
+        self.register_buffer("choices", torch.arange(num_actions, dtype=torch.int64))
+        self.weight = nn.Parameter(torch.tensor(float(weight)))
+
+    def spec(self) -> dict[str, Any]:
+        """What rebuilds this module before ``load_state_dict`` (JSON-able)."""
+        return {"actions": self.actions.tolist(), "index": self.index,
+                "weight": float(self.weight.detach())}  # fmt: skip
+
+    @staticmethod
+    def from_spec(spec: dict[str, Any] | None, num_actions: int) -> SequencePrior | None:
+        if spec is None:
+            return None
+        return SequencePrior(spec["actions"], num_actions, spec["index"], spec["weight"])
+
+    def forward(self, obs_norm: torch.Tensor) -> torch.Tensor:
+        """Bonus logits (B, num_actions) for observations passed through the normaliser."""
+        n = self.actions.shape[0]
+        step = torch.clamp(torch.round(obs_norm[:, self.index] * n), 0, n - 1).to(torch.int64)
+        planned = self.actions[step]
+        return (planned[:, None] == self.choices[None, :]).to(obs_norm.dtype) * self.weight
+
+
+class NormalisedPolicy(nn.Module):
+    """Raw observations -> action logits, normalisation and prior included (for ONNX)."""
+
+    def __init__(self, agent: Agent) -> None:
+        super().__init__()
+        self.agent = agent
+
+    def forward(self, obs_raw: torch.Tensor) -> torch.Tensor:
+        return self.agent.policy_logits(self.agent.obs_norm(obs_raw))
+
+
 class Agent(nn.Module):
-    """Separate actor and critic MLPs over normalised observations, Categorical actions.
+    """Separate actor and critic MLPs over normalised observations, Categorical actions, and
+    optionally a ``SequencePrior`` added to the actor's logits.
 
     Methods taking ``obs_raw`` normalise inside; methods taking ``obs_norm`` expect observations
     already passed through ``obs_norm`` (what the rollout buffer stores).
@@ -200,20 +262,30 @@ class Agent(nn.Module):
         hidden_size: int = 64,
         clip_obs: float = 10.0,
         generator: torch.Generator | None = None,
+        prior: SequencePrior | None = None,
     ) -> None:
         super().__init__()
-        self.obs_norm = RunningMeanStd(obs_dim, clip=clip_obs)
+        raw = () if prior is None else (prior.index % obs_dim,)
+        self.obs_norm = RunningMeanStd(obs_dim, clip=clip_obs, raw=raw)
         self.actor = mlp(obs_dim, hidden_size, num_actions, 0.01, generator)
         self.critic = mlp(obs_dim, hidden_size, 1, 1.0, generator)
+        self.prior = prior
 
     @property
     def actor_with_norm(self) -> nn.Module:
         """Raw observation -> logits, normalisation included (the module to export to ONNX)."""
-        return nn.Sequential(self.obs_norm, self.actor)
+        return NormalisedPolicy(self)
+
+    def policy_logits(self, obs_norm: torch.Tensor) -> torch.Tensor:
+        """Action logits (B, n) of normalised observations: the actor's, plus the prior's."""
+        logits = self.actor(obs_norm)
+        if self.prior is not None:
+            logits = logits + self.prior(obs_norm)
+        return logits
 
     def logits(self, obs_raw: torch.Tensor) -> torch.Tensor:
         """Action logits for raw observations (B, D) -> (B, n)."""
-        return self.actor(self.obs_norm(obs_raw))
+        return self.policy_logits(self.obs_norm(obs_raw))
 
     @torch.no_grad()
     def act_deterministic(self, obs_raw: torch.Tensor) -> torch.Tensor:
@@ -228,7 +300,7 @@ class Agent(nn.Module):
         self, obs_norm: torch.Tensor, generator: torch.Generator
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Sample actions from the policy; return (action, log-prob, value)."""
-        dist = torch.distributions.Categorical(logits=self.actor(obs_norm))
+        dist = torch.distributions.Categorical(logits=self.policy_logits(obs_norm))
         action = torch.multinomial(dist.probs, 1, generator=generator).squeeze(-1)
         return action, dist.log_prob(action), self.value(obs_norm)
 
@@ -236,7 +308,7 @@ class Agent(nn.Module):
         self, obs_norm: torch.Tensor, action: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Log-prob of given actions, policy entropy and value, for the loss."""
-        dist = torch.distributions.Categorical(logits=self.actor(obs_norm))
+        dist = torch.distributions.Categorical(logits=self.policy_logits(obs_norm))
         return dist.log_prob(action), dist.entropy(), self.value(obs_norm)
 
 
@@ -312,7 +384,9 @@ def torch_generator(seed: np.random.SeedSequence) -> torch.Generator:
 class Trainer:
     """A PPO training run: agent, optimizer, RNGs, counters and the env's pending observation."""
 
-    def __init__(self, env: VecEnv, config: PPOConfig | None = None) -> None:
+    def __init__(
+        self, env: VecEnv, config: PPOConfig | None = None, prior: SequencePrior | None = None
+    ) -> None:
         self.config = config = config or PPOConfig()
         config.validate()
         if env.num_envs != config.num_envs:
@@ -334,7 +408,7 @@ class Trainer:
         init_seed, sample_seed, shuffle_seed, env_seed = root.spawn(4)
         init_gen = torch_generator(init_seed)
         self.agent = Agent(
-            self.obs_dim, self.num_actions, config.hidden_size, config.clip_obs, init_gen
+            self.obs_dim, self.num_actions, config.hidden_size, config.clip_obs, init_gen, prior
         )
         self.optimizer = torch.optim.Adam(
             self.agent.parameters(), lr=config.learning_rate, eps=config.adam_eps

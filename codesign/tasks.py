@@ -199,9 +199,9 @@ def get_task(name: str) -> Task:
 
 
 HEADING_SLACK_DEG = 5.0  # heading drift allowed for free while walking forward
-HEADING_COST_M_PER_DEG = 0.01  # forward score lost per degree of drift beyond the slack
+HEADING_COST_M_PER_DEG = 0.05  # forward score lost per degree of drift beyond the slack
 LEVEL_SLACK_DEG = 3.0  # tabletop tilt allowed for free while lowering
-LEVEL_COST_M_PER_DEG = 0.01  # drop score lost per degree of tilt beyond the slack
+LEVEL_COST_M_PER_DEG = 0.05  # drop score lost per degree of tilt beyond the slack
 
 
 def _forward_score(m: Measures) -> np.ndarray:

@@ -136,7 +136,7 @@ def test_elite_pool_fills_then_seeds_a_loop() -> None:
         rng = np.random.default_rng([int.from_bytes(g.key()[:8], "little") for g in genes])
         return rng.random((len(genes), 2))
 
-    ga = GA(SMALL, spec, GAConfig(population=4, loop_generations=2), 0, fake)
+    ga = GA(SMALL, spec, GAConfig(population=4, loop_generations=2, reuse=False), 0, fake)
     sizes = []
     for _ in range(16):
         h = ga.step()
@@ -144,6 +144,23 @@ def test_elite_pool_fills_then_seeds_a_loop() -> None:
     assert max(sizes) >= 1
     assert 0 in sizes[3:]  # emptied again when it seeded a loop
     assert ga.evaluations < 16 * 4  # elite-seeded loops evaluate no fresh random population
+
+
+def test_reuse_gives_the_same_run_with_fewer_rollouts() -> None:
+    """Reusing remembered (channels, task, sequence) objectives changes nothing but the work."""
+    fresh, ev = _ga(seed=4, reuse=False)
+    with ev:
+        _run(fresh, 4)
+    reused, ev = _ga(seed=4)
+    with ev:
+        _run(reused, 4)
+    assert _fingerprint(reused) == _fingerprint(fresh)
+    assert fresh.rollouts == fresh.evaluations * 3
+    assert reused.rollouts < fresh.rollouts
+    # A resumed run rebuilds the memory from its pools and still reuses.
+    again, ev = _ga(seed=4)
+    again.load_state(json.loads(json.dumps(reused.state())))
+    assert len(again.memo) >= len(again.archive) * 3
 
 
 def test_random_search_evaluates_only_fresh_designs() -> None:
@@ -200,15 +217,15 @@ def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
 
 def test_ctrl_c_keeps_the_last_generation(tmp_path: Path, monkeypatch) -> None:
     calls = {"n": 0}
-    real = Evaluator.__call__
+    real = evolve_cmd.GA._evaluate
 
-    def interrupting(self, genes, seed):
+    def interrupting(self, genes):  # Ctrl-C in the third generation's evaluation
         calls["n"] += 1
         if calls["n"] == 3:
             raise KeyboardInterrupt
-        return real(self, genes, seed)
+        return real(self, genes)
 
-    monkeypatch.setattr(evolve_cmd.Evaluator, "__call__", interrupting)
+    monkeypatch.setattr(evolve_cmd.GA, "_evaluate", interrupting)
     out = tmp_path / "run"
     r = CliRunner().invoke(evolve_cmd.evolve, [SMALL_PATH, *_args(out, 5), "--no-rrd"])
     assert r.exit_code == 130

@@ -122,3 +122,27 @@ def test_mutation_changes_channels_or_one_sequence_and_crossover_mixes_tasks() -
     from_b = [(x.sequences[k] == b.sequences[k]).all() for k in range(4)]
     from_a = [(x.sequences[k] == a.sequences[k]).all() for k in range(4)]
     assert any(from_b) and all(p or q for p, q in zip(from_a, from_b, strict=True))
+
+
+def test_mirror_sequence_mutation_drives_a_mirror_pair_alike() -> None:
+    """With p_mirror_sequence = 1 a sequence mutation copies a channel onto its mirror (or,
+    when they already agree, flips bits); the child always differs from its parent."""
+    truss = TRUSSES["table"]
+    hg = half_graph(truss)
+    spec = GeneSpec(tasks=SPEC.tasks, n_steps=4, p_channel_mutation=0.0, p_mirror_sequence=1.0)
+    rng = np.random.default_rng(11)
+    mirrored = 0
+    for _ in range(50):
+        parent = random_gene(hg, spec, rng)
+        child = mutate(hg, parent, spec, rng)
+        assert child.key() != parent.key()
+        (k,) = np.flatnonzero((child.sequences != parent.sequences).any(axis=(1, 2)))
+        changed = np.flatnonzero((child.sequences[k] != parent.sequences[k]).any(axis=0))
+        pairs = [(a, b) for a, b in truss.mirror_pairs]
+        if len(changed) == 1 and any(
+            int(changed[0]) in p and np.array_equal(child.sequences[k][:, p[0]],
+                                                    child.sequences[k][:, p[1]])
+            for p in pairs
+        ):  # fmt: skip
+            mirrored += 1
+    assert mirrored >= 40  # the rest had the pair alike already and got bit flips

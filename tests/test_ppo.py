@@ -19,6 +19,7 @@ from codesign.ppo import (  # noqa: E402
     Agent,
     PPOConfig,
     RunningMeanStd,
+    SequencePrior,
     Trainer,
     UpdateStats,
     compute_gae,
@@ -328,3 +329,53 @@ def test_onnx_export_contains_normalisation() -> None:
     expected = agent.logits(torch.as_tensor(obs)).detach().numpy()
     np.testing.assert_allclose(logits, expected, rtol=1e-5, atol=1e-6)
     assert not math.isclose(float(np.abs(logits).sum()), 0.0)
+
+
+def _prior_agent(plan: list[int], dim: int = 6, actions: int = 8) -> Agent:
+    prior = SequencePrior(plan, actions, index=dim - 1, weight=math.log(9 * (actions - 1)))
+    agent = Agent(dim, actions, hidden_size=16, generator=torch.Generator().manual_seed(0),
+                  prior=prior)  # fmt: skip
+    gen = torch.Generator().manual_seed(4)
+    agent.obs_norm.update(torch.randn(300, dim, generator=gen) * 5 + 3)
+    return agent
+
+
+def test_sequence_prior_makes_the_initial_argmax_the_plan_from_any_state() -> None:
+    """Whatever the other features, at progress t/n the argmax is the plan's action t, the
+    progress feature is not normalised, and the initial sampling follows the plan ~90 %."""
+    plan = [3, 3, 5, 0, 7, 1]
+    agent = _prior_agent(plan)
+    n = len(plan)
+    gen = torch.Generator().manual_seed(5)
+    for t in range(n + 1):
+        obs = torch.randn(64, 6, generator=gen) * 50
+        obs[:, -1] = t / n
+        assert agent.obs_norm(obs)[:, -1].tolist() == pytest.approx(obs[:, -1].tolist())
+        want = plan[min(t, n - 1)]
+        assert agent.act_deterministic(obs).tolist() == [want] * 64
+        probs = torch.softmax(agent.logits(obs).detach(), -1)[:, want]
+        assert float(probs.mean()) == pytest.approx(0.9, abs=0.02)
+
+
+def test_sequence_prior_round_trips_and_exports_to_onnx() -> None:
+    pytest.importorskip("onnx")
+    ort = pytest.importorskip("onnxruntime")
+    agent = _prior_agent([1, 2, 3, 4])
+    torch.nn.init.normal_(
+        agent.actor[4].weight, std=2.0, generator=torch.Generator().manual_seed(6)
+    )
+    twin = Agent(6, 8, hidden_size=16, prior=SequencePrior.from_spec(agent.prior.spec(), 8))
+    twin.load_state_dict(agent.state_dict())
+    obs = torch.randn(40, 6, generator=torch.Generator().manual_seed(7)) * 4
+    obs[:, -1] = torch.arange(40) % 5 / 4
+    torch.testing.assert_close(twin.logits(obs), agent.logits(obs))
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(agent.actor_with_norm, (torch.zeros(2, 6),), buffer, dynamo=False,
+                          input_names=["obs"], output_names=["logits"], opset_version=17,
+                          dynamic_axes={"obs": {0: "batch"}, "logits": {0: "batch"}})  # fmt: skip
+    (logits,) = ort.InferenceSession(buffer.getvalue()).run(None, {"obs": obs.numpy()})
+    np.testing.assert_allclose(logits, agent.logits(obs).detach().numpy(), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="actions must be in"):
+        SequencePrior([0, 9], 8, index=5, weight=1.0)

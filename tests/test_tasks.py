@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from codesign.tasks import (
+    HEADING_COST_M_PER_DEG,
+    LEVEL_COST_M_PER_DEG,
     TASKS,
     Task,
     body_measures,
@@ -175,7 +177,9 @@ def test_kept_heading_and_level_count_the_worst_moment_not_just_the_end() -> Non
     m = get_task("forward").measure(TABLE, tr)
     assert m["heading_deg"][0] == pytest.approx(0.0, abs=1e-9)
     assert m["max_abs_heading_deg"][0] == pytest.approx(30.0)
-    assert get_task("forward").objective(TABLE, tr)[0] == pytest.approx(1.0 - 0.01 * 25.0)
+    assert get_task("forward").objective(TABLE, tr)[0] == pytest.approx(
+        1.0 - HEADING_COST_M_PER_DEG * 25.0
+    )
     top = top_nodes(TABLE)
     tipped, low = START.copy(), START.copy()
     c = tipped[top].mean(axis=0)
@@ -186,4 +190,4 @@ def test_kept_heading_and_level_count_the_worst_moment_not_just_the_end() -> Non
     m = get_task("lower").measure(TABLE, _traj([START[None], tipped[None], low[None]]))
     assert m["tilt_deg"][0] == pytest.approx(0.0, abs=1e-6)
     assert m["max_tilt_deg"][0] == pytest.approx(20.0)
-    assert m["score"][0] == pytest.approx(0.1 - 0.01 * 17.0)
+    assert m["score"][0] == pytest.approx(0.1 - LEVEL_COST_M_PER_DEG * 17.0)

@@ -167,7 +167,8 @@ def _interrupt(signum: int, frame: object) -> None:
 
 def _line(h: dict, total: int, dt: float) -> str:
     best = "  ".join(f"{t} {v:.3g}" for t, v in h["best_ever"].items())
-    return (f"gen {h['generation']:4d}/{total}  evals {h['evaluations']:6d}  best: {best}  "
+    return (f"gen {h['generation']:4d}/{total}  evals {h['evaluations']:6d} "
+            f"(rollouts {h.get('rollouts', 0)})  best: {best}  "
             f"front {h['front']}  {dt:.1f} s")  # fmt: skip
 
 
@@ -229,14 +230,14 @@ def _line(h: dict, total: int, dt: float) -> str:
     "--refine",
     "refine_rounds",
     type=int,
-    default=8,
+    default=16,
     show_default=True,
     help="Rounds of per-task sequence hill climbing on the chosen design (0 = off).",
 )
 @click.option(
     "--refine-candidates",
     type=int,
-    default=3,
+    default=6,
     show_default=True,
     help="How many of the rule's first picks to refine before the final pick.",
 )
@@ -312,7 +313,8 @@ def evolve(truss_path, tasks, population, generations, loop_generations, n_steps
                 ga.archive.genes, ga.archive.F, ga.evaluations = snapshot
                 click.echo("refinement interrupted; writing the GA's pick", err=True)
     measures = write_results(out, truss, ga, rule, not no_rrd, chosen, log)
-    click.echo(f"{ga.generation} generations, {ga.evaluations} designs evaluated in "
+    click.echo(f"{ga.generation} generations, {ga.evaluations} designs evaluated "
+               f"({ga.rollouts} task rollouts by the GA) in "
                f"{time.monotonic() - t0:.0f} s; chosen design ({rule}) replayed:")  # fmt: skip
     for t, m in measures.items():
         click.echo(f"  {t:10s} " + format_measures(t, m))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -18,9 +19,9 @@ import click
 import numpy as np
 
 MAX_DEFAULT_PERIOD_S = 1.0
-SIM_SECONDS_BUDGET = 30_000.0
-"""Default training budget in simulated truss-seconds (all envs together): about 5 minutes
-alone on this machine's 2 cores, 10 when they are shared."""
+SIM_SECONDS_BUDGET = 75_000.0
+"""Default training budget in simulated truss-seconds (all envs together): about 12 minutes
+alone on one core of this 2-core machine (two runs side by side take about as long)."""
 
 
 def default_updates(task_seconds: float, num_envs: int = 32) -> int:
@@ -77,6 +78,7 @@ def train(
         load_design,
         run_episodes,
         save_policy,
+        sequence_prior,
         warm_start,
     )
     from sim.jsonio import atomic_write_json, read_json
@@ -91,7 +93,9 @@ def train(
                       design.channel_map.contraction, seed=seed)  # fmt: skip
     updates = updates or default_updates(task.seconds)
     ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
-    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads))
+    prior = None if no_warm_start else sequence_prior(design, task, env.core.n_steps,
+                                                      env.core.period)  # fmt: skip
+    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads), prior)
     ckpt = folder / f"train_{task.name}.ckpt"
     side = folder / f"train_{task.name}.json"
     validator = Validator(
@@ -124,9 +128,7 @@ def train(
     else:
         t0 = time.perf_counter()
         if not no_warm_start:
-            record["warm_start"] = warm_start(
-                trainer, env, design.sequence(task.name), design, task
-            )
+            record["warm_start"] = warm_start(trainer, env)
             click.echo(f"warm start from the GA sequence: {record['warm_start']}")
         record["validation"].append(validator(trainer.agent, 0))
         record["seconds"] += time.perf_counter() - t0
@@ -157,6 +159,9 @@ def train(
             })  # fmt: skip
             atomic_write_json(side, record)
             bar.update(1, stats)
+            if not sys.stdout.isatty():  # the bar draws only on a terminal: log a line
+                click.echo(f"update {stats.update}/{updates}  {show(stats)}  "
+                           f"{record['seconds']:.0f} s")  # fmt: skip
 
     best = validator.best
     agent = validator.best_agent(trainer)
