@@ -27,6 +27,9 @@ Choices where the paper's pseudo-code is loose:
   heading while walking and its tabletop free of roll while lowering, which random bit
   flips find with odds of 2^-(steps x pairs) (1 in 256 on the table). It is one more move,
   not a constraint: turning needs unlike pairs and bit flips still break the symmetry.
+  Likewise a sequence mutation sometimes holds one of its rows for the whole sequence
+  (`p_hold_sequence`): the smoothest way into a posture (lowering, tilting), which bit flips
+  reach with odds of 2^-((steps - 1) x channels).
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ class GeneSpec:
     extra_bit_flips: float = 0.5  # Poisson mean of flips beyond the first in a sequence mutation
     p_crossover: float = 0.3  # chance that a child takes some tasks' sequences from a partner
     p_mirror_sequence: float = 0.25  # chance that a sequence mutation mirrors a channel column
+    p_hold_sequence: float = 0.1  # chance that a sequence mutation holds one row throughout
 
 
 @dataclass(eq=False)
@@ -230,9 +234,12 @@ def mutate(hg: HalfGraph, gene: Gene, spec: GeneSpec, rng: np.random.Generator) 
         k = int(rng.integers(K))
         pairs = [(a, int(b)) for a, b in enumerate(hg.channel_mirror.tolist()) if b != a]
         seq = child.sequences[k]
-        if pairs and rng.random() < spec.p_mirror_sequence:
+        u = rng.random()
+        if pairs and u < spec.p_mirror_sequence:
             a, b = pairs[int(rng.integers(len(pairs)))]
             seq[:, b] = seq[:, a]  # channel b now does what its mirror a does
+        elif u > 1.0 - spec.p_hold_sequence:
+            seq[:] = seq[int(rng.integers(S))]  # one valve state held: a posture
         if np.array_equal(seq, gene.sequences[k]):
             n = min(S * C, 1 + int(rng.poisson(spec.extra_bit_flips)))
             bits = rng.choice(S * C, size=n, replace=False)

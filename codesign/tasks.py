@@ -200,7 +200,7 @@ def get_task(name: str) -> Task:
 
 HEADING_SLACK_DEG = 5.0  # heading drift allowed for free while walking forward
 HEADING_COST_M_PER_DEG = 0.05  # forward score lost per degree of drift beyond the slack
-LEVEL_SLACK_DEG = 3.0  # tabletop tilt allowed for free while lowering
+LEVEL_SLACK_DEG = 4.0  # tabletop tilt allowed for free while lowering (target: within 5)
 LEVEL_COST_M_PER_DEG = 0.05  # drop score lost per degree of tilt beyond the slack
 
 

@@ -129,7 +129,13 @@ def test_mirror_sequence_mutation_drives_a_mirror_pair_alike() -> None:
     when they already agree, flips bits); the child always differs from its parent."""
     truss = TRUSSES["table"]
     hg = half_graph(truss)
-    spec = GeneSpec(tasks=SPEC.tasks, n_steps=4, p_channel_mutation=0.0, p_mirror_sequence=1.0)
+    spec = GeneSpec(
+        tasks=SPEC.tasks,
+        n_steps=4,
+        p_channel_mutation=0.0,
+        p_mirror_sequence=1.0,
+        p_hold_sequence=0.0,
+    )
     rng = np.random.default_rng(11)
     mirrored = 0
     for _ in range(50):
@@ -146,3 +152,18 @@ def test_mirror_sequence_mutation_drives_a_mirror_pair_alike() -> None:
         ):  # fmt: skip
             mirrored += 1
     assert mirrored >= 40  # the rest had the pair alike already and got bit flips
+
+
+def test_hold_sequence_mutation_makes_a_posture() -> None:
+    truss = TRUSSES["table"]
+    hg = half_graph(truss)
+    spec = GeneSpec(tasks=SPEC.tasks, n_steps=4, p_channel_mutation=0.0, p_mirror_sequence=0.0,
+                    p_hold_sequence=1.0)  # fmt: skip
+    rng = np.random.default_rng(12)
+    held = 0
+    for _ in range(30):
+        parent = random_gene(hg, spec, rng)
+        child = mutate(hg, parent, spec, rng)
+        assert child.key() != parent.key()
+        held += any((seq == seq[0]).all() for seq in child.sequences)
+    assert held == 30

@@ -8,6 +8,7 @@ import pytest
 from codesign.tasks import (
     HEADING_COST_M_PER_DEG,
     LEVEL_COST_M_PER_DEG,
+    LEVEL_SLACK_DEG,
     TASKS,
     Task,
     body_measures,
@@ -190,4 +191,4 @@ def test_kept_heading_and_level_count_the_worst_moment_not_just_the_end() -> Non
     m = get_task("lower").measure(TABLE, _traj([START[None], tipped[None], low[None]]))
     assert m["tilt_deg"][0] == pytest.approx(0.0, abs=1e-6)
     assert m["max_tilt_deg"][0] == pytest.approx(20.0)
-    assert m["score"][0] == pytest.approx(0.1 - LEVEL_COST_M_PER_DEG * 17.0)
+    assert m["score"][0] == pytest.approx(0.1 - LEVEL_COST_M_PER_DEG * (20.0 - LEVEL_SLACK_DEG))
