@@ -17,6 +17,7 @@ from sim.truss import load_truss
 TASKS = ("forward", "turn_left", "lower", "tilt")
 POPULATION = GAConfig().population  # the evolve default; a generation evaluates half of it
 REPEATS = 2
+LOOP_GENERATIONS = 5
 
 
 def run() -> list[dict]:
@@ -28,7 +29,7 @@ def run() -> list[dict]:
     genes = [random_gene(hg, spec, rng) for _ in range(n_eval)]
     # GA bookkeeping per generation (mutation, tournament, survival) without simulation.
     ga = GA(truss, spec, GAConfig(population=POPULATION), 0,
-            lambda g, s: np.random.default_rng(len(g)).random((len(g), len(TASKS))))  # fmt: skip
+            lambda g, s, tasks=TASKS: np.random.default_rng(len(g)).random((len(g), len(tasks))))  # fmt: skip
     ga.step()
     t0 = time.perf_counter()
     for _ in range(3):
@@ -59,6 +60,24 @@ def run() -> list[dict]:
             "detail": f"population {POPULATION}, {n_eval} new designs per generation, "
                       f"GA overhead {overhead * 1e3:.0f} ms",
         })  # fmt: skip
+    # The GA loop itself: children whose mutation changed one task's sequence reuse the
+    # other tasks' remembered objectives, so a generation simulates fewer rollouts.
+    with Evaluator(truss, EvalConfig(TASKS), workers=2) as ev:
+        ga = GA(truss, spec, GAConfig(population=POPULATION), 0, ev)
+        ga.step()
+        n0, r0, t0 = ga.evaluations, ga.rollouts, time.perf_counter()
+        for _ in range(LOOP_GENERATIONS):
+            ga.step()
+        t = time.perf_counter() - t0
+    n, r = ga.evaluations - n0, ga.rollouts - r0
+    out.append({
+        "name": "ga table designs/s in the GA loop, 2 workers",
+        "value": n / t,
+        "unit": "designs/s",
+        "detail": f"generations 2-{1 + LOOP_GENERATIONS} of a seed-0 run: {n} designs, "
+                  f"{r} task rollouts ({r / (4 * n):.0%} of 4 per design), "
+                  f"{60 * LOOP_GENERATIONS / t:.1f} generations/min",
+    })  # fmt: skip
     return out
 
 

@@ -24,7 +24,8 @@ from sim.engine import Simulator, Trajectory, Variation, rollout, settled_start
 from sim.truss import Truss
 
 SETTLE_SECONDS = 3.0  # designs with their own contraction settle this long before a task
-RECORD_EVERY_S = 1.0  # frame interval of GA rollouts: tasks read the largest tilt and drift
+RECORD_EVERY_S = 0.25  # frame interval of GA rollouts: tasks read the largest tilt and drift,
+# so the GA sees the worst moments a replay (0.25 s frames) sees
 
 
 @dataclass(frozen=True)

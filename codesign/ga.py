@@ -309,9 +309,10 @@ def pick(
     tasks: tuple[str, ...],
     rule: str = "worst-rank",
     resolution: np.ndarray | None = None,
+    enough: np.ndarray | None = None,
 ) -> int:
     """Index of the design a rule chooses from a front of maximised objectives (N, K)."""
-    return int(pick_order(F, tasks, rule, resolution)[0])
+    return int(pick_order(F, tasks, rule, resolution, enough)[0])
 
 
 def pick_order(
@@ -319,6 +320,7 @@ def pick_order(
     tasks: tuple[str, ...],
     rule: str = "worst-rank",
     resolution: np.ndarray | None = None,
+    enough: np.ndarray | None = None,
 ) -> np.ndarray:
     """Front members from most to least preferred by a rule, on maximised objectives (N, K).
 
@@ -326,10 +328,14 @@ def pick_order(
     - `rank-sum`: smallest sum of per-objective ranks;
     - `best:TASK`: best on one task, ties by worst-case rank.
 
-    Ranks are taken on objectives rounded to `resolution` (K,) (0 = exact), so differences
-    too small to matter (a tenth of a degree of tilt) do not outrank real ones.
+    Ranks are taken on objectives capped at `enough` (K,) (inf = no cap), so doing a task
+    better than needed (a turn within 1 degree of its target rather than within 5) does not
+    outrank a shortfall elsewhere, and rounded to `resolution` (K,) (0 = exact), so
+    differences too small to matter (a tenth of a degree of tilt) do not outrank real ones.
     """
     F = np.asarray(F, dtype=np.float64)
+    if enough is not None:
+        F = np.minimum(F, np.asarray(enough, dtype=np.float64))
     if resolution is not None:
         res = np.asarray(resolution, dtype=np.float64)
         F = np.where(res > 0, np.round(F / np.where(res > 0, res, 1.0)) * res, F)

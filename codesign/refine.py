@@ -3,7 +3,9 @@
 Given a channel map, task k's objective depends only on sequence k, so the sequences can be
 improved one task at a time without any trade-off between tasks. Each round evaluates every
 single-bit flip of every still-improving task's sequence as one batch and keeps the best
-flip when it beats the current sequence; a task stops at a local optimum. Pose tasks
+flip when it beats the current sequence; with `pairs`, when none does, every pair of flips
+(276 on the table's 4 x 6 bits) gets one batch; a task stops when neither improves (a local
+optimum of both neighbourhoods) or its time is up. Pose tasks
 (`Task.pose`: lower, tilt) first try holding each of the 2^C valve states for the whole
 rollout, the smoothest way into a posture (a table lowering level). This is our
 addition to the paper's GA (a memetic polish of the design it picks); every evaluation is
@@ -31,6 +33,17 @@ def single_flips(seq: np.ndarray) -> np.ndarray:
     return out
 
 
+def double_flips(seq: np.ndarray) -> np.ndarray:
+    """Every pattern (P, S, C) that differs from seq (S, C) in exactly two bits."""
+    S, C = seq.shape
+    i, j = np.triu_indices(S * C, k=1)
+    out = np.repeat(seq.reshape(1, -1), len(i), axis=0)
+    rows = np.arange(len(i))
+    out[rows, i] ^= True
+    out[rows, j] ^= True
+    return out.reshape(-1, S, C)
+
+
 def constant_patterns(n_steps: int, n_channels: int) -> np.ndarray:
     """Every pattern (2^C, S, C) that holds one valve state for all S rows."""
     states = (np.arange(2**n_channels)[:, None] >> np.arange(n_channels)) & 1
@@ -45,9 +58,13 @@ def refine_sequences(
     seed: int,
     rounds: int,
     should_stop: Callable[[], bool] = lambda: False,
+    pairs: bool = False,
+    held: bool = True,
 ) -> tuple[Gene, np.ndarray, int, list[dict]]:
     """Hill-climb each task's sequence of `gene` (objectives F (K,)); returns the refined
-    gene, its objectives, the number of evaluations and one log record per round."""
+    gene, its objectives, the number of evaluations and one log record per round. `pairs`
+    also tries every pair of flips when no single flip improves; `held` first tries every
+    held valve state on the pose tasks."""
     gene = gene.copy()
     F = np.asarray(F, dtype=np.float64).copy()
     active = list(range(len(tasks)))
@@ -55,7 +72,7 @@ def refine_sequences(
     log = []
     S, C = gene.sequences.shape[1:]
     for k, name in enumerate(tasks):
-        if not get_task(name).pose or should_stop():
+        if not held or not get_task(name).pose or should_stop():
             continue
         cands = constant_patterns(S, C)
         genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
@@ -71,16 +88,20 @@ def refine_sequences(
             break
         improved = []
         for k in list(active):
-            cands = single_flips(gene.sequences[k])
-            genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
-            ss = np.random.SeedSequence(seed, spawn_key=(2, r, k))
-            f = evaluate(genes, ss, (tasks[k],))[:, 0]
-            n_eval += len(genes)
-            best = int(np.argmax(f))
-            if f[best] > F[k] + 1e-12:
-                gene.sequences[k] = cands[best]
-                F[k] = f[best]
-                improved.append(tasks[k])
+            for n_bits, flips in ((1, single_flips), (2, double_flips))[: 1 + pairs]:
+                if should_stop():
+                    break
+                cands = flips(gene.sequences[k])
+                genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
+                ss = np.random.SeedSequence(seed, spawn_key=(2, r, k, n_bits))
+                f = evaluate(genes, ss, (tasks[k],))[:, 0]
+                n_eval += len(genes)
+                best = int(np.argmax(f))
+                if f[best] > F[k] + 1e-12:
+                    gene.sequences[k] = cands[best]
+                    F[k] = f[best]
+                    improved.append(tasks[k])
+                    break
             else:
                 active.remove(k)
         log.append({"round": r + 1, "improved": improved,

@@ -151,7 +151,9 @@ class Task:
     `-fall_penalty` for designs that fell or touched the ground with a non-leg joint.
     `extra(measures) -> dict` adds task-specific measures (errors to targets). `resolution` is
     the smallest objective difference a user would care about (pick rules rank on objectives
-    rounded to it). `pose` marks a
+    rounded to it); `enough` the objective at which the task is done well enough that more
+    earns nothing (pick rules rank min(objective, enough)), e.g. a turn within 5 degrees of
+    its target. `pose` marks a
     task that asks for a posture rather than a gait (lower, tilt): refinement then also tries
     holding every constant valve state.
     """
@@ -165,6 +167,7 @@ class Task:
     extra: Callable[[Measures], Measures] | None = field(default=None)
     pose: bool = False
     resolution: float = 0.0  # smallest objective difference that matters, for picking
+    enough: float = np.inf  # objective beyond which a user gains nothing, for picking
 
     def measure(self, truss: Truss, traj: Trajectory) -> Measures:
         """Physical measures (B,) per design, including this task's own errors and score."""
@@ -214,9 +217,15 @@ def _lower_score(m: Measures) -> np.ndarray:
     return m["drop_m"] - LEVEL_COST_M_PER_DEG * off_level
 
 
-def turn_task(target_deg: float = 90.0, name: str = "turn_left", seconds: float = 36.0) -> Task:
-    """Turn in place to `target_deg` (positive = left); objective = -|heading error| in deg."""
+def turn_task(
+    target_deg: float = 90.0, name: str = "turn_left", seconds: float = 36.0,
+    tolerance_deg: float = 10.0,
+) -> Task:  # fmt: skip
+    """Turn in place to `target_deg` (positive = left); objective = -|heading error| in deg.
+    Picking counts errors below half the tolerance as equally good (a margin for the
+    world not being the nominal one)."""
     return Task(
+        enough=-tolerance_deg / 2,
         name=name,
         seconds=seconds,
         description=f"turn {target_deg:g} degrees {'left' if target_deg >= 0 else 'right'}",
@@ -228,9 +237,14 @@ def turn_task(target_deg: float = 90.0, name: str = "turn_left", seconds: float 
     )
 
 
-def tilt_task(target_deg: float = 45.0, name: str = "tilt", seconds: float = 12.0) -> Task:
-    """Tilt the tabletop to `target_deg`; objective = -|tilt error| in degrees."""
+def tilt_task(
+    target_deg: float = 45.0, name: str = "tilt", seconds: float = 12.0,
+    tolerance_deg: float = 5.0,
+) -> Task:  # fmt: skip
+    """Tilt the tabletop to `target_deg`; objective = -|tilt error| in degrees. Picking
+    counts errors below half the tolerance as equally good."""
     return Task(
+        enough=-tolerance_deg / 2,
         name=name,
         seconds=seconds,
         description=f"tilt the tabletop to {target_deg:g} degrees",

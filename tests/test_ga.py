@@ -67,6 +67,11 @@ def test_pick_rules() -> None:
     G = np.array([[0.5, -0.1], [1.0, -0.3]])
     assert pick(G, tasks) == 0  # exact ranks: a tie, broken by index
     assert pick(G, tasks, resolution=np.array([0.0, 1.0])) == 1
+    # Beyond `enough` a task earns nothing: a 4-degree turn error ties with a 1-degree one,
+    # so the design that lowers further wins.
+    H = np.array([[-1.0, 0.05], [-4.0, 0.14]])
+    assert pick(H, tasks) == 0  # exact ranks: a tie, broken by index
+    assert pick(H, tasks, enough=np.array([-5.0, np.inf])) == 1
     with pytest.raises(ValueError, match="unknown pick rule"):
         pick(F, tasks, "vibes")
     with pytest.raises(ValueError, match="not one of"):
@@ -254,7 +259,7 @@ def test_simulate_replays_a_designed_task(tmp_path: Path) -> None:
 
 
 def test_refinement_never_worsens_and_its_objectives_are_real() -> None:
-    from codesign.refine import constant_patterns, refine_sequences, single_flips
+    from codesign.refine import constant_patterns, double_flips, refine_sequences, single_flips
 
     held = constant_patterns(2, 3)
     assert held.shape == (8, 2, 3) and (held[:, 0] == held[:, 1]).all()
@@ -263,11 +268,14 @@ def test_refinement_never_worsens_and_its_objectives_are_real() -> None:
     seq = np.zeros((2, 3), dtype=bool)
     flips = single_flips(seq)
     assert flips.shape == (6, 2, 3) and (flips.sum(axis=(1, 2)) == 1).all()
+    pairs = double_flips(seq)
+    assert pairs.shape == (15, 2, 3) and (pairs.sum(axis=(1, 2)) == 2).all()
+    assert len({p.tobytes() for p in pairs}) == 15
     ga, ev = _ga(seed=4)
     with ev:
         _run(ga, 2)
         g, f = ga.archive.genes[0], ga.archive.F[0]
-        new, F, n, log = refine_sequences(g, f, TASK_NAMES, ev, 0, rounds=2)
+        new, F, n, log = refine_sequences(g, f, TASK_NAMES, ev, 0, rounds=2, pairs=True)
         assert (F >= f).all() and n > 0 and len(log) >= 1
         again = ev([new], np.random.SeedSequence(9))[0]
     assert np.allclose(again, F)

@@ -28,11 +28,13 @@ from sim.truss import Truss, load_truss
 PARETO_FORMAT = "truss-pareto/1"
 DEFAULT_TASKS = "forward,turn_left,lower,tilt"
 GA_SHARE = 0.7  # of --max-minutes for the GA; the rest is kept for refinement and replays
+CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest polishes the pick
 
 
-def resolution(tasks: tuple[str, ...]) -> np.ndarray:
-    """Each task's objective resolution, for the pick rules."""
-    return np.array([get_task(t).resolution for t in tasks])
+def pick_scales(tasks: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Each task's objective resolution and `enough` value, for the pick rules."""
+    return (np.array([get_task(t).resolution for t in tasks]),
+            np.array([get_task(t).enough for t in tasks]))  # fmt: skip
 
 
 def design_files(truss: Truss, gene: Gene, tasks: tuple[str, ...]):
@@ -67,7 +69,7 @@ def write_results(
     pareto.json and evolve.rrd. Returns the chosen design's replayed measures per task."""
     tasks = ga.spec.tasks
     front = ga.archive
-    i = pick(front.F, tasks, rule, resolution(tasks)) if chosen_index is None else chosen_index
+    i = pick(front.F, tasks, rule, *pick_scales(tasks)) if chosen_index is None else chosen_index
     chosen = front.genes[i]
     cmap, seqs = design_files(truss, chosen, tasks)
     save_channels(out / "channels.json", truss, cmap)
@@ -132,32 +134,41 @@ def _refine(
     ga: GA, ev: Evaluator, rule: str, rounds: int, n_cand: int, deadline: float
 ) -> tuple[int, list[dict]]:
     """Hill-climb the sequences of the rule's first `n_cand` picks (each refined design
-    replaces its original), drop front members the refined ones now dominate, and pick again
-    from the whole front. Each candidate gets an equal share of the time left before
-    `deadline` (monotonic seconds, inf = none)."""
+    replaces its original; together they get `CANDIDATE_SHARE` of the time left before
+    `deadline`, monotonic seconds, inf = none), drop front members the refined ones now
+    dominate, pick again from the whole front, and polish the pick with single and paired
+    flips for the rest of the time."""
     tasks = ga.spec.tasks
-    order = pick_order(ga.archive.F, tasks, rule, resolution(tasks))[:n_cand]
+    order = pick_order(ga.archive.F, tasks, rule, *pick_scales(tasks))[:n_cand]
     logs: dict[int, list[dict]] = {}
-    for n, i in enumerate(order.tolist()):
-        until = time.monotonic() + (deadline - time.monotonic()) / (len(order) - n)
+    share_end = time.monotonic() + CANDIDATE_SHARE * (deadline - time.monotonic())
+
+    def refine(i: int, n: int, until: float, label: str, **kw) -> None:
         before = ga.archive.F[i].copy()
         gene, F, used, log = refine_sequences(
             ga.archive.genes[i], before, tasks, ev, ga.seed + n, rounds,
-            should_stop=lambda until=until: time.monotonic() > until,
+            should_stop=lambda: time.monotonic() > until, **kw,
         )  # fmt: skip
         ga.archive.genes[i], ga.archive.F[i] = gene, F
         ga.evaluations += used
         ga.best_ever = np.maximum(ga.best_ever, F)
-        logs[i] = log
+        logs.setdefault(n, []).extend(log)
         pairs = "  ".join(f"{t} {a:.3g}->{b:.3g}" for t, a, b in zip(tasks, before, F, strict=True))
-        click.echo(f"refined candidate {n + 1}/{len(order)} ({len(log)} rounds, {used} "
-                   f"evaluations): {pairs}")  # fmt: skip
+        click.echo(f"{label} ({len(log)} rounds, {used} evaluations): {pairs}")
+
+    for n, i in enumerate(order.tolist()):
+        until = time.monotonic() + (share_end - time.monotonic()) / (len(order) - n)
+        refine(i, n, until, f"refined candidate {n + 1}/{len(order)}")
     refined = {ga.archive.genes[i].key() for i in order.tolist()}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what refinement beat
-    chosen = pick(ga.archive.F, tasks, rule, resolution(tasks))
-    log = [{"candidate": n + 1, **r} for n, lg in enumerate(logs.values()) for r in lg]
+    chosen = pick(ga.archive.F, tasks, rule, *pick_scales(tasks))
     if ga.archive.genes[chosen].key() not in refined:
         click.echo("note: the final pick is a front member that was not refined")
+    if time.monotonic() < deadline:
+        refine(chosen, len(order), deadline, "polished the pick", pairs=True, held=False)
+        ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)
+        chosen = pick(ga.archive.F, tasks, rule, *pick_scales(tasks))
+    log = [{"candidate": n + 1, **r} for n, lg in sorted(logs.items()) for r in lg]
     return chosen, log
 
 

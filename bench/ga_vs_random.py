@@ -1,0 +1,63 @@
+"""The GA's chosen design against the best of a random search with as many designs.
+
+    python -m bench.ga_vs_random GA_DIR RANDOM_DIR
+
+GA_DIR is an `evolve` run; RANDOM_DIR an `evolve --random-search --refine 0` run of the same
+truss and tasks with at least as many designs (`--generations` = GA evaluations / population,
+rounded up). For each task it prints the chosen design's objective (as the GA evaluated it:
+float32, the same evaluator as the random designs), the best objective any random design
+reached on that task (each task's best may be a different design), and whether the chosen
+design beats it, by more than the task's resolution (1 cm, 1 degree) or within it.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from codesign.tasks import get_task
+from sim.jsonio import read_json
+
+
+def compare(ga_dir: Path, random_dir: Path) -> tuple[list[dict], int, int]:
+    """One row per task (chosen, random best, verdict) and both design counts."""
+    pareto = read_json(ga_dir / "pareto.json")
+    rand = read_json(random_dir / "checkpoint.json")
+    if rand["spec"]["tasks"] != pareto["tasks"] or rand["truss_hash"] != pareto["truss_hash"]:
+        raise SystemExit(f"{random_dir}: another truss or other tasks than {ga_dir}")
+    if not rand["config"]["random_search"]:
+        raise SystemExit(f"{random_dir}: not a --random-search run")
+    chosen = pareto["members"][pareto["chosen"]]["objectives"]
+    rows = []
+    for k, task in enumerate(pareto["tasks"]):
+        t = get_task(task)
+        mine, best = float(chosen[task]), float(rand["best_ever"][k])
+        if mine > best + t.resolution:
+            verdict = "beats"
+        elif mine > best:
+            verdict = "beats, within resolution"
+        elif mine > best - t.resolution:
+            verdict = "loses, within resolution"
+        else:
+            verdict = "loses"
+        ratio = mine / best if best > 0 and mine > 0 else float("nan")
+        rows.append({"task": task, "units": t.units, "chosen": mine, "random_best": best,
+                     "ratio": ratio, "verdict": verdict})  # fmt: skip
+    return rows, pareto["evaluations"], rand["evaluations"]
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2:
+        print(__doc__)
+        return 2
+    rows, n_ga, n_rand = compare(Path(argv[0]), Path(argv[1]))
+    print(f"GA designs evaluated {n_ga}, random designs {n_rand}")
+    print(f"{'task':10s} {'chosen':>10s} {'random best':>12s} {'ratio':>6s}  verdict")
+    for r in rows:
+        print(f"{r['task']:10s} {r['chosen']:>10.4g} {r['random_best']:>12.4g} "
+              f"{r['ratio']:>6.2f}  {r['verdict']} ({r['units']})")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
