@@ -196,25 +196,34 @@ def mlp(
 
 
 class SequencePrior(nn.Module):
-    """A logit bonus for the action an open-loop plan takes at this point of the episode.
+    """A logit bonus for the actions close to what an open-loop plan does at this point of the
+    episode.
 
     ``actions`` (n,) is the plan, one action per control step; the step is read from one
     observation feature, the episode progress t / n (``index``, passed through the observation
-    normaliser unnormalised), as ``round(progress * n)`` clamped to the plan. The bonus is
-    ``weight`` on the planned action and 0 elsewhere; ``weight`` is learned with the rest of the
-    actor. With the actor's near-zero initial head the argmax is the plan exactly, from any
-    state, so a policy starts as the open-loop sequence and PPO learns where to leave it
+    normaliser unnormalised), as ``round(progress * n)`` clamped to the plan. Actions are
+    integers whose bits are valves (bit i = valve i); the bonus of action a is ``weight``
+    times the number of valves on which a agrees with the plan's action. Alone it is a
+    product of independent per-valve choices, each following the plan with probability
+    sigmoid(weight): the plan is the most probable action and a one-valve change the next
+    most, which is how a valve plan is best explored and corrected. ``weight`` is learned with
+    the actor. With the actor's near-zero initial head the argmax is the plan exactly, from
+    any state, so a policy starts as the open-loop sequence and PPO learns where to leave it
     (residual policy learning on a discrete action space).
     """
 
     def __init__(self, actions: Any, num_actions: int, index: int, weight: float) -> None:
         super().__init__()
         plan = torch.as_tensor(np.asarray(actions), dtype=torch.int64).reshape(-1)
+        n_bits = max(1, int(num_actions - 1).bit_length())
+        if num_actions != 2**n_bits:
+            raise ValueError(f"SequencePrior: num_actions must be a power of 2, got {num_actions}")
         if len(plan) == 0 or int(plan.min()) < 0 or int(plan.max()) >= num_actions:
             raise ValueError(f"SequencePrior: actions must be in [0, {num_actions}), got {plan}")
         self.index = int(index)
         self.register_buffer("actions", plan)
-        self.register_buffer("choices", torch.arange(num_actions, dtype=torch.int64))
+        bits = (torch.arange(num_actions)[:, None] >> torch.arange(n_bits)) & 1
+        self.register_buffer("bits", bits.to(torch.float32))  # (A, C): bit i of action a
         self.weight = nn.Parameter(torch.tensor(float(weight)))
 
     def spec(self) -> dict[str, Any]:
@@ -232,8 +241,11 @@ class SequencePrior(nn.Module):
         """Bonus logits (B, num_actions) for observations passed through the normaliser."""
         n = self.actions.shape[0]
         step = torch.clamp(torch.round(obs_norm[:, self.index] * n), 0, n - 1).to(torch.int64)
-        planned = self.actions[step]
-        return (planned[:, None] == self.choices[None, :]).to(obs_norm.dtype) * self.weight
+        planned = self.bits[self.actions[step]].to(obs_norm.dtype)  # (B, C)
+        bits = self.bits.to(obs_norm.dtype)
+        # disagreements = sum_i |a_i - p_i| = sum_i (a_i + p_i - 2 a_i p_i)
+        differ = bits.sum(-1)[None, :] + planned.sum(-1, keepdim=True) - 2 * planned @ bits.T
+        return (bits.shape[1] - differ) * self.weight
 
 
 class NormalisedPolicy(nn.Module):

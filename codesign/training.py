@@ -6,9 +6,10 @@ Choices the paper leaves open, written down here:
 - Control period = the GA sequence's step duration (3 s on the table), so the open-loop
   sequence is one particular policy of the same env: action t = its row t (looped).
 - Warm start. The policy starts as the GA's sequence: its actor's logits get a
-  `SequencePrior`, a learned bonus (initially `PRIOR_PROBABILITY` of the action mass) on the
-  action the sequence takes at this step of the episode, read from the observation's
-  progress. The actor's own head starts near zero, so the initial argmax policy IS the
+  `SequencePrior`: a learned bonus per valve that agrees with the sequence at this step of
+  the episode (read from the observation's progress), so that initially each valve follows
+  the sequence with probability `PRIOR_VALVE_PROBABILITY` and one-valve corrections are
+  the likeliest departures. The actor's own head starts near zero, so the initial argmax policy IS the
   sequence from every state, in every world, and PPO learns where leaving it pays (a
   residual policy). The critic is first fitted to the returns of episodes played by that
   initial policy. The paper trains RL "on top of" the GA's design; we also start it on top of
@@ -140,7 +141,7 @@ def default_ppo_config(task: Task, num_updates: int, seed: int, n_steps: int) ->
 
 WARM_BATCHES = 4  # rollouts of the initial policy the critic is fitted on
 WARM_ITERATIONS = 300  # full-batch Adam steps of that fit
-PRIOR_PROBABILITY = 0.9  # initial probability of the sequence's action under the prior
+PRIOR_VALVE_PROBABILITY = 0.95  # initial chance that each valve does what the sequence does
 
 
 def progress_index(truss: Truss) -> int:
@@ -153,8 +154,8 @@ def sequence_prior(design: Design, task: Task, n_steps: int, period: float) -> S
     """The GA sequence of `task` as a `SequencePrior` for an env of n_steps control periods."""
     num_actions = 2**design.truss.n_channels
     acts = open_loop_actions(design.sequence(task.name), n_steps, period)
-    p = PRIOR_PROBABILITY
-    weight = math.log(p / (1 - p) * (num_actions - 1))  # softmax mass p on the planned action
+    p = PRIOR_VALVE_PROBABILITY
+    weight = math.log(p / (1 - p))  # each valve follows the plan with probability p
     return SequencePrior(acts, num_actions, progress_index(design.truss), weight)
 
 

@@ -332,7 +332,7 @@ def test_onnx_export_contains_normalisation() -> None:
 
 
 def _prior_agent(plan: list[int], dim: int = 6, actions: int = 8) -> Agent:
-    prior = SequencePrior(plan, actions, index=dim - 1, weight=math.log(9 * (actions - 1)))
+    prior = SequencePrior(plan, actions, index=dim - 1, weight=math.log(9.0))
     agent = Agent(dim, actions, hidden_size=16, generator=torch.Generator().manual_seed(0),
                   prior=prior)  # fmt: skip
     gen = torch.Generator().manual_seed(4)
@@ -342,7 +342,8 @@ def _prior_agent(plan: list[int], dim: int = 6, actions: int = 8) -> Agent:
 
 def test_sequence_prior_makes_the_initial_argmax_the_plan_from_any_state() -> None:
     """Whatever the other features, at progress t/n the argmax is the plan's action t, the
-    progress feature is not normalised, and the initial sampling follows the plan ~90 %."""
+    progress feature is not normalised, and each valve initially follows the plan with
+    probability 0.9 (sigmoid of the weight), independently of the others."""
     plan = [3, 3, 5, 0, 7, 1]
     agent = _prior_agent(plan)
     n = len(plan)
@@ -353,8 +354,10 @@ def test_sequence_prior_makes_the_initial_argmax_the_plan_from_any_state() -> No
         assert agent.obs_norm(obs)[:, -1].tolist() == pytest.approx(obs[:, -1].tolist())
         want = plan[min(t, n - 1)]
         assert agent.act_deterministic(obs).tolist() == [want] * 64
-        probs = torch.softmax(agent.logits(obs).detach(), -1)[:, want]
-        assert float(probs.mean()) == pytest.approx(0.9, abs=0.02)
+        probs = torch.softmax(agent.logits(obs).detach(), -1).mean(0)
+        for a in range(8):
+            differ = bin(a ^ want).count("1")
+            assert float(probs[a]) == pytest.approx(0.9 ** (3 - differ) * 0.1**differ, abs=0.01)
 
 
 def test_sequence_prior_round_trips_and_exports_to_onnx() -> None:
@@ -379,3 +382,5 @@ def test_sequence_prior_round_trips_and_exports_to_onnx() -> None:
     np.testing.assert_allclose(logits, agent.logits(obs).detach().numpy(), rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="actions must be in"):
         SequencePrior([0, 9], 8, index=5, weight=1.0)
+    with pytest.raises(ValueError, match="power of 2"):
+        SequencePrior([0, 1], 6, index=5, weight=1.0)
