@@ -25,9 +25,9 @@ autoreset, final observations in ``info["final_obs"]``). Choices this file makes
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -40,6 +40,7 @@ import torch
 from torch import nn
 
 from codesign.vecenv import StatefulVecEnv, VecEnv
+from sim.jsonio import atomic_write_bytes
 
 CHECKPOINT_FORMAT = "truss-ppo-checkpoint/1"
 
@@ -388,6 +389,13 @@ class UpdateStats:
         return float(self.episode_returns.mean()) if self.episode_returns.size else math.nan
 
 
+def save_torch(obj: Any, path: str | os.PathLike[str]) -> None:
+    """``torch.save`` to `path` atomically (a temp file in the same folder, then a rename)."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
 def torch_generator(seed: np.random.SeedSequence) -> torch.Generator:
     """A CPU torch generator seeded from a SeedSequence (no global RNG touched)."""
     return torch.Generator().manual_seed(int(seed.generate_state(1, np.uint64)[0] >> 1))
@@ -646,18 +654,9 @@ class Trainer:
             self.next_obs = self._observe(obs)
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Write a checkpoint atomically: a temp file in the same directory, then ``os.replace``."""
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                torch.save(self.state_dict(), f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        """Write a checkpoint atomically (``sim.jsonio.atomic_write_bytes``: a temp file in the
+        same directory, then a rename)."""
+        save_torch(self.state_dict(), path)
 
     def load(self, path: str | os.PathLike[str]) -> None:
         """Restore a checkpoint written by ``save``; it is unpickled, so load only trusted files."""

@@ -23,7 +23,6 @@ Choices the paper leaves open, written down here:
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import math
 from dataclasses import dataclass
@@ -34,10 +33,10 @@ import numpy as np
 import torch
 
 from codesign.env import EVALUATION_RANGES, EnvConfig, TrussBatch, TrussVecEnv
-from codesign.ppo import Agent, PPOConfig, SequencePrior, Trainer
+from codesign.ppo import Agent, PPOConfig, SequencePrior, Trainer, save_torch
 from codesign.tasks import Task
 from export.design_files import ChannelMap, Sequence, load_channels, load_sequences
-from sim.jsonio import FileFormatError, atomic_write_bytes, read_json
+from sim.jsonio import FileFormatError, read_json
 from sim.observation import encode_valves, observation_layout
 from sim.truss import Truss, load_truss
 
@@ -200,12 +199,6 @@ def warm_start(trainer: Trainer, env: TrussVecEnv) -> dict:
             "argmax_follows_sequence": follows}  # fmt: skip
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    atomic_write_bytes(path, buf.getvalue())
-
-
 class Validator:
     """Deterministic (argmax) validation on fixed worlds, keeping the best agent on disk.
 
@@ -252,7 +245,7 @@ class Validator:
             "open_loop_perturbed": self.baseline_perturbed,
         }
         if self.best is None or self._key(row) > self._key(self.best):
-            _atomic_torch_save({"row": row, "agent": agent.state_dict()}, self.path)
+            save_torch({"row": row, "agent": agent.state_dict()}, self.path)
             self.best = row
         return row
 
@@ -289,7 +282,7 @@ def save_policy(
     extra: dict,
 ) -> None:
     """Write the chosen agent and what it was trained for (torch file, atomically)."""
-    _atomic_torch_save(
+    save_torch(
         {
             "format": POLICY_TORCH_FORMAT,
             "agent": agent.state_dict(),
