@@ -9,7 +9,7 @@ autoreset, final observations in ``info["final_obs"]``). Choices this file makes
   ratio starts at exactly 1 in every update. ``Agent.actor_with_norm`` maps raw observations to
   logits, so its ONNX export carries the normalisation.
 - An optional ``SequencePrior`` (an open-loop plan indexed by episode progress) is added to the
-  actor's logits: the policy starts as the plan and learns a residual on top of it.
+  actor's logits; with a zero actor head the agent replays the plan exactly (``plan_agent``).
 - Time-limit truncation is not termination: a truncated step is bootstrapped with
   ``gamma * V(final_obs)``, the critic's value of the episode's real last observation (taken from
   ``info["final_obs"]``, normalised with the stats at that moment), and the advantage recursion is
@@ -204,13 +204,10 @@ class SequencePrior(nn.Module):
     observation feature, the episode progress t / n (``index``, passed through the observation
     normaliser unnormalised), as ``round(progress * n)`` clamped to the plan. Actions are
     integers whose bits are valves (bit i = valve i); the bonus of action a is ``weight``
-    times the number of valves on which a agrees with the plan's action. Alone it is a
-    product of independent per-valve choices, each following the plan with probability
-    sigmoid(weight): the plan is the most probable action and a one-valve change the next
-    most, which is how a valve plan is best explored and corrected. ``weight`` is learned with
-    the actor. With the actor's near-zero initial head the argmax is the plan exactly, from
-    any state, so a policy starts as the open-loop sequence and PPO learns where to leave it
-    (residual policy learning on a discrete action space).
+    times the number of valves on which a agrees with the plan's action, so the plan is the
+    most probable action and a one-valve change the next most. An agent whose actor head is
+    zero and that has this prior IS the plan, from any state (``plan_agent``): the policy a
+    trained one must beat. ``weight`` is fixed (a buffer).
     """
 
     def __init__(self, actions: Any, num_actions: int, index: int, weight: float) -> None:
@@ -225,7 +222,7 @@ class SequencePrior(nn.Module):
         self.register_buffer("actions", plan)
         bits = (torch.arange(num_actions)[:, None] >> torch.arange(n_bits)) & 1
         self.register_buffer("bits", bits.to(torch.float32))  # (A, C): bit i of action a
-        self.weight = nn.Parameter(torch.tensor(float(weight)))
+        self.register_buffer("weight", torch.tensor(float(weight)))
 
     def spec(self) -> dict[str, Any]:
         """What rebuilds this module before ``load_state_dict`` (JSON-able)."""
@@ -247,6 +244,18 @@ class SequencePrior(nn.Module):
         # disagreements = sum_i |a_i - p_i| = sum_i (a_i + p_i - 2 a_i p_i)
         differ = bits.sum(-1)[None, :] + planned.sum(-1, keepdim=True) - 2 * planned @ bits.T
         return (bits.shape[1] - differ) * self.weight
+
+
+def plan_agent(
+    obs_dim: int, prior: SequencePrior, hidden_size: int = 64, clip_obs: float = 10.0
+) -> Agent:
+    """An agent that replays the prior's plan from any state: its actor head is zero, so its
+    logits are the prior's bonus alone."""
+    agent = Agent(obs_dim, int(prior.bits.shape[0]), hidden_size, clip_obs, prior=prior)
+    with torch.no_grad():
+        agent.actor[-1].weight.zero_()
+        agent.actor[-1].bias.zero_()
+    return agent.eval()
 
 
 class NormalisedPolicy(nn.Module):

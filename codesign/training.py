@@ -5,17 +5,17 @@ Choices the paper leaves open, written down here:
 
 - Control period = the GA sequence's step duration (3 s on the table), so the open-loop
   sequence is one particular policy of the same env: action t = its row t (looped).
-- Warm start. The policy starts as the GA's sequence: its actor's logits get a
-  `SequencePrior`: a learned bonus per valve that agrees with the sequence at this step of
-  the episode (read from the observation's progress), so that initially each valve follows
-  the sequence with probability `PRIOR_VALVE_PROBABILITY` and one-valve corrections are
-  the likeliest departures. The actor's own head starts near zero, so the initial argmax policy IS the
-  sequence from every state, in every world, and PPO learns where leaving it pays (a
-  residual policy). The critic is first fitted to the returns of episodes played by that
-  initial policy. The paper trains RL "on top of" the GA's design; we also start it on top of
-  the GA's sequence, so that minutes of CPU refine the sequence instead of rediscovering it
-  among 2**C actions per step. `--no-warm-start` starts from scratch (no prior, no critic
-  fit).
+- Warm start. Before PPO, the actor is fitted by cross-entropy (label smoothing 0.1, so it
+  keeps exploring) to the GA sequence's actions on the observations that sequence produces,
+  and the critic to their returns-to-go. The paper trains RL "on top of" the GA's design; we
+  also start it on top of the GA's sequence, so that a few minutes of CPU refine the sequence
+  instead of rediscovering it among 2**C actions per step. `--no-warm-start` turns it off.
+- The sequence itself is candidate zero. `plan_agent` builds a network that replays the
+  GA's sequence exactly from every state (a `SequencePrior` on a zero actor head; the same
+  file format, ONNX graph and host code as any policy). Validation keeps it unless a trained
+  agent does strictly better on the validation worlds, so a run never ends worse than the
+  sequence it refines. (A residual policy, the prior added to a trainable actor, was tried:
+  in 10-30 updates PPO never moved its argmax off the sequence, docs/policies.md.)
 - The simulator runs in float32 for training and evaluation, like the GA's fitness.
 - A finished run is evaluated deterministically (argmax), as the exported policy acts.
 """
@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from codesign.env import EVALUATION_RANGES, EnvConfig, TrussBatch, TrussVecEnv
-from codesign.ppo import Agent, PPOConfig, SequencePrior, Trainer, save_torch
+from codesign.ppo import Agent, PPOConfig, SequencePrior, Trainer, plan_agent, save_torch
 from codesign.tasks import Task
 from export.design_files import ChannelMap, Sequence, load_channels, load_sequences
 from sim.jsonio import FileFormatError, read_json
@@ -138,9 +138,8 @@ def default_ppo_config(task: Task, num_updates: int, seed: int, n_steps: int) ->
     )
 
 
-WARM_BATCHES = 4  # rollouts of the initial policy the critic is fitted on
-WARM_ITERATIONS = 300  # full-batch Adam steps of that fit
-PRIOR_VALVE_PROBABILITY = 0.95  # initial chance that each valve does what the sequence does
+WARM_CLEAN, WARM_NOISY, WARM_EPSILON = 2, 3, 0.25
+WARM_MAX_ITERATIONS = 3000  # full-batch Adam steps; stops early once every argmax is right
 
 
 def progress_index(truss: Truss) -> int:
@@ -151,52 +150,94 @@ def progress_index(truss: Truss) -> int:
 
 def sequence_prior(design: Design, task: Task, n_steps: int, period: float) -> SequencePrior:
     """The GA sequence of `task` as a `SequencePrior` for an env of n_steps control periods."""
-    num_actions = 2**design.truss.n_channels
     acts = open_loop_actions(design.sequence(task.name), n_steps, period)
-    p = PRIOR_VALVE_PROBABILITY
-    weight = math.log(p / (1 - p))  # each valve follows the plan with probability p
-    return SequencePrior(acts, num_actions, progress_index(design.truss), weight)
+    return SequencePrior(acts, 2**design.truss.n_channels, progress_index(design.truss), 1.0)
 
 
-def warm_start(trainer: Trainer, env: TrussVecEnv) -> dict:
-    """Fit the critic to the returns-to-go of `WARM_BATCHES` rollouts of the initial (prior)
-    policy, played in the trainer's own env so that its generators move on as training
-    would. The actor is left alone: with the prior it already replays the sequence."""
-    agent = trainer.agent
-    xs, gs = [], []
-    obs = trainer.next_obs
-    for _ in range(WARM_BATCHES):
-        ep_obs, ep_rew = [], []
-        for _t in range(env.core.n_steps):
-            with torch.no_grad():
-                xn = agent.obs_norm(obs)
-                act = agent.sample(xn, trainer.sample_gen)[0]
-            ep_obs.append(obs)
-            nxt, rew = env.step(act.numpy())[:2]
-            ep_rew.append(rew)
-            obs = trainer._observe(nxt)
-        xs.append(torch.cat(ep_obs))
-        gs.append(np.cumsum(np.stack(ep_rew)[::-1], axis=0)[::-1].reshape(-1))
-    x = agent.obs_norm(torch.cat(xs))
+def _play_sequence(
+    step,
+    obs: np.ndarray,
+    acts: np.ndarray,
+    rng: np.random.Generator | None = None,
+    epsilon: float = 0.0,
+    num_actions: int = 1,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Play one episode of the open-loop actions, each env taking a random action instead with
+    probability `epsilon`: observations (T, N, D), returns-to-go (T, N) and the observation
+    returned by the last step."""
+    ep_obs, ep_rew = [], []
+    n = len(obs)
+    for a in acts:
+        ep_obs.append(obs)
+        act = np.full(n, a)
+        if rng is not None and epsilon > 0:
+            swap = rng.random(n) < epsilon
+            act[swap] = rng.integers(0, num_actions, swap.sum())
+        obs, rew = step(act)[:2]
+        ep_rew.append(rew)
+    return np.stack(ep_obs), np.cumsum(np.stack(ep_rew)[::-1], axis=0)[::-1], obs
+
+
+def warm_start(
+    trainer: Trainer, env: TrussVecEnv, seq: Sequence, design: Design, task: Task
+) -> dict:
+    """Fit the actor to the open-loop sequence and the critic to its returns (module docstring).
+
+    The expert is the sequence itself: at step t its action is row t whatever the state. Data:
+    `WARM_CLEAN` batches of the sequence played in `env` (the trainer's own env, so its
+    generators move on as training would), `WARM_NOISY` batches where each env strays with a
+    random action with probability `WARM_EPSILON` (labelled with the sequence's action, as
+    DAgger would: the warm policy then replays the sequence from states it strays into too),
+    and the nominal episode weighted like a batch, so that the warm-started policy replays
+    the sequence exactly from the nominal start. The critic is fitted on clean episodes only.
+    The fit runs until every fitted state's argmax is the sequence's action (at most
+    `WARM_MAX_ITERATIONS` steps).
+    """
+    agent, n = trainer.agent, env.num_envs
+    acts = open_loop_actions(seq, env.core.n_steps, env.core.period)
+    rng = np.random.default_rng(np.random.SeedSequence([trainer.config.seed, 5]))
+    xs, ys, gs, clean = [], [], [], []
+    obs, _ = env.reset()
+    for k in range(WARM_CLEAN + WARM_NOISY):
+        eps = 0.0 if k < WARM_CLEAN else WARM_EPSILON
+        step = lambda a: env.step(a)[:2]  # noqa: E731
+        o, g, obs = _play_sequence(step, obs, acts, rng, eps, trainer.num_actions)  # autoreset
+        xs.append(o.reshape(-1, o.shape[-1]))
+        ys.append(np.repeat(acts, n))
+        gs.append(g.reshape(-1))
+        clean.append(np.full(g.size, eps == 0.0))
+    nominal = TrussBatch(design.truss, design.channel_map.channels, task,
+                         dataclasses.replace(env.core.config, randomize=False), 1,
+                         design.channel_map.contraction)  # fmt: skip
+    start = nominal.reset([np.random.default_rng(0)])
+    o, g, _ = _play_sequence(lambda a: nominal.step(a)[:2], start, acts)
+    xs.append(np.repeat(o.reshape(-1, o.shape[-1]), n, axis=0))
+    ys.append(np.repeat(acts, n))
+    gs.append(np.repeat(g.reshape(-1), n))
+    clean.append(np.ones(len(acts) * n, dtype=bool))
+    x = torch.as_tensor(np.concatenate(xs))
+    y = torch.as_tensor(np.concatenate(ys))
     g = torch.as_tensor(np.concatenate(gs), dtype=torch.float32)
-    opt = torch.optim.Adam(agent.critic.parameters(), lr=1e-3)
-    for _ in range(WARM_ITERATIONS):
-        loss = ((agent.value(x) - g) ** 2).mean()
+    mask = torch.as_tensor(np.concatenate(clean))
+    agent.obs_norm.update(x)
+    xn = agent.obs_norm(x)
+    opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
+    ce = torch.nn.CrossEntropyLoss(label_smoothing=0.1)
+    for it in range(WARM_MAX_ITERATIONS):
+        value_loss = ((agent.value(xn[mask]) - g[mask]) ** 2).mean()
+        logits = agent.actor(xn)
+        loss = ce(logits, y) + 0.5 * value_loss
         opt.zero_grad()
         loss.backward()
         opt.step()
-    trainer.next_obs = obs
+        if it >= 299 and it % 100 == 99 and bool((logits.argmax(-1) == y).all()):
+            break
     with torch.no_grad():
-        follows = float(
-            (
-                agent.act_deterministic(torch.cat(xs[:1]))
-                == agent.prior.actions.repeat_interleave(env.num_envs)
-            )
-            .float()
-            .mean()
-        )
-    return {"critic_loss": loss.item(), "transitions": int(len(g)),
-            "argmax_follows_sequence": follows}  # fmt: skip
+        hit = agent.actor(xn).argmax(-1) == y
+    trainer.next_obs = trainer._observe(obs)
+    return {"accuracy": float(hit.float().mean()), "nominal_accuracy":
+            float(hit[-len(acts) * n :].float().mean()), "loss": loss.item(),
+            "transitions": int(len(y)), "iterations": it + 1}  # fmt: skip
 
 
 class Validator:
@@ -205,11 +246,16 @@ class Validator:
     Worlds: the nominal start and `VALIDATION_EPISODES` perturbed ones drawn like
     `evaluate`'s but from another seed, so the choice is not fitted to the reported table.
     Best = the highest perturbed mean among candidates that do at least as well as the
-    open-loop sequence from the nominal start (among all, if none does). The warm-started
-    agent is candidate 0, so a run never ends worse than the sequence it refines.
+    open-loop sequence from the nominal start (among all, if none does); a later candidate
+    must be strictly better. With a `plan` (the sequence as a `SequencePrior`), the agent
+    that replays it exactly (`plan_agent`) is the first candidate, so a run never ends worse
+    than the sequence on these worlds.
     """
 
-    def __init__(self, design: Design, task: Task, period: float, seed: int, path: Path) -> None:
+    def __init__(
+        self, design: Design, task: Task, period: float, seed: int, path: Path,
+        plan: SequencePrior | None = None,
+    ) -> None:  # fmt: skip
         self.design, self.task, self.path = design, task, path
         self.seed = VALIDATION_SEED + seed
         self.nominal = env_config(design, task, False, control_period_s=period)
@@ -218,17 +264,14 @@ class Validator:
         )
         open_loop = run_episodes(design, task, env_config(design, task, False), 1, 0, None)[0]
         self.baseline = float(open_loop["objective"][0])
-        ol_worlds = run_episodes(design, task, self.worlds, VALIDATION_EPISODES, self.seed, None)[
-            0
-        ]  # the same worlds the candidates meet
-        self.baseline_perturbed = float(np.mean(ol_worlds["objective"]))
+        self.plan = plan
         self.best: dict[str, Any] | None = None
 
     @staticmethod
     def _key(row: dict[str, Any]) -> tuple[bool, float]:
         return bool(row["meets_nominal"]), float(row["perturbed"])
 
-    def __call__(self, agent: Agent, update: int) -> dict[str, Any]:
+    def __call__(self, agent: Agent, update: int, kind: str = "trained") -> dict[str, Any]:
         """Validate `agent`; save it as the best when it is. Returns the validation row."""
         nominal = run_episodes(self.design, self.task, self.nominal, 1, self.seed, agent)[0]
         worlds = run_episodes(
@@ -237,17 +280,25 @@ class Validator:
         obj = np.asarray(worlds["objective"], dtype=np.float64)
         row = {
             "update": int(update),
+            "kind": kind,
             "nominal": float(nominal["objective"][0]),
             "perturbed": float(obj.mean()),
             "perturbed_std": float(obj.std()),
             "meets_nominal": bool(nominal["objective"][0] >= self.baseline - 1e-9),
-            "open_loop_nominal": self.baseline,
-            "open_loop_perturbed": self.baseline_perturbed,
         }
         if self.best is None or self._key(row) > self._key(self.best):
-            save_torch({"row": row, "agent": agent.state_dict()}, self.path)
+            prior = None if agent.prior is None else agent.prior.spec()
+            save_torch({"row": row, "agent": agent.state_dict(), "prior": prior}, self.path)
             self.best = row
         return row
+
+    def validate_plan(self, trainer: Trainer) -> dict[str, Any] | None:
+        """Validate the sequence itself (candidate zero), when there is a plan."""
+        if self.plan is None:
+            return None
+        cfg = trainer.config
+        agent = plan_agent(trainer.obs_dim, self.plan, cfg.hidden_size, cfg.clip_obs)
+        return self(agent, 0, "sequence")
 
     def restore(self) -> None:
         """Take up the best agent saved by an earlier part of this run (the file holds its row,
@@ -258,18 +309,18 @@ class Validator:
 
     def best_agent(self, trainer: Trainer) -> Agent:
         """The best validated agent (a fresh module; the trainer's agent is left alone)."""
-        agent = new_agent(trainer)
         saved = torch.load(self.path, map_location="cpu", weights_only=True)
+        agent = new_agent(trainer, saved.get("prior"))
         agent.load_state_dict(saved["agent"])
         return agent.eval()
 
 
-def new_agent(trainer: Trainer) -> Agent:
-    """An untrained agent shaped like the trainer's (same prior plan), to load weights into."""
-    cfg, prior = trainer.config, trainer.agent.prior
-    spec = None if prior is None else prior.spec()
+def new_agent(trainer: Trainer, prior: dict[str, Any] | None = None) -> Agent:
+    """An untrained agent shaped like the trainer's, with the prior `prior` (a
+    `SequencePrior.spec()`, or None), to load weights into."""
+    cfg = trainer.config
     return Agent(trainer.obs_dim, trainer.num_actions, cfg.hidden_size, cfg.clip_obs,
-                 prior=SequencePrior.from_spec(spec, trainer.num_actions))  # fmt: skip
+                 prior=SequencePrior.from_spec(prior, trainer.num_actions))  # fmt: skip
 
 
 def save_policy(

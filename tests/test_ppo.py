@@ -23,6 +23,7 @@ from codesign.ppo import (  # noqa: E402
     Trainer,
     UpdateStats,
     compute_gae,
+    plan_agent,
 )
 from codesign.vecenv import GymVecEnv, StatefulVecEnv, VecEnv, derive_env_seeds  # noqa: E402
 
@@ -384,3 +385,12 @@ def test_sequence_prior_round_trips_and_exports_to_onnx() -> None:
         SequencePrior([0, 9], 8, index=5, weight=1.0)
     with pytest.raises(ValueError, match="power of 2"):
         SequencePrior([0, 1], 6, index=5, weight=1.0)
+
+
+def test_plan_agent_replays_the_plan_whatever_its_observation() -> None:
+    plan = [6, 1, 1, 4]
+    agent = plan_agent(6, SequencePrior(plan, 8, index=5, weight=1.0), hidden_size=16)
+    obs = torch.randn(80, 6, generator=torch.Generator().manual_seed(8)) * 30
+    obs[:, -1] = torch.arange(80) % 4 / 4
+    want = torch.as_tensor(plan)[torch.arange(80) % 4]
+    assert torch.equal(agent.act_deterministic(obs), want)

@@ -29,6 +29,13 @@ def default_updates(task_seconds: float, num_envs: int = 32) -> int:
     return max(1, math.ceil(SIM_SECONDS_BUDGET / (2 * num_envs * task_seconds)))
 
 
+def _which(row: dict) -> str:
+    """Which candidate a validation row is, in words."""
+    if row.get("kind") == "sequence":
+        return "the GA sequence itself (no update did better)"
+    return f"the policy of update {row['update']}"
+
+
 def default_control_period(step_seconds: float) -> float:
     """The sequence step split into whole parts of at most `MAX_DEFAULT_PERIOD_S` (1 s of a
     3 s step): a policy that can act within a GA step reacts to a perturbed world, which one
@@ -93,13 +100,13 @@ def train(
                       design.channel_map.contraction, seed=seed)  # fmt: skip
     updates = updates or default_updates(task.seconds)
     ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
-    prior = None if no_warm_start else sequence_prior(design, task, env.core.n_steps,
-                                                      env.core.period)  # fmt: skip
-    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads), prior)
+    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads))
+    plan = None if no_warm_start else sequence_prior(design, task, env.core.n_steps,
+                                                     env.core.period)  # fmt: skip
     ckpt = folder / f"train_{task.name}.ckpt"
     side = folder / f"train_{task.name}.json"
     validator = Validator(
-        design, task, cfg.control_period_s, seed, folder / f"train_{task.name}.best.pt"
+        design, task, cfg.control_period_s, seed, folder / f"train_{task.name}.best.pt", plan
     )
     scale = env.return_scale
     record = {"task": task.name, "updates": updates, "seed": seed, "randomize": randomize,
@@ -128,9 +135,12 @@ def train(
     else:
         t0 = time.perf_counter()
         if not no_warm_start:
-            record["warm_start"] = warm_start(trainer, env)
+            record["validation"].append(validator.validate_plan(trainer))
+            record["warm_start"] = warm_start(
+                trainer, env, design.sequence(task.name), design, task
+            )
             click.echo(f"warm start from the GA sequence: {record['warm_start']}")
-        record["validation"].append(validator(trainer.agent, 0))
+        record["validation"].append(validator(trainer.agent, 0, "warm start"))
         record["seconds"] += time.perf_counter() - t0
 
     def show(stats) -> str:
@@ -138,7 +148,7 @@ def train(
             return ""
         best = validator.best
         return (f"return {stats.recent_return * scale:.4g} {task.units}, best validated "
-                f"{best['perturbed']:.4g} (update {best['update']})")  # fmt: skip
+                f"{best['perturbed']:.4g} ({_which(best)})")  # fmt: skip
 
     remaining = updates - trainer.update
     with click.progressbar(
@@ -181,7 +191,7 @@ def train(
     m_pol, m_ol = rollouts["policy"][0], rollouts["open_loop"][0]
     click.echo(
         f"trained {task.name} for {trainer.update} updates ({trainer.global_step} env steps) in "
-        f"{record['seconds']:.0f} s; kept the policy of update {best['update']} (validation: "
+        f"{record['seconds']:.0f} s; kept {_which(best)} (validation: "
         f"nominal {best['nominal']:.4g}, perturbed mean {best['perturbed']:.4g} {task.units}); "
         f"nominal objective: policy {float(m_pol['objective'][0]):.4g} {task.units}, "
         f"open-loop {float(m_ol['objective'][0]):.4g} {task.units}"
