@@ -40,7 +40,15 @@ class Budget:
 
 
 DEMO = Budget(population=32, generations=30, evolve_minutes=4.0, updates=6, sil_speed=10.0)
-TINY = Budget(population=8, generations=2, evolve_minutes=1.0, updates=2, sil_speed=5.0, workers=1)
+TINY = Budget(
+    population=8,
+    generations=2,
+    evolve_minutes=1.0,
+    updates=2,
+    sil_speed=5.0,
+    workers=1,
+    extra_evolve=("--refine", "2", "--refine-candidates", "1"),
+)
 
 
 @dataclass
