@@ -5,7 +5,7 @@ One env step holds a valve state (the action, `Discrete(2**C)`, bit i = channel 
 `sim.observation` vector. Episodes last the task's `seconds` (a whole number of control
 periods) and always end `terminated` (the end is part of the task: progress is observed).
 
-The task measures read frames every `MEASURE_EVERY_S` (1 s, as the GA's rollouts: the largest
+The task measures read frames every `MEASURE_EVERY_S` (0.25 s, as the GA's rollouts: the largest
 tilt and heading drift over the rollout count) and at the end, whatever the control period.
 
 Reward. The paper pays the task objective once, at the end (`reward="terminal"`). The default
@@ -45,7 +45,7 @@ from sim.truss import Truss
 
 REWARDS = ("terminal", "shaped")
 SETTLE_SECONDS = 3.0  # as long as `settled_start` lets the standing truss settle
-MEASURE_EVERY_S = 1.0  # frame interval the task measures read, as the GA's rollouts
+MEASURE_EVERY_S = 0.25  # frame interval the task measures read, as the GA's rollouts
 
 
 @dataclass(frozen=True)
