@@ -129,8 +129,15 @@ def host(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     )
 
 
+def _default_sigint() -> None:
+    # A test suite started in the background by a non-interactive shell (`make test &`)
+    # inherits SIGINT ignored, and so would the host, whose Python then never raises
+    # KeyboardInterrupt: give the child the disposition a terminal's Ctrl-C meets.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def spawn_host(*args: str) -> subprocess.Popen:
-    """Start a truss-host command without waiting for it."""
+    """Start a truss-host command without waiting for it (SIGINT at its default)."""
     return subprocess.Popen(
         [*truss_host(), *args],
         cwd=ROOT,
@@ -138,6 +145,7 @@ def spawn_host(*args: str) -> subprocess.Popen:
         stderr=subprocess.PIPE,
         text=True,
         env=ENV,
+        preexec_fn=_default_sigint,
     )
 
 
