@@ -413,9 +413,7 @@ def torch_generator(seed: np.random.SeedSequence) -> torch.Generator:
 class Trainer:
     """A PPO training run: agent, optimizer, RNGs, counters and the env's pending observation."""
 
-    def __init__(
-        self, env: VecEnv, config: PPOConfig | None = None, prior: SequencePrior | None = None
-    ) -> None:
+    def __init__(self, env: VecEnv, config: PPOConfig | None = None) -> None:
         self.config = config = config or PPOConfig()
         config.validate()
         if env.num_envs != config.num_envs:
@@ -437,7 +435,7 @@ class Trainer:
         init_seed, sample_seed, shuffle_seed, env_seed = root.spawn(4)
         init_gen = torch_generator(init_seed)
         self.agent = Agent(
-            self.obs_dim, self.num_actions, config.hidden_size, config.clip_obs, init_gen, prior
+            self.obs_dim, self.num_actions, config.hidden_size, config.clip_obs, init_gen
         )
         self.optimizer = torch.optim.Adam(
             self.agent.parameters(), lr=config.learning_rate, eps=config.adam_eps
