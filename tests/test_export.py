@@ -223,6 +223,16 @@ def test_loader_runs_without_torch() -> None:
     assert blocked.returncode != 0, "the torch block must actually block"
 
 
+def test_default_control_period_splits_the_step_finer_for_postures() -> None:
+    from codesign.commands.train import default_control_period
+
+    assert default_control_period(3.0) == 1.0
+    assert default_control_period(3.0, pose=True) == 0.25
+    assert default_control_period(0.5) == 0.5
+    assert default_control_period(2.5, pose=True) == 0.25
+    assert default_control_period(0.2, pose=True) == 0.2
+
+
 def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) -> None:
     """End to end: `train` (2 updates) -> `export` -> loader in a torch-free process."""
     from click.testing import CliRunner
@@ -265,7 +275,8 @@ def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) 
     from codesign.training import load_design, load_policy_file
 
     design = load_design(tmp_path, str(ROOT / "examples" / "small.json"))
-    agent, _ = load_policy_file(tmp_path / "policy_lower.pt", design, "lower")
+    agent, meta = load_policy_file(tmp_path / "policy_lower.pt", design, "lower")
+    assert meta["control_period_s"] == 0.25  # a posture's default: the 3 s step in 12
     obs = _rollout_obs(9, steps=8, n=8)
     with torch.no_grad():
         expect = agent.act_deterministic(torch.as_tensor(obs)).numpy()

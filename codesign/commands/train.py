@@ -18,7 +18,8 @@ from pathlib import Path
 import click
 import numpy as np
 
-MAX_DEFAULT_PERIOD_S = 1.0
+MAX_DEFAULT_PERIOD_S = 1.0  # gaits (forward, turn_left)
+MAX_POSE_PERIOD_S = 0.25  # postures (lower, tilt: Task.pose)
 SIM_SECONDS_BUDGET = 75_000.0
 """Default training budget in simulated truss-seconds (all envs together): about 12 minutes
 alone on one core of this 2-core machine (two runs side by side take about as long)."""
@@ -36,11 +37,15 @@ def _which(row: dict) -> str:
     return f"the policy of update {row['update']}"
 
 
-def default_control_period(step_seconds: float) -> float:
+def default_control_period(step_seconds: float, pose: bool = False) -> float:
     """The sequence step split into whole parts of at most `MAX_DEFAULT_PERIOD_S` (1 s of a
-    3 s step): a policy that can act within a GA step reacts to a perturbed world, which one
-    acting once per step could not do measurably better than the sequence (docs/policies.md)."""
-    return step_seconds / math.ceil(step_seconds / MAX_DEFAULT_PERIOD_S - 1e-9)
+    3 s step), or `MAX_POSE_PERIOD_S` for a posture task. A policy that can act within a GA
+    step reacts to a perturbed world, which one acting once per step could not do measurably
+    better than the sequence. A posture is corrected in small moves (one 0.25 s switch moves
+    a beam 6 mm, a 1 s one 24 mm); a gait learns worse from the 4x longer episodes of
+    0.25 s steps (measured on the table, docs/policies.md)."""
+    cap = MAX_POSE_PERIOD_S if pose else MAX_DEFAULT_PERIOD_S
+    return step_seconds / math.ceil(step_seconds / cap - 1e-9)
 
 
 @click.command()
@@ -60,7 +65,8 @@ def default_control_period(step_seconds: float) -> float:
     "--control-period",
     type=float,
     default=None,
-    help="Seconds per action; must divide the sequence step [the step / ceil(step / 1 s)].",
+    help="Seconds per action; must divide the sequence step [the step / ceil(step / 1 s), "
+    "0.25 s for lower and tilt].",
 )
 @click.option("--no-warm-start", is_flag=True, help="Start PPO from scratch, not from the GA.")
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
@@ -94,7 +100,7 @@ def train(
     design = load_design(folder, truss_path)
     task = get_task(task_name)
     step = design.sequence(task.name).step_seconds
-    period = {"control_period_s": control_period or default_control_period(step)}
+    period = {"control_period_s": control_period or default_control_period(step, task.pose)}
     cfg = env_config(design, task, randomize, reward=reward, **period)
     env = TrussVecEnv(design.truss, design.channel_map.channels, task, 32, cfg,
                       design.channel_map.contraction, seed=seed)  # fmt: skip
