@@ -16,6 +16,17 @@ One generation, with N = `population` and K = N // 2 survivors:
 - An archive keeps the non-dominated designs of everything evaluated (cut by crowding to
   `archive_size`), since a new loop replaces the population. The final front is the archive.
 
+Specialists (`specialist_generations` S > 0, our addition): before the multi-task loops, the
+GA spends S generations on each task alone (K tasks: generations 0 .. S K - 1), the same
+mutation-only scheme with survival by that one objective (duplicates dropped), starting from
+N random genes. Only that task is simulated; the others' objectives stay unknown (NaN) until
+the phase ends; the phase's genes hold that task's sequence only, so every sequence mutation
+changes what is simulated. Each task's best `n_keep // K` designs then seed the first multi-task loop,
+random sequences for their other tasks, with random genes filling the population to N. Why: with four
+objectives nearly every design is non-dominated, so NSGA-II's pressure on any one objective
+is weak, and a channel layout that can do a rare motion (lowering the table level by a fifth)
+was never found in 60 generations, while 20 generations on that task alone found one.
+
 `random_search=True` replaces every generation's offspring by fresh random genes (N per
 generation), for baselines: same bookkeeping, no evolution.
 
@@ -27,7 +38,7 @@ chunk by the Evaluator, so a resumed run continues exactly as an uninterrupted o
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -48,6 +59,7 @@ class GAConfig:
     loop_generations: int = 20
     archive_size: int = 64
     random_search: bool = False
+    specialist_generations: int = 0  # single-task generations per task first (see module doc)
     reuse: bool = True  # reuse simulated (channels, task, sequence) objectives, see `GA`
 
 
@@ -96,10 +108,11 @@ def front_of(pool: Pool, cap: int, rng: np.random.Generator) -> Pool:
 
 
 def summary(F: np.ndarray, tasks: tuple[str, ...]) -> dict[str, dict[str, float]]:
-    """Best and median of every objective."""
+    """Best and median of every objective known for the whole pool."""
     return {
         t: {"best": float(F[:, k].max()), "median": float(np.median(F[:, k]))}
         for k, t in enumerate(tasks)
+        if not np.isnan(F[:, k]).any()
     }
 
 
@@ -139,8 +152,10 @@ class GA:
         self.memo: dict[bytes, float] = {}
 
     def _task_key(self, gene: Gene, k: int) -> bytes:
+        """Memory key of task k's rollout; a one-task gene (specialist phase) holds only
+        task k's sequence."""
         c = b"" if gene.contraction is None else gene.contraction.astype(np.int8).tobytes()
-        seq = np.packbits(gene.sequences[k]).tobytes()
+        seq = np.packbits(gene.sequences[k if len(gene.sequences) > 1 else 0]).tobytes()
         return bytes([k]) + gene.half.astype(np.int8).tobytes() + c + seq
 
     def remember(self, pool: Pool) -> None:
@@ -148,18 +163,49 @@ class GA:
         if self.cfg.reuse:
             for g, f in zip(pool.genes, pool.F, strict=True):
                 for k in range(len(self.spec.tasks)):
-                    self.memo[self._task_key(g, k)] = float(f[k])
+                    if not np.isnan(f[k]):
+                        self.memo[self._task_key(g, k)] = float(f[k])
 
     @property
     def n_keep(self) -> int:
         return max(1, self.cfg.population // 2)
 
-    def _evaluate(self, genes: list[Gene]) -> Pool:
+    @property
+    def total_generations(self) -> int:
+        """Specialist generations plus the multi-task `generations`."""
+        return self.specialist_total + self.cfg.generations
+
+    @property
+    def specialist_total(self) -> int:
+        """Generations of the specialist phase (0 without it, or with one task)."""
+        K = len(self.spec.tasks)
+        if self.cfg.random_search or K < 2:
+            return 0
+        return max(0, self.cfg.specialist_generations) * K
+
+    def _evaluate(self, genes: list[Gene], only: int | None = None) -> Pool:
         """Objectives of `genes`: remembered ones reused, the rest simulated in one batch per
-        task (a batch's cost grows with its size, so small batches would waste the reuse)."""
+        task (a batch's cost grows with its size, so small batches would waste the reuse).
+        With `only`, just that task's column (the others NaN), and `evaluations` unchanged."""
         seed = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation))
         tasks = self.spec.tasks
         K = len(tasks)
+        if only is not None:  # one-task genes of the specialist phase
+            F = np.full((len(genes), K), np.nan)
+            if self.cfg.reuse:
+                F[:, only] = [self.memo.get(self._task_key(g, only), np.nan) for g in genes]
+            rows = np.flatnonzero(np.isnan(F[:, only]))
+            if len(rows):
+                ss = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation, only + 1))
+                got = self.evaluate([genes[i] for i in rows], ss, (tasks[only],))
+                F[rows, only] = np.asarray(got)[:, 0]
+                self.rollouts += len(rows)
+            for g, f in zip(genes, F[:, only], strict=True):
+                if self.cfg.reuse:
+                    self.memo[self._task_key(g, only)] = float(f)
+            self.evaluations += len(genes)  # counted as designs, as a random baseline's are
+            self.best_ever[only] = max(self.best_ever[only], float(F[:, only].max()))
+            return Pool(genes, F)
         if not self.cfg.reuse:
             F = np.asarray(self.evaluate(genes, seed), dtype=np.float64)
             self.rollouts += len(genes) * K
@@ -185,25 +231,74 @@ class GA:
         self.best_ever = np.maximum(self.best_ever, F.max(axis=0))
         return Pool(genes, F)
 
-    def _random(self, n: int) -> list[Gene]:
-        return [random_gene(self.hg, self.spec, self.rng) for _ in range(n)]
+    def _task_spec(self, only: int | None) -> GeneSpec:
+        """The gene spec, or that of one-task genes for task `only`."""
+        return self.spec if only is None else replace(self.spec, tasks=(self.spec.tasks[only],))
 
-    def _offspring(self, n: int) -> list[Gene]:
-        rank, crowd = nsga2.rank_and_crowding(-self.survivors.F)
+    def _random(self, n: int, only: int | None = None) -> list[Gene]:
+        spec = self._task_spec(only)
+        return [random_gene(self.hg, spec, self.rng) for _ in range(n)]
+
+    def _offspring(self, n: int, only: int | None = None) -> list[Gene]:
+        spec = self._task_spec(only)
+        if only is None:
+            rank, crowd = nsga2.rank_and_crowding(-self.survivors.F)
+        else:  # one objective: rank by it, ties broken at random by the tournament
+            rank = _ranks_desc(self.survivors.F[:, only : only + 1])[:, 0]
+            crowd = np.zeros(len(rank))
         parents = nsga2.binary_tournament(rank, crowd, n, self.rng)
         partners = nsga2.binary_tournament(rank, crowd, n, self.rng)
         out = []
         for i, j in zip(parents.tolist(), partners.tolist(), strict=True):
             g = self.survivors.genes[i]
-            if i != j and self.rng.random() < self.spec.p_crossover:
+            if i != j and self.rng.random() < spec.p_crossover:
                 g = crossover(g, self.survivors.genes[j], self.rng)
-            out.append(mutate(self.hg, g, self.spec, self.rng))
+            out.append(mutate(self.hg, g, spec, self.rng))
         return out
 
     def _survive(self, pool: Pool, n: int) -> Pool:
         if len(pool) <= n:
             return pool
         return pool.take(np.sort(nsga2.select(-pool.F, n, self.rng)))
+
+    @staticmethod
+    def _survive_on(pool: Pool, n: int, k: int) -> Pool:
+        """The n best distinct genes of a pool on objective k (earlier ones first on ties)."""
+        first: dict[bytes, int] = {}
+        for i, g in enumerate(pool.genes):
+            first.setdefault(g.key(), i)
+        rows = np.array(sorted(first.values()))
+        order = rows[np.argsort(-pool.F[rows, k], kind="stable")]
+        return pool.take(np.sort(order[:n]))
+
+    def _specialist_step(self) -> Pool:
+        """One generation of the specialist phase (module docstring); returns its pool."""
+        N, S, K = self.cfg.population, self.cfg.specialist_generations, len(self.spec.tasks)
+        k, g = divmod(self.generation, S)
+        if g == 0:
+            new = self._evaluate(self._random(N, only=k), only=k)
+            pool = new
+        else:
+            new = self._evaluate(self._offspring(N - self.n_keep, only=k), only=k)
+            pool = self.survivors + new
+        self.survivors = self._survive_on(pool, self.n_keep, k)
+        if g == S - 1:  # this task's best join the seeds of the first multi-task loop
+            best = self._survive_on(self.survivors, max(1, self.n_keep // K), k)
+            self.elites = self.elites + best
+        return pool
+
+    def _seeded_start(self) -> Pool:
+        """The first multi-task loop after the specialist phase: the specialists, their
+        other tasks now simulated, and random genes up to the population size."""
+        seeds = []
+        for g, f in zip(self.elites.genes, self.elites.F, strict=True):
+            (k,) = np.flatnonzero(~np.isnan(f))
+            full = random_gene(self.hg, self.spec, self.rng)  # the other tasks' sequences
+            full.sequences[k] = g.sequences[0]
+            seeds.append(Gene(g.half.copy(), full.sequences, g.contraction))
+        self.elites = Pool(F=np.zeros((0, len(self.spec.tasks))))
+        fill = max(0, self.cfg.population - len(seeds))
+        return self._evaluate(seeds + self._random(fill))
 
     def _start_loop(self) -> Pool | None:
         """Begin an exploration loop: returns the freshly evaluated pool, or None when the
@@ -221,27 +316,40 @@ class GA:
     def step(self) -> dict:
         """Run one generation; returns its history record."""
         N, g = self.cfg.population, self.generation
-        if self.cfg.random_search:
-            new = self._evaluate(self._random(N))
-            pool = self.survivors + new
+        phase = "multi-task"
+        if g < self.specialist_total:
+            pool = self._specialist_step()
+            phase = f"specialist:{self.spec.tasks[g // self.cfg.specialist_generations]}"
         else:
-            new = self._start_loop() if g % self.cfg.loop_generations == 0 else None
-            if new is None:
-                new = self._evaluate(self._offspring(N - self.n_keep))
+            if self.cfg.random_search:
+                new = self._evaluate(self._random(N))
                 pool = self.survivors + new
             else:
-                pool = new
-        self.survivors = self._survive(pool, self.n_keep)
-        self.archive = front_of(self.archive + new, self.cfg.archive_size, self.rng)
+                g -= self.specialist_total
+                new = None
+                if g == 0 and self.specialist_total:
+                    new = self._seeded_start()
+                elif g % self.cfg.loop_generations == 0:
+                    new = self._start_loop()
+                if new is None:
+                    new = self._evaluate(self._offspring(N - self.n_keep))
+                    pool = self.survivors + new
+                else:
+                    pool = new
+            self.survivors = self._survive(pool, self.n_keep)
+            self.archive = front_of(self.archive + new, self.cfg.archive_size, self.rng)
         self.generation += 1
+        best = {t: (None if np.isinf(v) else v)
+                for t, v in zip(self.spec.tasks, self.best_ever.tolist(), strict=True)}  # fmt: skip
         return {
             "generation": self.generation,
+            "phase": phase,
             "evaluations": self.evaluations,
             "rollouts": self.rollouts,
             "elite_pool": len(self.elites),
             "front": len(self.archive),
             "objectives": summary(pool.F, self.spec.tasks),
-            "best_ever": dict(zip(self.spec.tasks, self.best_ever.tolist(), strict=True)),
+            "best_ever": best,
         }
 
     # ------------------------------------------------------------- checkpoint

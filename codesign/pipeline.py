@@ -39,7 +39,14 @@ class Budget:
     extra_evolve: tuple[str, ...] = field(default=())
 
 
-DEMO = Budget(population=32, generations=30, evolve_minutes=4.0, updates=6, sil_speed=10.0)
+DEMO = Budget(
+    population=32,
+    generations=30,
+    evolve_minutes=4.0,
+    updates=6,
+    sil_speed=5.0,
+    extra_evolve=("--specialists", "4"),
+)
 TINY = Budget(
     population=8,
     generations=2,

@@ -175,6 +175,62 @@ def test_random_search_evaluates_only_fresh_designs() -> None:
     assert ga.evaluations == 12
 
 
+def _fake_objectives(genes, seed, tasks=("x", "y")) -> np.ndarray:
+    """Deterministic per (task, channels, that task's sequence), as a real rollout is."""
+    out = np.zeros((len(genes), len(tasks)))
+    for i, g in enumerate(genes):
+        for j, t in enumerate(tasks):
+            k = ("x", "y").index(t)
+            seq = g.sequences[k] if len(g.sequences) > 1 else g.sequences[0]  # a one-task gene
+            key = t.encode() + g.half.astype(np.int8).tobytes() + np.packbits(seq).tobytes()
+            out[i, j] = np.random.default_rng(list(key)).random()
+    return out
+
+
+def test_specialist_phase_runs_each_task_alone_then_seeds_the_first_loop() -> None:
+    spec = GeneSpec(tasks=("x", "y"), n_steps=2)
+    cfg = GAConfig(population=6, generations=3, loop_generations=2, specialist_generations=3)
+    ga = GA(SMALL, spec, cfg, 0, _fake_objectives)
+    assert ga.specialist_total == 6 and ga.total_generations == 9
+    records = [ga.step() for _ in range(6)]
+    assert [h["phase"] for h in records] == ["specialist:x"] * 3 + ["specialist:y"] * 3
+    for h, task in zip(records, ["x"] * 3 + ["y"] * 3, strict=True):
+        assert list(h["objectives"]) == [task]  # only that task is simulated
+    assert len(ga.archive) == 0  # nothing has every objective yet
+    assert records[2]["best_ever"]["y"] is None
+    # Survival by one objective keeps its best: the phase's best never drops.
+    bests_x = [h["objectives"]["x"]["best"] for h in records[:3]]
+    assert bests_x == sorted(bests_x)
+    seeds = list(ga.elites.genes)
+    assert len(seeds) == 2 * (ga.n_keep // 2)
+    # Resuming mid-way through the next generation's inputs (NaN objectives in the
+    # checkpoint) continues exactly.
+    again = GA(SMALL, spec, cfg, 0, _fake_objectives)
+    again.load_state(json.loads(json.dumps(ga.state())))
+    h = ga.step()
+    h2 = again.step()
+    assert h["phase"] == "multi-task" and h == h2
+    assert not np.isnan(ga.archive.F).any() and ga.elites.genes == []
+    assert all(len(g.sequences) == 1 for g in seeds)  # one-task genes during the phase
+    grown = ga.survivors.genes + ga.archive.genes
+    took_part = [any(np.array_equal(s.half, g.half) and (np.array_equal(s.sequences[0],
+                 g.sequences[0]) or np.array_equal(s.sequences[0], g.sequences[1]))
+                 for g in grown) for s in seeds]  # fmt: skip
+    assert any(took_part)  # the specialists, their other sequences added, took part
+    best_x = max(_fake_objectives([g], None, ("x",))[0, 0] for g in seeds)
+    assert ga.archive.F[:, 0].max() >= best_x  # the best specialist is on the front
+    assert ga.specialist_total == 6
+
+
+def test_specialist_phase_is_off_for_one_task_and_random_search() -> None:
+    one = GA(SMALL, GeneSpec(tasks=("x",), n_steps=2), GAConfig(specialist_generations=5), 0,
+             _fake_objectives)  # fmt: skip
+    assert one.specialist_total == 0
+    rnd = GA(SMALL, GeneSpec(tasks=("x", "y"), n_steps=2),
+             GAConfig(specialist_generations=5, random_search=True), 0, _fake_objectives)  # fmt: skip
+    assert rnd.specialist_total == 0
+
+
 def _invoke(args: list[str]):
     from codesign.cli import _register, cli
 
@@ -182,17 +238,17 @@ def _invoke(args: list[str]):
     return CliRunner().invoke(cli, ["evolve", SMALL_PATH, *args], catch_exceptions=False)
 
 
-def _args(out: Path, gens: int) -> list[str]:
+def _args(out: Path, gens: int, specialists: int = 0) -> list[str]:
     return ["--tasks", ",".join(TASK_NAMES), "--population", "6", "--generations", str(gens),
             "--loop", "2", "--steps", "2", "--workers", "1", "--refine", "1",
-            "--out", str(out)]  # fmt: skip
+            "--specialists", str(specialists), "--out", str(out)]  # fmt: skip
 
 
 def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    r = _invoke(_args(out, 2))
+    r = _invoke(_args(out, 2, specialists=1))  # 3 one-task generations, then 2 of all tasks
     assert r.exit_code == 0, r.output
-    assert "gen    2/2" in r.output and "_ga_forward" in r.output
+    assert "gen    1/5 [specialist:_ga_forward]" in r.output and "gen    5/5  " in r.output
     for f in ("channels.json", "sequences.json", "pareto.json", "history.jsonl", "evolve.rrd"):
         assert (out / f).exists(), f
     cmap = load_channels(out / "channels.json", SMALL)
@@ -204,17 +260,17 @@ def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
     from sim.rrlog import summarize_rrd
 
     rrd = summarize_rrd(out / "evolve.rrd")
-    assert rrd["/objectives/_ga_turn/best"]["rows"] == 2
+    assert rrd["/objectives/_ga_turn/best"]["rows"] == 3  # its specialist generation too
     assert "generation" in rrd["/objectives/_ga_turn/best"]["timelines"]
     assert "generation" not in rrd["/replay/_ga_turn/joints"]["timelines"]
-    assert _invoke(_args(out, 2)).exit_code != 0  # refuses to overwrite without --resume
-    r = _invoke([*_args(out, 3), "--resume"])
+    assert _invoke(_args(out, 2, 1)).exit_code != 0  # refuses to overwrite without --resume
+    r = _invoke([*_args(out, 3, 1), "--resume"])
     assert r.exit_code == 0, r.output
-    assert "resuming at generation 2" in r.output
+    assert "resuming at generation 5" in r.output
     hist = [json.loads(ln) for ln in (out / "history.jsonl").read_text().splitlines()]
-    assert [h["generation"] for h in hist] == [1, 2, 3]
+    assert [h["generation"] for h in hist] == [1, 2, 3, 4, 5, 6]
     straight = tmp_path / "straight"
-    assert _invoke(_args(straight, 3)).exit_code == 0
+    assert _invoke(_args(straight, 3, 1)).exit_code == 0
     a = json.loads((out / "pareto.json").read_text())
     b = json.loads((straight / "pareto.json").read_text())
     assert a["members"] == b["members"] and a["evaluations"] == b["evaluations"]

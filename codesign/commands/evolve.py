@@ -28,6 +28,7 @@ from sim.truss import Truss, load_truss
 PARETO_FORMAT = "truss-pareto/1"
 DEFAULT_TASKS = "forward,turn_left,lower,tilt"
 GA_SHARE = 0.7  # of --max-minutes for the GA; the rest is kept for refinement and replays
+DEFAULT_SPECIALIST_GENERATIONS = 16  # per task (GAConfig's own default is 0: none)
 CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest polishes the pick
 
 
@@ -177,8 +178,9 @@ def _interrupt(signum: int, frame: object) -> None:
 
 
 def _line(h: dict, total: int, dt: float) -> str:
-    best = "  ".join(f"{t} {v:.3g}" for t, v in h["best_ever"].items())
-    return (f"gen {h['generation']:4d}/{total}  evals {h['evaluations']:6d} "
+    best = "  ".join(f"{t} {v:.3g}" for t, v in h["best_ever"].items() if v is not None)
+    phase = "" if h.get("phase", "multi-task") == "multi-task" else f" [{h['phase']}]"
+    return (f"gen {h['generation']:4d}/{total}{phase}  evals {h['evaluations']:6d} "
             f"(rollouts {h.get('rollouts', 0)})  best: {best}  "
             f"front {h['front']}  {dt:.1f} s")  # fmt: skip
 
@@ -195,7 +197,21 @@ def _line(h: dict, total: int, dt: float) -> str:
     show_default=True,
     help="Designs per generation pool.",
 )
-@click.option("--generations", type=int, default=GAConfig.generations, show_default=True)
+@click.option(
+    "--generations",
+    type=int,
+    default=GAConfig.generations,
+    show_default=True,
+    help="Multi-task generations (after the specialist phase).",
+)
+@click.option(
+    "--specialists",
+    "specialist_generations",
+    type=int,
+    default=DEFAULT_SPECIALIST_GENERATIONS,
+    show_default=True,
+    help="Single-task generations per task before the multi-task loops (0 = none).",
+)
 @click.option(
     "--loop",
     "loop_generations",
@@ -253,7 +269,8 @@ def _line(h: dict, total: int, dt: float) -> str:
     help="How many of the rule's first picks to refine before the final pick.",
 )
 @click.option("--no-rrd", is_flag=True, help="Skip evolve.rrd.")
-def evolve(truss_path, tasks, population, generations, loop_generations, n_steps, contraction,
+def evolve(truss_path, tasks, population, generations, specialist_generations, loop_generations,
+           n_steps, contraction,
            seed, workers, out_dir, resume, rule, max_minutes, random_search, refine_rounds,
            refine_candidates, no_rrd) -> None:  # fmt: skip
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
@@ -270,7 +287,8 @@ def evolve(truss_path, tasks, population, generations, loop_generations, n_steps
         raise click.ClickException(f"{out} already holds a run; pass --resume or another --out")
     spec = GeneSpec(tasks=names, n_steps=n_steps, evolve_contraction=contraction)
     cfg = GAConfig(population=population, generations=generations,
-                   loop_generations=loop_generations, random_search=random_search)  # fmt: skip
+                   loop_generations=loop_generations, random_search=random_search,
+                   specialist_generations=specialist_generations)  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     hist = out / "history.jsonl"
     signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as cleanly as Ctrl-C
@@ -289,7 +307,7 @@ def evolve(truss_path, tasks, population, generations, loop_generations, n_steps
         last = 0.0
         stopped = ""
         try:
-            while ga.generation < generations:
+            while ga.generation < ga.total_generations:
                 elapsed = time.monotonic() - t0
                 if max_minutes > 0 and elapsed + last > max_minutes * 60 * GA_SHARE:
                     stopped = f"the GA's share ({GA_SHARE:.0%}) of --max-minutes {max_minutes:g}"
@@ -300,7 +318,7 @@ def evolve(truss_path, tasks, population, generations, loop_generations, n_steps
                     f.write(json.dumps(h) + "\n")
                 atomic_write_json(ckpt, ga.state(), indent=None)
                 last = time.monotonic() - g0
-                click.echo(_line(h, generations, last))
+                click.echo(_line(h, ga.total_generations, last))
         except KeyboardInterrupt:
             stopped = "Ctrl-C"
             if ckpt.exists():  # drop the half-done generation
