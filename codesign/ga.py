@@ -384,7 +384,8 @@ class GA:
                 "checkpoint: made with other tasks, sequence length or seed "
                 f"({d['spec']}, seed {d['seed']}); rerun without --resume or match them"
             )
-        cfg = {k: v for k, v in d["config"].items() if k != "generations"}
+        saved = {**asdict(GAConfig()), **d["config"]}  # settings added since: their defaults
+        cfg = {k: v for k, v in saved.items() if k != "generations"}
         now = {k: v for k, v in asdict(self.cfg).items() if k != "generations"}
         if cfg != now:
             raise ValueError(f"checkpoint: made with other GA settings {cfg}")

@@ -7,7 +7,11 @@ flip when it beats the current sequence; with `pairs`, when none does, every pai
 (276 on the table's 4 x 6 bits) gets one batch; a task stops when neither improves (a local
 optimum of both neighbourhoods) or its time is up. Pose tasks
 (`Task.pose`: lower, tilt) first try holding each of the 2^C valve states for the whole
-rollout, the smoothest way into a posture (a table lowering level). This is our
+rollout, the smoothest way into a posture (a table lowering level). With `restarts` R, every
+task first tries R random sequences (half of them driving each mirror pair of channels
+alike, a straight gait on a symmetric truss) and keeps the best if it beats its own: a
+layout found good at one task often has a far better sequence for another than the hill
+climb can reach from the one it came with. This is our
 addition to the paper's GA (a memetic polish of the design it picks); every evaluation is
 counted, so baselines get the same budget.
 """
@@ -60,17 +64,36 @@ def refine_sequences(
     should_stop: Callable[[], bool] = lambda: False,
     pairs: bool = False,
     held: bool = True,
+    restarts: int = 0,
+    mirror_pairs: tuple[tuple[int, int], ...] = (),
 ) -> tuple[Gene, np.ndarray, int, list[dict]]:
     """Hill-climb each task's sequence of `gene` (objectives F (K,)); returns the refined
     gene, its objectives, the number of evaluations and one log record per round. `pairs`
     also tries every pair of flips when no single flip improves; `held` first tries every
-    held valve state on the pose tasks."""
+    held valve state on the pose tasks; `restarts` first tries that many random sequences
+    per task, half of them copying channel a's column onto b for each (a, b) of
+    `mirror_pairs`."""
     gene = gene.copy()
     F = np.asarray(F, dtype=np.float64).copy()
     active = list(range(len(tasks)))
     n_eval = 0
     log = []
     S, C = gene.sequences.shape[1:]
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(4,)))
+    for k, name in enumerate(tasks):
+        if restarts <= 0 or should_stop():
+            break
+        cands = rng.random((restarts, S, C)) < 0.5
+        for a, b in mirror_pairs:
+            cands[: restarts // 2, :, b] = cands[: restarts // 2, :, a]
+        genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
+        f = evaluate(genes, np.random.SeedSequence(seed, spawn_key=(4, k)), (name,))[:, 0]
+        n_eval += len(genes)
+        best = int(np.argmax(f))
+        if f[best] > F[k] + 1e-12:
+            gene.sequences[k] = cands[best]
+            F[k] = f[best]
+        log.append({"round": 0, "restarts": name, "objective": float(F[k])})
     for k, name in enumerate(tasks):
         if not held or not get_task(name).pose or should_stop():
             continue

@@ -336,3 +336,25 @@ def test_refinement_never_worsens_and_its_objectives_are_real() -> None:
         again = ev([new], np.random.SeedSequence(9))[0]
     assert np.allclose(again, F)
     assert (new.half == g.half).all()
+
+
+def test_refinement_restarts_try_random_and_mirrored_sequences_first() -> None:
+    from codesign.refine import refine_sequences
+
+    seen: list[np.ndarray] = []
+
+    def fake(genes, seed, tasks):
+        seen.extend(g.sequences[0] for g in genes)
+        # objective: how many rows drive channel 2 like channel 1 (a mirrored gait scores 2)
+        return np.array([[float((g.sequences[0][:, 1] == g.sequences[0][:, 2]).sum())]
+                         for g in genes])  # fmt: skip
+
+    spec = GeneSpec(tasks=("_ga_forward",), n_steps=2)
+    gene = GA(SMALL, spec, GAConfig(), 0, fake)._random(1)[0]
+    gene.sequences[0][:, 1] = ~gene.sequences[0][:, 2]  # the worst start: 0
+    new, F, n, log = refine_sequences(gene, np.zeros(1), ("_ga_forward",), fake, 0, rounds=0,
+                                      restarts=16, mirror_pairs=((1, 2),))  # fmt: skip
+    assert n == 16 and len(seen) == 16 and log[0]["restarts"] == "_ga_forward"
+    assert all((s[:, 1] == s[:, 2]).all() for s in seen[:8])  # half are mirrored
+    assert F[0] == 2.0 and (new.sequences[0][:, 1] == new.sequences[0][:, 2]).all()
+    assert (new.half == gene.half).all()

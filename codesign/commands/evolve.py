@@ -30,6 +30,7 @@ DEFAULT_TASKS = "forward,turn_left,lower,tilt"
 GA_SHARE = 0.7  # of --max-minutes for the GA; the rest is kept for refinement and replays
 DEFAULT_SPECIALIST_GENERATIONS = 16  # per task (GAConfig's own default is 0: none)
 CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest polishes the pick
+RESTARTS = 128  # random sequences per task tried on each refined candidate first
 
 
 def pick_scales(tasks: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -134,13 +135,19 @@ def _write_rrd(path: Path, truss: Truss, history: Path, cmap, trajs: dict) -> No
 def _refine(
     ga: GA, ev: Evaluator, rule: str, rounds: int, n_cand: int, deadline: float
 ) -> tuple[int, list[dict]]:
-    """Hill-climb the sequences of the rule's first `n_cand` picks (each refined design
-    replaces its original; together they get `CANDIDATE_SHARE` of the time left before
-    `deadline`, monotonic seconds, inf = none), drop front members the refined ones now
-    dominate, pick again from the whole front, and polish the pick with single and paired
-    flips for the rest of the time."""
+    """Refine `n_cand` candidates: the front's best design on each task, then the rule's
+    first picks (each refined design replaces its original; together they get
+    `CANDIDATE_SHARE` of the time left before `deadline`, monotonic seconds, inf = none):
+    `RESTARTS` random sequences per task, held states, then hill climbing. Then drop front
+    members the refined ones now dominate, pick again from the whole front, and polish the
+    pick with single and paired flips for the rest of the time. A task's best layout is a
+    candidate because random restarts often give it good sequences for the other tasks (the
+    table's best lowering layout also walks 0.68 m with one of 512 random gaits)."""
     tasks = ga.spec.tasks
-    order = pick_order(ga.archive.F, tasks, rule, *pick_scales(tasks))[:n_cand]
+    ranked = pick_order(ga.archive.F, tasks, rule, *pick_scales(tasks)).tolist()
+    firsts = [int(np.argmax(ga.archive.F[:, k])) for k in range(len(tasks))]
+    order = np.array(list(dict.fromkeys(firsts + ranked))[:n_cand], dtype=np.int64)
+    mirror = tuple((a, b) for a, b in ga.truss.mirror_pairs)
     logs: dict[int, list[dict]] = {}
     share_end = time.monotonic() + CANDIDATE_SHARE * (deadline - time.monotonic())
 
@@ -159,7 +166,8 @@ def _refine(
 
     for n, i in enumerate(order.tolist()):
         until = time.monotonic() + (share_end - time.monotonic()) / (len(order) - n)
-        refine(i, n, until, f"refined candidate {n + 1}/{len(order)}")
+        refine(i, n, until, f"refined candidate {n + 1}/{len(order)}", restarts=RESTARTS,
+               mirror_pairs=mirror)  # fmt: skip
     refined = {ga.archive.genes[i].key() for i in order.tolist()}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what refinement beat
     chosen = pick(ga.archive.F, tasks, rule, *pick_scales(tasks))
