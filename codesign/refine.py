@@ -79,6 +79,20 @@ def refine_sequences(
     n_eval = 0
     log = []
     S, C = gene.sequences.shape[1:]
+
+    def adopt_best(k: int, cands: np.ndarray, key: tuple[int, ...]) -> bool:
+        """Evaluate candidate sequences for task k; take the best if it beats the current."""
+        nonlocal n_eval
+        genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
+        f = evaluate(genes, np.random.SeedSequence(seed, spawn_key=key), (tasks[k],))[:, 0]
+        n_eval += len(genes)
+        best = int(np.argmax(f))
+        if f[best] > F[k] + 1e-12:
+            gene.sequences[k] = cands[best]
+            F[k] = f[best]
+            return True
+        return False
+
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(4,)))
     for k, name in enumerate(tasks):
         if restarts <= 0 or should_stop():
@@ -86,25 +100,12 @@ def refine_sequences(
         cands = rng.random((restarts, S, C)) < 0.5
         for a, b in mirror_pairs:
             cands[: restarts // 2, :, b] = cands[: restarts // 2, :, a]
-        genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
-        f = evaluate(genes, np.random.SeedSequence(seed, spawn_key=(4, k)), (name,))[:, 0]
-        n_eval += len(genes)
-        best = int(np.argmax(f))
-        if f[best] > F[k] + 1e-12:
-            gene.sequences[k] = cands[best]
-            F[k] = f[best]
+        adopt_best(k, cands, (4, k))
         log.append({"round": 0, "restarts": name, "objective": float(F[k])})
     for k, name in enumerate(tasks):
         if not held or not get_task(name).pose or should_stop():
             continue
-        cands = constant_patterns(S, C)
-        genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
-        f = evaluate(genes, np.random.SeedSequence(seed, spawn_key=(3, k)), (name,))[:, 0]
-        n_eval += len(genes)
-        best = int(np.argmax(f))
-        if f[best] > F[k] + 1e-12:
-            gene.sequences[k] = cands[best]
-            F[k] = f[best]
+        adopt_best(k, constant_patterns(S, C), (3, k))
         log.append({"round": 0, "held_state": name, "objective": float(F[k])})
     for r in range(rounds):
         if not active or should_stop():
@@ -114,15 +115,7 @@ def refine_sequences(
             for n_bits, flips in ((1, single_flips), (2, double_flips))[: 1 + pairs]:
                 if should_stop():
                     break
-                cands = flips(gene.sequences[k])
-                genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
-                ss = np.random.SeedSequence(seed, spawn_key=(2, r, k, n_bits))
-                f = evaluate(genes, ss, (tasks[k],))[:, 0]
-                n_eval += len(genes)
-                best = int(np.argmax(f))
-                if f[best] > F[k] + 1e-12:
-                    gene.sequences[k] = cands[best]
-                    F[k] = f[best]
+                if adopt_best(k, flips(gene.sequences[k]), (2, r, k, n_bits)):
                     improved.append(tasks[k])
                     break
             else:
