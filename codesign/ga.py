@@ -186,7 +186,8 @@ class GA:
     def _evaluate(self, genes: list[Gene], only: int | None = None) -> Pool:
         """Objectives of `genes`: remembered ones reused, the rest simulated in one batch per
         task (a batch's cost grows with its size, so small batches would waste the reuse).
-        With `only`, just that task's column (the others NaN), and `evaluations` unchanged."""
+        With `only` (one-task genes of the specialist phase), just that task's column, the
+        others NaN; such genes still count as evaluated designs, as a random baseline's do."""
         seed = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation))
         tasks = self.spec.tasks
         K = len(tasks)
@@ -200,12 +201,11 @@ class GA:
                 got = self.evaluate([genes[i] for i in rows], ss, (tasks[only],))
                 F[rows, only] = np.asarray(got)[:, 0]
                 self.rollouts += len(rows)
-            for g, f in zip(genes, F[:, only], strict=True):
-                if self.cfg.reuse:
-                    self.memo[self._task_key(g, only)] = float(f)
-            self.evaluations += len(genes)  # counted as designs, as a random baseline's are
+            pool = Pool(genes, F)
+            self.remember(pool)  # NaN columns are skipped
+            self.evaluations += len(genes)
             self.best_ever[only] = max(self.best_ever[only], float(F[:, only].max()))
-            return Pool(genes, F)
+            return pool
         if not self.cfg.reuse:
             F = np.asarray(self.evaluate(genes, seed), dtype=np.float64)
             self.rollouts += len(genes) * K

@@ -147,7 +147,6 @@ def _refine(
     ranked = pick_order(ga.archive.F, tasks, rule, *pick_scales(tasks)).tolist()
     firsts = [int(np.argmax(ga.archive.F[:, k])) for k in range(len(tasks))]
     order = np.array(list(dict.fromkeys(firsts + ranked))[:n_cand], dtype=np.int64)
-    mirror = tuple((a, b) for a, b in ga.truss.mirror_pairs)
     logs: dict[int, list[dict]] = {}
     share_end = time.monotonic() + CANDIDATE_SHARE * (deadline - time.monotonic())
 
@@ -167,7 +166,7 @@ def _refine(
     for n, i in enumerate(order.tolist()):
         until = time.monotonic() + (share_end - time.monotonic()) / (len(order) - n)
         refine(i, n, until, f"refined candidate {n + 1}/{len(order)}", restarts=RESTARTS,
-               mirror_pairs=mirror)  # fmt: skip
+               mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
     refined = {ga.archive.genes[i].key() for i in order.tolist()}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what refinement beat
     chosen = pick(ga.archive.F, tasks, rule, *pick_scales(tasks))
@@ -278,9 +277,8 @@ def _line(h: dict, total: int, dt: float) -> str:
 )
 @click.option("--no-rrd", is_flag=True, help="Skip evolve.rrd.")
 def evolve(truss_path, tasks, population, generations, specialist_generations, loop_generations,
-           n_steps, contraction,
-           seed, workers, out_dir, resume, rule, max_minutes, random_search, refine_rounds,
-           refine_candidates, no_rrd) -> None:  # fmt: skip
+           n_steps, contraction, seed, workers, out_dir, resume, rule, max_minutes,
+           random_search, refine_rounds, refine_candidates, no_rrd) -> None:  # fmt: skip
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
     truss = load_truss(truss_path)
     names = tuple(t.strip() for t in tasks.split(",") if t.strip())
