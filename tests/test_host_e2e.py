@@ -31,6 +31,11 @@ from host_helpers import (
 from sim.rrlog import summarize_rrd
 
 SPEED = "5"  # the plant then needs about a fifth of a core
+# A faulty wire's per-byte loss and bit-flip rates. A HELLO exchange is 27 bytes: measured
+# against the firmware in simavr, 55 % of tries succeed at these rates, so the handshake's 30
+# attempts all fail with odds of about 1e-10. At 5 % / 1 % only 18 % did: a handshake then
+# failed about once in 400 runs and a 41-try HELLO once in 3000 (one did, in CI).
+FAULTY_WIRE = ("--drop", "0.02", "--corrupt", "0.005")
 pytestmark = pytest.mark.timeout(180)
 
 
@@ -138,7 +143,7 @@ def test_play_sequence_against_sil(sil_factory, tmp_path):
 
 def test_faulty_wire_run_completes_and_no_corrupt_frame_moves_a_valve(sil_factory):
     sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
-                      "--drop", "0.05", "--corrupt", "0.01", "--seed", "3")  # fmt: skip
+                      *FAULTY_WIRE, "--seed", "3")  # fmt: skip
     r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "30", "--speed",
              SPEED)  # fmt: skip
     assert r.returncode == 0, r.stderr
@@ -410,7 +415,7 @@ def test_run_and_play_against_the_firmware_in_the_loop(sil_factory, tmp_path):
                     reason="firmware harness not built (make firmware)")  # fmt: skip
 def test_firmware_in_the_loop_through_a_faulty_wire(sil_factory):
     sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", "2",
-                      "--firmware", str(ELF), "--drop", "0.05", "--corrupt", "0.01")  # fmt: skip
+                      "--firmware", str(ELF), *FAULTY_WIRE)  # fmt: skip
     harness_keeps_time(sil)
     r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "8", "--speed",
              "2", "--deadman", "2000")  # fmt: skip
