@@ -7,16 +7,30 @@ truss and tasks with at least as many designs (`--generations` = GA evaluations 
 rounded up). For each task it prints the chosen design's objective (as the GA evaluated it:
 float32, the same evaluator as the random designs), the best objective any random design
 reached on that task (each task's best may be a different design), and whether the chosen
-design beats it, by more than the task's resolution (1 cm, 1 degree) or within it.
+design beats it, by more than the task's resolution (1 cm, 1 degree) or within it. A random
+run longer than the GA's is read at its first generation with as many designs (its
+history.jsonl); a shorter one is refused.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
 from codesign.tasks import get_task
 from sim.jsonio import read_json
+
+
+def random_best_at(random_dir: Path, n: int, tasks: list[str]) -> tuple[list[float], int]:
+    """Each task's best over the first generations of a random run that hold >= n designs,
+    and their design count (from history.jsonl)."""
+    for line in (random_dir / "history.jsonl").read_text().splitlines():
+        h = json.loads(line)
+        if h["evaluations"] >= n:
+            return [float(h["best_ever"][t]) for t in tasks], int(h["evaluations"])
+    raise SystemExit(f"{random_dir}: fewer than {n} random designs; resume it with more "
+                     "--generations")  # fmt: skip
 
 
 def compare(ga_dir: Path, random_dir: Path) -> tuple[list[dict], int, int]:
@@ -28,10 +42,11 @@ def compare(ga_dir: Path, random_dir: Path) -> tuple[list[dict], int, int]:
     if not rand["config"]["random_search"]:
         raise SystemExit(f"{random_dir}: not a --random-search run")
     chosen = pareto["members"][pareto["chosen"]]["objectives"]
+    bests, n_rand = random_best_at(random_dir, pareto["evaluations"], pareto["tasks"])
     rows = []
     for k, task in enumerate(pareto["tasks"]):
         t = get_task(task)
-        mine, best = float(chosen[task]), float(rand["best_ever"][k])
+        mine, best = float(chosen[task]), bests[k]
         if mine > best + t.resolution:
             verdict = "beats"
         elif mine > best:
@@ -43,7 +58,7 @@ def compare(ga_dir: Path, random_dir: Path) -> tuple[list[dict], int, int]:
         ratio = mine / best if best > 0 and mine > 0 else float("nan")
         rows.append({"task": task, "units": t.units, "chosen": mine, "random_best": best,
                      "ratio": ratio, "verdict": verdict})  # fmt: skip
-    return rows, pareto["evaluations"], rand["evaluations"]
+    return rows, pareto["evaluations"], n_rand
 
 
 def main(argv: list[str]) -> int:

@@ -11,7 +11,8 @@ rollout, the smoothest way into a posture (a table lowering level). With `restar
 task first tries R random sequences (half of them driving each mirror pair of channels
 alike, a straight gait on a symmetric truss) and keeps the best if it beats its own: a
 layout found good at one task often has a far better sequence for another than the hill
-climb can reach from the one it came with. This is our
+climb can reach from the one it came with. With `starts` S, each task then climbs from its
+S best distinct sequences side by side and keeps the best end. This is our
 addition to the paper's GA (a memetic polish of the design it picks); every evaluation is
 counted, so baselines get the same budget.
 """
@@ -66,32 +67,41 @@ def refine_sequences(
     held: bool = True,
     restarts: int = 0,
     mirror_pairs: tuple[tuple[int, int], ...] = (),
+    starts: int = 1,
 ) -> tuple[Gene, np.ndarray, int, list[dict]]:
     """Hill-climb each task's sequence of `gene` (objectives F (K,)); returns the refined
     gene, its objectives, the number of evaluations and one log record per round. `pairs`
     also tries every pair of flips when no single flip improves; `held` first tries every
     held valve state on the pose tasks; `restarts` first tries that many random sequences
     per task, half of them copying channel a's column onto b for each (a, b) of
-    `mirror_pairs`."""
+    `mirror_pairs`. With `starts` S > 1, each task climbs from S sequences side by side (its
+    best so far and the next best distinct ones the restarts and held states found) and
+    keeps the best end: the climb from the best start is often not the best climb (on the
+    table's best lowering layout, 1024 random gaits walked at most 0.77 m, and the climbs
+    from the four best ended at 0.81-1.01 m, the best from the third)."""
     gene = gene.copy()
     F = np.asarray(F, dtype=np.float64).copy()
-    active = list(range(len(tasks)))
     n_eval = 0
     log = []
     S, C = gene.sequences.shape[1:]
+    found: list[list[tuple[float, np.ndarray]]] = [[] for _ in tasks]  # other good starts
 
-    def adopt_best(k: int, cands: np.ndarray, key: tuple[int, ...]) -> bool:
-        """Evaluate candidate sequences for task k; take the best if it beats the current."""
+    def score(k: int, cands: np.ndarray, key: tuple[int, ...]) -> np.ndarray:
+        """Objectives of candidate sequences (P, S, C) for task k."""
         nonlocal n_eval
         genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
-        f = evaluate(genes, np.random.SeedSequence(seed, spawn_key=key), (tasks[k],))[:, 0]
         n_eval += len(genes)
-        best = int(np.argmax(f))
-        if f[best] > F[k] + 1e-12:
-            gene.sequences[k] = cands[best]
-            F[k] = f[best]
-            return True
-        return False
+        return evaluate(genes, np.random.SeedSequence(seed, spawn_key=key), (tasks[k],))[:, 0]
+
+    def adopt_best(k: int, cands: np.ndarray, key: tuple[int, ...]) -> None:
+        """Evaluate candidate sequences for task k; take the best if it beats the current,
+        and keep the best few as climbing starts."""
+        f = score(k, cands, key)
+        top = np.argsort(-f, kind="stable")[:starts]
+        found[k].extend((float(f[i]), cands[i]) for i in top)
+        if f[top[0]] > F[k] + 1e-12:
+            gene.sequences[k] = cands[top[0]]
+            F[k] = f[top[0]]
 
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(4,)))
     for k, name in enumerate(tasks):
@@ -107,19 +117,40 @@ def refine_sequences(
             continue
         adopt_best(k, constant_patterns(S, C), (3, k))
         log.append({"round": 0, "held_state": name, "objective": float(F[k])})
+
+    # Climbers [task, sequence, objective]: each task's best, then its next best distinct starts.
+    climbers: list[list] = []
+    for k in range(len(tasks)):
+        keys = {gene.sequences[k].tobytes()}
+        climbers.append([k, gene.sequences[k].copy(), F[k]])
+        for f, c in sorted(found[k], key=lambda fc: -fc[0]):
+            if len(keys) >= starts:
+                break
+            if c.tobytes() not in keys:
+                keys.add(c.tobytes())
+                climbers.append([k, c.copy(), f])
+    active = list(range(len(climbers)))
     for r in range(rounds):
         if not active or should_stop():
             break
         improved = []
-        for k in list(active):
+        for j in list(active):
+            k, seq, f_now = climbers[j]
             for n_bits, flips in ((1, single_flips), (2, double_flips))[: 1 + pairs]:
                 if should_stop():
                     break
-                if adopt_best(k, flips(gene.sequences[k]), (2, r, k, n_bits)):
+                cands = flips(seq)
+                f = score(k, cands, (2, r, j, n_bits))
+                best = int(np.argmax(f))
+                if f[best] > f_now + 1e-12:
+                    climbers[j][1:] = [cands[best], float(f[best])]
                     improved.append(tasks[k])
                     break
             else:
-                active.remove(k)
-        log.append({"round": r + 1, "improved": improved,
+                active.remove(j)
+        for k, seq, f_now in climbers:
+            if f_now > F[k] + 1e-12:
+                gene.sequences[k], F[k] = seq, f_now
+        log.append({"round": r + 1, "improved": sorted(set(improved)),
                     "objectives": dict(zip(tasks, F.tolist(), strict=True))})  # fmt: skip
     return gene, F, n_eval, log

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from codesign.commands import evolve as evolve_cmd
 from codesign.evaluate import EvalConfig, Evaluator
 from codesign.ga import GA, GAConfig, pick
-from codesign.gene import GeneSpec
+from codesign.gene import Gene, GeneSpec
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task
 from export.design_files import load_channels, load_sequences
 from sim.symmetry import channel_problems
@@ -358,3 +358,50 @@ def test_refinement_restarts_try_random_and_mirrored_sequences_first() -> None:
     assert all((s[:, 1] == s[:, 2]).all() for s in seen[:8])  # half are mirrored
     assert F[0] == 2.0 and (new.sequences[0][:, 1] == new.sequences[0][:, 2]).all()
     assert (new.half == gene.half).all()
+
+
+def test_refinement_climbs_from_several_starts_and_keeps_the_best_end() -> None:
+    from codesign.refine import refine_sequences
+
+    # Held state 111 is a trap (20, every flip 0); held 011 (5) climbs 011/011 -> 111/011 (6)
+    # -> 111/001 (25). One climb from the best start stays at 20; three starts reach 25.
+    values = {"111111": 20.0, "011011": 5.0, "111011": 6.0, "111001": 25.0}
+
+    def fake(genes, seed, tasks):
+        keys = ["".join(str(int(b)) for b in g.sequences[0].ravel()) for g in genes]
+        return np.array([[values.get(k, 0.0)] for k in keys])
+
+    gene = Gene(np.zeros(3, dtype=np.int64), np.zeros((1, 2, 3), dtype=bool))
+    ends = {}
+    for starts in (1, 3):
+        new, F, n, log = refine_sequences(gene, np.zeros(1), ("lower",), fake, 0, rounds=5,
+                                          starts=starts)  # fmt: skip
+        assert np.allclose(fake([new], None, None)[0], F)
+        ends[starts] = F[0]
+    assert ends == {1: 20.0, 3: 25.0}
+
+
+def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) -> None:
+    from bench.ga_vs_random import compare
+
+    tasks = ["forward", "turn_left"]
+    ga_dir, rnd = tmp_path / "ga", tmp_path / "rnd"
+    ga_dir.mkdir()
+    rnd.mkdir()
+    (ga_dir / "pareto.json").write_text(json.dumps({
+        "tasks": tasks, "truss_hash": "h", "chosen": 0, "evaluations": 150,
+        "members": [{"objectives": {"forward": 0.9, "turn_left": -0.5}}]}))  # fmt: skip
+    (rnd / "checkpoint.json").write_text(
+        json.dumps({"spec": {"tasks": tasks}, "truss_hash": "h", "config": {"random_search": True}})
+    )
+    lines = [{"evaluations": n, "best_ever": {"forward": f, "turn_left": t}}
+             for n, f, t in ((100, 0.3, -3.0), (200, 0.5, -0.7), (300, 0.95, -0.1))]  # fmt: skip
+    (rnd / "history.jsonl").write_text("".join(json.dumps(h) + "\n" for h in lines))
+    rows, n_ga, n_rand = compare(ga_dir, rnd)
+    assert (n_ga, n_rand) == (150, 200)  # the first generation with >= 150 designs
+    assert [r["random_best"] for r in rows] == [0.5, -0.7]
+    assert rows[0]["verdict"] == "beats" and rows[0]["ratio"] == pytest.approx(1.8)
+    assert rows[1]["verdict"] == "beats, within resolution"
+    (rnd / "history.jsonl").write_text(json.dumps(lines[0]) + "\n")
+    with pytest.raises(SystemExit, match="fewer than 150 random designs"):
+        compare(ga_dir, rnd)

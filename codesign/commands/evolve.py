@@ -27,10 +27,12 @@ from sim.truss import Truss, load_truss
 
 PARETO_FORMAT = "truss-pareto/1"
 DEFAULT_TASKS = "forward,turn_left,lower,tilt"
-GA_SHARE = 0.7  # of --max-minutes for the GA; the rest is kept for refinement and replays
+GA_SHARE = 0.6  # of --max-minutes for the GA; the rest is kept for refinement and replays
 DEFAULT_SPECIALIST_GENERATIONS = 16  # per task (GAConfig's own default is 0: none)
-CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest polishes the pick
+CANDIDATE_SHARE = 0.4  # of the refinement time for the candidates; the rest polishes the pick
 RESTARTS = 128  # random sequences per task tried on each refined candidate first
+POLISH_RESTARTS = 256  # random sequences per task tried on the pick before its polish
+POLISH_STARTS = 3  # climbs per task in the polish (its best sequence and two restarts)
 
 
 def pick_scales(tasks: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -140,7 +142,8 @@ def _refine(
     `CANDIDATE_SHARE` of the time left before `deadline`, monotonic seconds, inf = none):
     `RESTARTS` random sequences per task, held states, then hill climbing. Then drop front
     members the refined ones now dominate, pick again from the whole front, and polish the
-    pick with single and paired flips for the rest of the time. A task's best layout is a
+    pick for the rest of the time: `POLISH_RESTARTS` more random sequences per task, then
+    `POLISH_STARTS` climbs per task with single and paired flips. A task's best layout is a
     candidate because random restarts often give it good sequences for the other tasks (the
     table's best lowering layout also walks 0.68 m with one of 512 random gaits)."""
     tasks = ga.spec.tasks
@@ -173,7 +176,9 @@ def _refine(
     if ga.archive.genes[chosen].key() not in refined:
         click.echo("note: the final pick is a front member that was not refined")
     if time.monotonic() < deadline:
-        refine(chosen, len(order), deadline, "polished the pick", pairs=True, held=False)
+        refine(chosen, len(order), deadline, "polished the pick", pairs=True, held=False,
+               restarts=POLISH_RESTARTS, starts=POLISH_STARTS,
+               mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
         ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)
         chosen = pick(ga.archive.F, tasks, rule, *pick_scales(tasks))
     log = [{"candidate": n + 1, **r} for n, lg in sorted(logs.items()) for r in lg]
