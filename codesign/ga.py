@@ -419,9 +419,10 @@ def pick(
     rule: str = "worst-rank",
     resolution: np.ndarray | None = None,
     enough: np.ndarray | None = None,
+    floor: np.ndarray | None = None,
 ) -> int:
     """Index of the design a rule chooses from a front of maximised objectives (N, K)."""
-    return int(pick_order(F, tasks, rule, resolution, enough)[0])
+    return int(pick_order(F, tasks, rule, resolution, enough, floor)[0])
 
 
 def pick_order(
@@ -430,6 +431,7 @@ def pick_order(
     rule: str = "worst-rank",
     resolution: np.ndarray | None = None,
     enough: np.ndarray | None = None,
+    floor: np.ndarray | None = None,
 ) -> np.ndarray:
     """Front members from most to least preferred by a rule, on maximised objectives (N, K).
 
@@ -441,8 +443,11 @@ def pick_order(
     better than needed (a turn within 1 degree of its target rather than within 5) does not
     outrank a shortfall elsewhere, and rounded to `resolution` (K,) (0 = exact), so
     differences too small to matter (a tenth of a degree of tilt) do not outrank real ones.
+    With `floor` (K,), members at or above every task's floor come first (each group in the
+    rule's order): a design that does all tasks beats one that excels at three and fails one.
     """
     F = np.asarray(F, dtype=np.float64)
+    meets = np.ones(len(F), dtype=bool) if floor is None else (F >= floor).all(axis=1)
     if enough is not None:
         F = np.minimum(F, np.asarray(enough, dtype=np.float64))
     if resolution is not None:
@@ -461,4 +466,4 @@ def pick_order(
         order = np.lexsort((np.arange(len(F)), worst, -F[:, tasks.index(t)]))
     else:
         raise ValueError(f"unknown pick rule {rule!r} (use worst-rank, rank-sum or best:TASK)")
-    return order
+    return np.concatenate([order[meets[order]], order[~meets[order]]])

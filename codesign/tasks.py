@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.engine import Trajectory
+from sim.engine import Trajectory, settled_start
 from sim.truss import Truss
 
 CONTACT_M = 1e-3  # a non-leg joint lower than this touched the ground
@@ -153,7 +153,9 @@ class Task:
     the smallest objective difference a user would care about (pick rules rank on objectives
     rounded to it); `enough` the objective at which the task is done well enough that more
     earns nothing (pick rules rank min(objective, enough)), e.g. a turn within 5 degrees of
-    its target. `pose` marks a
+    its target. `floor(truss)` is the objective a design must reach to do the task at all
+    (walk 0.5 m/min, turn or tilt within the tolerance, lower 20 % of the standing height):
+    pick rules prefer designs that reach every task's floor. `pose` marks a
     task that asks for a posture rather than a gait (lower, tilt): refinement then also tries
     holding every constant valve state.
     """
@@ -168,6 +170,11 @@ class Task:
     pose: bool = False
     resolution: float = 0.0  # smallest objective difference that matters, for picking
     enough: float = np.inf  # objective beyond which a user gains nothing, for picking
+    floor: Callable[[Truss], float] | None = None  # objective that does the task at all
+
+    def floor_for(self, truss: Truss) -> float:
+        """This task's floor on `truss` (-inf when the task names none)."""
+        return -np.inf if self.floor is None else float(self.floor(truss))
 
     def measure(self, truss: Truss, traj: Trajectory) -> Measures:
         """Physical measures (B,) per design, including this task's own errors and score."""
@@ -205,6 +212,14 @@ HEADING_SLACK_DEG = 5.0  # heading drift allowed for free while walking forward
 HEADING_COST_M_PER_DEG = 0.05  # forward score lost per degree of drift beyond the slack
 LEVEL_SLACK_DEG = 4.0  # tabletop tilt allowed for free while lowering (target: within 5)
 LEVEL_COST_M_PER_DEG = 0.05  # drop score lost per degree of tilt beyond the slack
+FORWARD_SECONDS = 24.0  # the forward task's rollout
+FORWARD_FLOOR_M_PER_MIN = 0.5  # a walk slower than this does not count as walking
+LOWER_FLOOR_FRAC = 0.2  # lowering less than this fraction of the standing height does not count
+
+
+def standing_height(truss: Truss) -> float:
+    """Mean height of the top joints in the settled standing pose (m)."""
+    return float(settled_start(truss)[top_nodes(truss), 2].mean())
 
 
 def _forward_score(m: Measures) -> np.ndarray:
@@ -226,6 +241,7 @@ def turn_task(
     world not being the nominal one)."""
     return Task(
         enough=-tolerance_deg / 2,
+        floor=lambda truss: -tolerance_deg,
         name=name,
         seconds=seconds,
         description=f"turn {target_deg:g} degrees {'left' if target_deg >= 0 else 'right'}",
@@ -245,6 +261,7 @@ def tilt_task(
     counts errors below half the tolerance as equally good."""
     return Task(
         enough=-tolerance_deg / 2,
+        floor=lambda truss: -tolerance_deg,
         name=name,
         seconds=seconds,
         description=f"tilt the tabletop to {target_deg:g} degrees",
@@ -260,13 +277,14 @@ def tilt_task(
 register_task(
     Task(
         name="forward",
-        seconds=24.0,
+        seconds=FORWARD_SECONDS,
         description="walk along the truss's front keeping its heading; score = metres forward "
         f"minus {HEADING_COST_M_PER_DEG} m per degree of the largest heading drift beyond "
         f"{HEADING_SLACK_DEG:g}",
         score=_forward_score,
         units="m",
         resolution=0.01,
+        floor=lambda truss: FORWARD_FLOOR_M_PER_MIN * FORWARD_SECONDS / 60.0,
         fall_penalty=5.0,
         extra=lambda m: {"forward_m_per_min": m["forward_m"] * 60.0 / m["duration_s"]},
     )
@@ -281,6 +299,7 @@ register_task(
         score=_lower_score,
         units="m",
         resolution=0.01,
+        floor=lambda truss: LOWER_FLOOR_FRAC * standing_height(truss),
         fall_penalty=1.0,
         pose=True,
     )

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from codesign.commands import evolve as evolve_cmd
 from codesign.evaluate import EvalConfig, Evaluator
-from codesign.ga import GA, GAConfig, pick
+from codesign.ga import GA, GAConfig, pick, pick_order
 from codesign.gene import Gene, GeneSpec
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task
 from export.design_files import load_channels, load_sequences
@@ -72,6 +72,15 @@ def test_pick_rules() -> None:
     H = np.array([[-1.0, 0.05], [-4.0, 0.14]])
     assert pick(H, tasks) == 0  # exact ranks: a tie, broken by index
     assert pick(H, tasks, enough=np.array([-5.0, np.inf])) == 1
+    # A design that reaches every task's floor comes before one that fails a task, whatever
+    # its ranks: the best walker that cannot lower loses to a balanced one that can.
+    J = np.array([[1.3, 0.06], [0.4, 0.18], [0.9, 0.02], [0.1, 0.2]])
+    floor = np.array([0.2, 0.104])
+    assert pick(J, tasks) == 0  # ranks: 0 and 1 tie at worst rank 3, 0 has the smaller sum
+    assert pick(J, tasks, floor=floor) == 1
+    assert pick_order(J, tasks, floor=floor).tolist()[:1] == [1]
+    assert set(pick_order(J, tasks, floor=floor).tolist()) == {0, 1, 2, 3}
+    assert pick(J, tasks, floor=np.array([5.0, 5.0])) == 0  # nobody reaches: the rule alone
     with pytest.raises(ValueError, match="unknown pick rule"):
         pick(F, tasks, "vibes")
     with pytest.raises(ValueError, match="not one of"):

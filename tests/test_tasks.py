@@ -50,6 +50,18 @@ def test_registry_has_the_four_table_tasks() -> None:
         register_task(get_task("forward"))
 
 
+def test_task_floors_are_the_targets_in_objective_units() -> None:
+    from codesign.tasks import standing_height
+
+    h0 = standing_height(TABLE)
+    assert h0 == pytest.approx(START[top_nodes(TABLE), 2].mean())
+    floors = {t: get_task(t).floor_for(TABLE) for t in ("forward", "turn_left", "lower", "tilt")}
+    assert floors["forward"] == pytest.approx(0.5 * 24.0 / 60.0)  # 0.5 m per minute
+    assert floors["turn_left"] == -10.0 and floors["tilt"] == -5.0
+    assert floors["lower"] == pytest.approx(0.2 * h0)
+    assert Task("x", 1.0, "", lambda m: m["drop_m"], "m", 1.0).floor_for(TABLE) == -np.inf
+
+
 def test_standing_still_scores_zero_forward_and_ninety_turn_error() -> None:
     tr = _traj([START[None], START[None]])
     m = get_task("forward").measure(TABLE, tr)

@@ -29,16 +29,17 @@ PARETO_FORMAT = "truss-pareto/1"
 DEFAULT_TASKS = "forward,turn_left,lower,tilt"
 GA_SHARE = 0.6  # of --max-minutes for the GA; the rest is kept for refinement and replays
 DEFAULT_SPECIALIST_GENERATIONS = 16  # per task (GAConfig's own default is 0: none)
-CANDIDATE_SHARE = 0.4  # of the refinement time for the candidates; the rest polishes the pick
+CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest polishes the pick
 RESTARTS = 128  # random sequences per task tried on each refined candidate first
 POLISH_RESTARTS = 256  # random sequences per task tried on the pick before its polish
 POLISH_STARTS = 3  # climbs per task in the polish (its best sequence and two restarts)
 
 
-def pick_scales(tasks: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """Each task's objective resolution and `enough` value, for the pick rules."""
-    return (np.array([get_task(t).resolution for t in tasks]),
-            np.array([get_task(t).enough for t in tasks]))  # fmt: skip
+def pick_scales(truss: Truss, tasks: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+    """Each task's objective resolution, `enough` value and floor on truss, for pick rules."""
+    ts = [get_task(t) for t in tasks]
+    return (np.array([t.resolution for t in ts]), np.array([t.enough for t in ts]),
+            np.array([t.floor_for(truss) for t in ts]))  # fmt: skip
 
 
 def design_files(truss: Truss, gene: Gene, tasks: tuple[str, ...]):
@@ -73,7 +74,11 @@ def write_results(
     pareto.json and evolve.rrd. Returns the chosen design's replayed measures per task."""
     tasks = ga.spec.tasks
     front = ga.archive
-    i = pick(front.F, tasks, rule, *pick_scales(tasks)) if chosen_index is None else chosen_index
+    i = (
+        pick(front.F, tasks, rule, *pick_scales(ga.truss, tasks))
+        if chosen_index is None
+        else chosen_index
+    )
     chosen = front.genes[i]
     cmap, seqs = design_files(truss, chosen, tasks)
     save_channels(out / "channels.json", truss, cmap)
@@ -147,7 +152,7 @@ def _refine(
     candidate because random restarts often give it good sequences for the other tasks (the
     table's best lowering layout also walks 0.68 m with one of 512 random gaits)."""
     tasks = ga.spec.tasks
-    ranked = pick_order(ga.archive.F, tasks, rule, *pick_scales(tasks)).tolist()
+    ranked = pick_order(ga.archive.F, tasks, rule, *pick_scales(ga.truss, tasks)).tolist()
     firsts = [int(np.argmax(ga.archive.F[:, k])) for k in range(len(tasks))]
     order = np.array(list(dict.fromkeys(firsts + ranked))[:n_cand], dtype=np.int64)
     logs: dict[int, list[dict]] = {}
@@ -172,7 +177,7 @@ def _refine(
                mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
     refined = {ga.archive.genes[i].key() for i in order.tolist()}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what refinement beat
-    chosen = pick(ga.archive.F, tasks, rule, *pick_scales(tasks))
+    chosen = pick(ga.archive.F, tasks, rule, *pick_scales(ga.truss, tasks))
     if ga.archive.genes[chosen].key() not in refined:
         click.echo("note: the final pick is a front member that was not refined")
     if time.monotonic() < deadline:
@@ -180,7 +185,7 @@ def _refine(
                restarts=POLISH_RESTARTS, starts=POLISH_STARTS,
                mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
         ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)
-        chosen = pick(ga.archive.F, tasks, rule, *pick_scales(tasks))
+        chosen = pick(ga.archive.F, tasks, rule, *pick_scales(ga.truss, tasks))
     log = [{"candidate": n + 1, **r} for n, lg in sorted(logs.items()) for r in lg]
     return chosen, log
 
