@@ -13,6 +13,9 @@ measures (`body_measures`) so reports and the RL reward read the same numbers:
   vertical (the standing table's tabletop is level, so this is its tilt to the horizontal),
   at the end and its largest value over the frames (`max_tilt_deg`);
 - height: mean height of the tabletop joints, and its drop as metres and as a fraction;
+- held: over the frames of the last `hold_s` seconds, the tilt's range (`held_tilt_min_deg`,
+  `held_tilt_max_deg`) and the least drop (`held_drop_m`). Posture tasks score these, so a
+  posture counts only when it is held, not when a swing passes through it at the last frame;
 - cheating: `clearance_m` is the lowest any non-leg joint came during the rollout
   (`Trajectory.z_min`); below `CONTACT_M` the body touched the ground. `fallen` is that, or the
   body tipped over by more than `FALLEN_TILT_DEG`. A fallen design scores `-fall_penalty`,
@@ -91,8 +94,9 @@ def tilt_of(ref: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(np.hypot(r[..., 0, 2], r[..., 1, 2]), r[..., 2, 2]))
 
 
-def body_measures(truss: Truss, traj: Trajectory) -> Measures:
-    """Physical measures (B,) of every design's rollout, shared by all tasks."""
+def body_measures(truss: Truss, traj: Trajectory, hold_s: float = 0.0) -> Measures:
+    """Physical measures (B,) of every design's rollout, shared by all tasks; the `held_*`
+    ones over the frames of the last `hold_s` seconds (the last frame alone when 0)."""
     pos = np.asarray(traj.positions, dtype=np.float64)  # (T, B, V, 3)
     start, end = pos[0], pos[-1]
     body, top = body_nodes(truss), top_nodes(truss)
@@ -115,6 +119,9 @@ def body_measures(truss: Truss, traj: Trajectory) -> Measures:
     h1 = end[:, top, 2].mean(axis=1)
     tilts = tilt_of(np.broadcast_to(start[None][:, :, top], pos[:, :, top].shape), pos[:, :, top])
     tilt = tilts[-1]
+    times = np.asarray(traj.times, dtype=np.float64)
+    held = times >= times[-1] - hold_s - 1e-9
+    drops = h0[None] - pos[held][:, :, top, 2].mean(axis=2)
     body_tilt = tilt_of(start[:, body], end[:, body]) if len(body) >= 3 else np.zeros_like(h0)
 
     nonleg = non_leg_nodes(truss)
@@ -131,6 +138,9 @@ def body_measures(truss: Truss, traj: Trajectory) -> Measures:
         "max_abs_heading_deg": np.abs(headings).max(axis=0),
         "tilt_deg": tilt,
         "max_tilt_deg": tilts.max(axis=0),
+        "held_tilt_min_deg": tilts[held].min(axis=0),
+        "held_tilt_max_deg": tilts[held].max(axis=0),
+        "held_drop_m": drops.min(axis=0),
         "height_m": h1,
         "start_height_m": h0,
         "drop_m": h0 - h1,
@@ -171,6 +181,7 @@ class Task:
     resolution: float = 0.0  # smallest objective difference that matters, for picking
     enough: float = np.inf  # objective beyond which a user gains nothing, for picking
     floor: Callable[[Truss], float] | None = None  # objective that does the task at all
+    hold_s: float = 0.0  # the held_* measures span the last hold_s seconds
 
     def floor_for(self, truss: Truss) -> float:
         """This task's floor on `truss` (-inf when the task names none)."""
@@ -178,7 +189,7 @@ class Task:
 
     def measure(self, truss: Truss, traj: Trajectory) -> Measures:
         """Physical measures (B,) per design, including this task's own errors and score."""
-        m = body_measures(truss, traj)
+        m = body_measures(truss, traj, self.hold_s)
         if self.extra is not None:
             m.update(self.extra(m))
         m["score"] = np.asarray(self.score(m), dtype=np.float64)
@@ -215,6 +226,7 @@ LEVEL_COST_M_PER_DEG = 0.05  # drop score lost per degree of tilt beyond the sla
 FORWARD_SECONDS = 24.0  # the forward task's rollout
 FORWARD_FLOOR_M_PER_MIN = 0.5  # a walk slower than this does not count as walking
 LOWER_FLOOR_FRAC = 0.2  # lowering less than this fraction of the standing height does not count
+HOLD_SECONDS = 2.0  # a posture (lower, tilt) counts only when held over the rollout's last 2 s
 
 
 def standing_height(truss: Truss) -> float:
@@ -229,7 +241,7 @@ def _forward_score(m: Measures) -> np.ndarray:
 
 def _lower_score(m: Measures) -> np.ndarray:
     off_level = np.maximum(m["max_tilt_deg"] - LEVEL_SLACK_DEG, 0.0)
-    return m["drop_m"] - LEVEL_COST_M_PER_DEG * off_level
+    return m["held_drop_m"] - LEVEL_COST_M_PER_DEG * off_level
 
 
 def turn_task(
@@ -255,10 +267,11 @@ def turn_task(
 
 def tilt_task(
     target_deg: float = 45.0, name: str = "tilt", seconds: float = 12.0,
-    tolerance_deg: float = 5.0,
+    tolerance_deg: float = 5.0, hold_s: float = HOLD_SECONDS,
 ) -> Task:  # fmt: skip
-    """Tilt the tabletop to `target_deg`; objective = -|tilt error| in degrees. Picking
-    counts errors below half the tolerance as equally good."""
+    """Tilt the tabletop to `target_deg` and hold it; objective = -(largest |tilt error| over
+    the last `hold_s` seconds) in degrees. Picking counts errors below half the tolerance as
+    equally good."""
     return Task(
         enough=-tolerance_deg / 2,
         floor=lambda truss: -tolerance_deg,
@@ -269,8 +282,10 @@ def tilt_task(
         units="deg",
         resolution=1.0,
         fall_penalty=180.0,
-        extra=lambda m: {"tilt_error_deg": np.abs(m["tilt_deg"] - target_deg)},
+        extra=lambda m: {"tilt_error_deg": np.maximum(np.abs(m["held_tilt_min_deg"] - target_deg),
+                                                       np.abs(m["held_tilt_max_deg"] - target_deg))},
         pose=True,
+        hold_s=hold_s,
     )
 
 
@@ -294,7 +309,8 @@ register_task(
     Task(
         name="lower",
         seconds=12.0,
-        description="lower the tabletop keeping it level; score = metres of drop minus "
+        description="lower the tabletop keeping it level; score = least metres of drop over "
+        f"the last {HOLD_SECONDS:g} s minus "
         f"{LEVEL_COST_M_PER_DEG} m per degree of the largest tilt beyond {LEVEL_SLACK_DEG:g}",
         score=_lower_score,
         units="m",
@@ -302,6 +318,7 @@ register_task(
         floor=lambda truss: LOWER_FLOOR_FRAC * standing_height(truss),
         fall_penalty=1.0,
         pose=True,
+        hold_s=HOLD_SECONDS,
     )
 )
 register_task(tilt_task())

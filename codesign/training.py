@@ -406,7 +406,7 @@ def run_episodes(
 HEADLINE = {
     "forward": ("forward_m", "max_abs_heading_deg"),
     "turn_left": ("heading_deg", "turn_error_deg"),
-    "lower": ("drop_m", "max_tilt_deg"),
+    "lower": ("held_drop_m", "max_tilt_deg"),
     "tilt": ("tilt_deg", "tilt_error_deg"),
 }
 
@@ -434,7 +434,7 @@ def evaluation(
 
 def format_table(task: Task, results: dict[str, dict[str, np.ndarray]], episodes: int) -> str:
     """One text table: rows = measures, columns = open-loop / policy, nominal / perturbed."""
-    units = {"forward_m": "m", "heading_deg": "deg", "turn_error_deg": "deg", "drop_m": "m",
+    units = {"forward_m": "m", "heading_deg": "deg", "turn_error_deg": "deg", "held_drop_m": "m",
              "tilt_deg": "deg", "tilt_error_deg": "deg", "max_abs_heading_deg": "deg",
              "max_tilt_deg": "deg"}  # fmt: skip
     rows = [("objective", task.units), *((k, units[k]) for k in HEADLINE.get(task.name, ()))]

@@ -122,6 +122,28 @@ def test_lowering_and_tilting_the_top() -> None:
     assert get_task("lower").objective(TABLE, tr)[1] < 0.05
 
 
+def test_postures_count_only_when_held_over_the_last_two_seconds() -> None:
+    """A posture reached at the last frame, by a swing passing through it, earns nothing; the
+    same posture held over the last 2 s (frames 2 s apart here) earns the full score."""
+    top = top_nodes(TABLE)
+    tilted, low = START.copy(), START.copy()
+    c = tilted[top].mean(axis=0)
+    t = np.radians(45.0)
+    r = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+    tilted[top] = (tilted[top] - c) @ r.T + c
+    low[top, 2] -= 0.1
+    for pose, task, held_score, swing_score in ((tilted, "tilt", 0.0, -45.0),
+                                                (low, "lower", 0.1, 0.0)):  # fmt: skip
+        frames = [np.stack([START, START])] * 11 + [np.stack([pose, START]), np.stack([pose, pose])]
+        tr = _traj(frames)  # 13 frames over 24 s: the last two are 22 and 24 s
+        assert get_task(task).hold_s == 2.0
+        obj = get_task(task).objective(TABLE, tr)
+        assert obj[0] == pytest.approx(held_score, abs=1e-6), task
+        assert obj[1] == pytest.approx(swing_score, abs=1e-6), task
+    m = body_measures(TABLE, _traj(frames), hold_s=0.0)  # no hold: the last frame alone
+    assert m["held_drop_m"] == pytest.approx([0.1, 0.1])
+
+
 def test_a_fallen_truss_scores_worst_on_every_task() -> None:
     """Tip the table on its side and slide it 1 m forward: it must not win anything."""
     c = START.mean(axis=0)

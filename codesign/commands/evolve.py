@@ -372,7 +372,7 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, l
 def format_measures(task: str, m: dict[str, float]) -> str:
     """One line of a task's physical measures."""
     keys = ["objective", "forward_m", "heading_deg", "max_abs_heading_deg", "tilt_deg",
-            "max_tilt_deg", "drop_m", "drop_frac", "clearance_m"]  # fmt: skip
+            "max_tilt_deg", "drop_m", "held_drop_m", "drop_frac", "clearance_m"]  # fmt: skip
     extra = [k for k in m if k.endswith("_error_deg") or k == "forward_m_per_min"]
     parts = [f"{k}={m[k]:.3f}" for k in keys + extra if k in m]
     parts.append("FALLEN" if m.get("fallen") else "standing")
