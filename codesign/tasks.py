@@ -282,8 +282,12 @@ def tilt_task(
         units="deg",
         resolution=1.0,
         fall_penalty=180.0,
-        extra=lambda m: {"tilt_error_deg": np.maximum(np.abs(m["held_tilt_min_deg"] - target_deg),
-                                                       np.abs(m["held_tilt_max_deg"] - target_deg))},
+        extra=lambda m: {
+            "tilt_error_deg": np.maximum(
+                np.abs(m["held_tilt_min_deg"] - target_deg),
+                np.abs(m["held_tilt_max_deg"] - target_deg),
+            )
+        },
         pose=True,
         hold_s=hold_s,
     )
