@@ -43,7 +43,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from codesign import nsga2
-from codesign.gene import Gene, GeneSpec, crossover, mutate, random_gene
+from codesign.gene import Gene, GeneSpec, crossover, hold_postures, mutate, random_gene
 from codesign.symmetry import half_graph
 from sim.truss import Truss
 
@@ -236,8 +236,13 @@ class GA:
         return self.spec if only is None else replace(self.spec, tasks=(self.spec.tasks[only],))
 
     def _random(self, n: int, only: int | None = None) -> list[Gene]:
+        """n random buildable genes; the GA (not random search) starts some posture
+        sequences held (`gene.hold_postures`)."""
         spec = self._task_spec(only)
-        return [random_gene(self.hg, spec, self.rng) for _ in range(n)]
+        genes = [random_gene(self.hg, spec, self.rng) for _ in range(n)]
+        if not self.cfg.random_search:
+            genes = [hold_postures(g, spec, self.rng) for g in genes]
+        return genes
 
     def _offspring(self, n: int, only: int | None = None) -> list[Gene]:
         spec = self._task_spec(only)
@@ -293,7 +298,7 @@ class GA:
         seeds = []
         for g, f in zip(self.elites.genes, self.elites.F, strict=True):
             (k,) = np.flatnonzero(~np.isnan(f))
-            full = random_gene(self.hg, self.spec, self.rng)  # the other tasks' sequences
+            full = hold_postures(random_gene(self.hg, self.spec, self.rng), self.spec, self.rng)
             full.sequences[k] = g.sequences[0]
             seeds.append(Gene(g.half.copy(), full.sequences, g.contraction))
         self.elites = Pool(F=np.zeros((0, len(self.spec.tasks))))

@@ -59,6 +59,7 @@ class GeneSpec:
     p_crossover: float = 0.3  # chance that a child takes some tasks' sequences from a partner
     p_mirror_sequence: float = 0.25  # chance that a sequence mutation mirrors a channel column
     p_hold_sequence: float = 0.1  # chance that a sequence mutation holds one row throughout
+    p_hold_start: float = 0.5  # chance that the GA starts a posture task's sequence held
 
 
 @dataclass(eq=False)
@@ -154,6 +155,21 @@ def _grow_once(hg: HalfGraph, rng: np.random.Generator) -> np.ndarray | None:
 def random_sequences(spec: GeneSpec, n_channels: int, rng: np.random.Generator) -> np.ndarray:
     """Random valve sequences (K, S, C) bool, each bit a fair coin."""
     return rng.random((len(spec.tasks), spec.n_steps, n_channels)) < 0.5
+
+
+def hold_postures(gene: Gene, spec: GeneSpec, rng: np.random.Generator) -> Gene:
+    """The GA's start for posture tasks (`Task.pose`): each one's sequence, with chance
+    `p_hold_start`, holds one of its rows throughout (in place; returns the gene). A held
+    valve state settles into a posture that stays; random rows rarely do, and the lower and
+    tilt objectives count a posture only when it is held over the rollout's last seconds."""
+    from codesign.tasks import TASKS
+
+    for k, name in enumerate(spec.tasks):
+        task = TASKS.get(name)  # a name the registry does not know is no posture
+        if task is not None and task.pose and rng.random() < spec.p_hold_start:
+            seq = gene.sequences[k]
+            seq[:] = seq[int(rng.integers(len(seq)))]
+    return gene
 
 
 def random_gene(hg: HalfGraph, spec: GeneSpec, rng: np.random.Generator) -> Gene:
