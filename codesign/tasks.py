@@ -277,7 +277,8 @@ def tilt_task(
         floor=lambda truss: -tolerance_deg,
         name=name,
         seconds=seconds,
-        description=f"tilt the tabletop to {target_deg:g} degrees",
+        description=f"tilt the tabletop to {target_deg:g} degrees and hold it for the last "
+        f"{hold_s:g} s",
         score=lambda m: -m["tilt_error_deg"],
         units="deg",
         resolution=1.0,

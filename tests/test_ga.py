@@ -184,6 +184,19 @@ def test_random_search_evaluates_only_fresh_designs() -> None:
     assert ga.evaluations == 12
 
 
+def test_only_the_ga_starts_posture_sequences_held() -> None:
+    """The GA's random genes hold about half of lower's sequences; random search's never do."""
+    spec = GeneSpec(tasks=("forward", "lower"), n_steps=4)
+    held = {}
+    for rs in (False, True):
+        ga = GA(SMALL, spec, GAConfig(population=4, random_search=rs), 0, _fake_objectives)
+        genes = ga._random(200)
+        held[rs] = [sum((g.sequences[k] == g.sequences[k][0]).all() for g in genes)
+                    for k in range(2)]  # fmt: skip
+    assert held[False][0] < 10 and 70 <= held[False][1] <= 130
+    assert held[True][1] < 10
+
+
 def _fake_objectives(genes, seed, tasks=("x", "y")) -> np.ndarray:
     """Deterministic per (task, channels, that task's sequence), as a real rollout is."""
     out = np.zeros((len(genes), len(tasks)))

@@ -11,6 +11,7 @@ from codesign.gene import (
     Gene,
     GeneSpec,
     grow_channels,
+    hold_postures,
     mutate,
     mutate_channels,
     random_gene,
@@ -167,3 +168,20 @@ def test_hold_sequence_mutation_makes_a_posture() -> None:
         assert child.key() != parent.key()
         held += any((seq == seq[0]).all() for seq in child.sequences)
     assert held == 30
+
+
+def test_the_ga_starts_about_half_the_posture_sequences_held_and_no_gait() -> None:
+    """`hold_postures` holds one row of lower's and tilt's sequences (chance p_hold_start)
+    and leaves forward's and turn_left's alone; the GA uses it, random search does not."""
+    hg = half_graph(TRUSSES["table"])
+    rng = np.random.default_rng(13)
+    held = np.zeros(4)
+    for _ in range(200):
+        g = hold_postures(random_gene(hg, SPEC, rng), SPEC, rng)
+        held += [(seq == seq[0]).all() for seq in g.sequences]
+    # a fair-coin 4 x 6 sequence holds its rows with odds 2^-18: forward and turn never do
+    assert held[0] == held[1] == 0
+    assert 70 <= held[2] <= 130 and 70 <= held[3] <= 130
+    never = GeneSpec(tasks=SPEC.tasks, n_steps=4, p_hold_start=0.0)
+    g = random_gene(hg, never, rng)
+    assert hold_postures(g.copy(), never, rng).key() == g.key()
