@@ -201,8 +201,9 @@ def main() -> int:
     tasks = ("forward", "turn_left", "lower", "tilt")
     rows = run_pipeline("examples/table.json", out, DEMO, tasks)
     say("\n" + format_rows(rows))
-    say("\nMeasures are each task's objective: forward = metres along the front, turn_left and "
-        "tilt = minus the angle error in degrees, lower = tabletop drop in metres.")  # fmt: skip
+    say("\nMeasures are each task's objective: forward = metres along the front, turn_left = "
+        "minus the heading error in degrees, lower = metres the tabletop stays down over the "
+        "last 2 s, tilt = minus the largest tilt error over the last 2 s in degrees.")  # fmt: skip
     say(f"\nrecordings (open with `.venv/bin/rerun FILE`):\n  {out / 'design' / 'evolve.rrd'}")
     for r in rows:
         say(f"  {out / 'design' / f'train_{r.task}.rrd'}\n  {r.recording}")
