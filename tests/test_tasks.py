@@ -42,6 +42,17 @@ def _rot_z(p: np.ndarray, deg: float) -> np.ndarray:
     return (p - c) @ r.T + c
 
 
+def _tilt_top(deg: float) -> np.ndarray:
+    """The standing pose with its tabletop joints turned by `deg` about the y axis."""
+    top = top_nodes(TABLE)
+    p = START.copy()
+    c = p[top].mean(axis=0)
+    t = np.radians(deg)
+    r = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
+    p[top] = (p[top] - c) @ r.T + c
+    return p
+
+
 def test_registry_has_the_four_table_tasks() -> None:
     assert {"forward", "turn_left", "lower", "tilt"} <= set(TASKS)
     with pytest.raises(ValueError, match="unknown task"):
@@ -106,11 +117,7 @@ def test_lowering_and_tilting_the_top() -> None:
     top = top_nodes(TABLE)
     low = START.copy()
     low[top, 2] -= 0.1
-    tilted = START.copy()
-    c = tilted[top].mean(axis=0)
-    t = np.radians(45.0)
-    r = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
-    tilted[top] = (tilted[top] - c) @ r.T + c
+    tilted = _tilt_top(45.0)
     tr = _traj([np.stack([START, START]), np.stack([low, tilted])])
     m = get_task("lower").measure(TABLE, tr)
     assert m["drop_m"][0] == pytest.approx(0.1)
@@ -126,11 +133,7 @@ def test_postures_count_only_when_held_over_the_last_two_seconds() -> None:
     """A posture reached at the last frame, by a swing passing through it, earns nothing; the
     same posture held over the last 2 s (frames 2 s apart here) earns the full score."""
     top = top_nodes(TABLE)
-    tilted, low = START.copy(), START.copy()
-    c = tilted[top].mean(axis=0)
-    t = np.radians(45.0)
-    r = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
-    tilted[top] = (tilted[top] - c) @ r.T + c
+    tilted, low = _tilt_top(45.0), START.copy()
     low[top, 2] -= 0.1
     for pose, task, held_score, swing_score in ((tilted, "tilt", 0.0, -45.0),
                                                 (low, "lower", 0.1, 0.0)):  # fmt: skip
@@ -216,11 +219,7 @@ def test_kept_heading_and_level_count_the_worst_moment_not_just_the_end() -> Non
         1.0 - HEADING_COST_M_PER_DEG * 25.0
     )
     top = top_nodes(TABLE)
-    tipped, low = START.copy(), START.copy()
-    c = tipped[top].mean(axis=0)
-    t = np.radians(20.0)
-    r = np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
-    tipped[top] = (tipped[top] - c) @ r.T + c
+    tipped, low = _tilt_top(20.0), START.copy()
     low[top, 2] -= 0.1
     m = get_task("lower").measure(TABLE, _traj([START[None], tipped[None], low[None]]))
     assert m["tilt_deg"][0] == pytest.approx(0.0, abs=1e-6)
