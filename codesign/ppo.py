@@ -10,6 +10,9 @@ autoreset, final observations in ``info["final_obs"]``). Choices this file makes
   logits, so its ONNX export carries the normalisation.
 - An optional ``SequencePrior`` (an open-loop plan indexed by episode progress) is added to the
   actor's logits; with a zero actor head the agent replays the plan exactly (``plan_agent``).
+- An optional ``NominalAnchor`` pins the policy on one reference path (the plan played from the
+  nominal start): there its logits are a fixed table, elsewhere the actor's change since the
+  anchor was pinned is added, so training can only change the policy off that path.
 - Time-limit truncation is not termination: a truncated step is bootstrapped with
   ``gamma * V(final_obs)``, the critic's value of the episode's real last observation (taken from
   ``info["final_obs"]``, normalised with the stats at that moment), and the advantage recursion is
@@ -196,6 +199,12 @@ def mlp(
     )
 
 
+def plan_step(obs_norm: torch.Tensor, index: int, n: int) -> torch.Tensor:
+    """Control step (B,) int64 of observations whose feature ``index`` is the episode progress
+    t / n (passed through the normaliser raw): ``round(progress * n)`` clamped to [0, n)."""
+    return torch.clamp(torch.round(obs_norm[:, index] * n), 0, n - 1).to(torch.int64)
+
+
 class SequencePrior(nn.Module):
     """A logit bonus for the actions close to what an open-loop plan does at this point of the
     episode.
@@ -237,13 +246,113 @@ class SequencePrior(nn.Module):
 
     def forward(self, obs_norm: torch.Tensor) -> torch.Tensor:
         """Bonus logits (B, num_actions) for observations passed through the normaliser."""
-        n = self.actions.shape[0]
-        step = torch.clamp(torch.round(obs_norm[:, self.index] * n), 0, n - 1).to(torch.int64)
+        step = plan_step(obs_norm, self.index, self.actions.shape[0])
         planned = self.bits[self.actions[step]].to(obs_norm.dtype)  # (B, C)
         bits = self.bits.to(obs_norm.dtype)
         # disagreements = sum_i |a_i - p_i| = sum_i (a_i + p_i - 2 a_i p_i)
         differ = bits.sum(-1)[None, :] + planned.sum(-1, keepdim=True) - 2 * planned @ bits.T
         return (bits.shape[1] - differ) * self.weight
+
+
+class NominalAnchor(nn.Module):
+    """Pins a policy on a reference path and feeds its actor the deviation from that path.
+
+    ``reference`` (n, D) holds the raw observations of one episode (the open-loop plan played
+    from the nominal start), one per control step; the step t of an observation is read from
+    its progress feature (``index``) as ``SequencePrior`` does. An agent with an anchor gives
+    its actor two inputs side by side: the normalised observation, and the deviation from
+    ``reference[t]`` scaled by the running root mean square of the deviations seen in
+    training (``observe``; zero stays zero, so the deviation feature is exactly 0 on the path
+    and of order 1 where training goes). Without that scaling the deviations of a perturbed
+    world (a few mm) are 1/100 of an observation's spread and the actor barely sees them.
+
+    Once ``pin`` has stored the actor's logits on the reference, ``Agent.policy_logits`` is
+
+        actor(x, dev(x)) - actor(norm(reference[t]), 0) + pinned[t]
+
+    which is exactly ``pinned[t]`` on the reference, whatever training later does to the
+    actor, and right after pinning equals ``actor(x, dev(x))`` everywhere. So an agent pinned
+    after its warm start (whose argmax on the reference is the plan) replays the plan from the
+    nominal start, and PPO changes only what it does off that path: feedforward plus learned
+    feedback on the deviation. One thing PPO may change on the path: ``pinned[t]`` is
+    multiplied by a learned positive scale per step (``log_scale``, 0 at first), which never
+    moves the argmax but lets training sharpen the warm start's exploration where it costs
+    (a posture that 10 % random valve states keep shaking) instead of living with it. Before ``pin`` nothing is pinned. All state is buffers, so it
+    travels in ``state_dict`` and into the ONNX graph (Gathers by step). In training the
+    reference is normalised with the statistics of the moment while stored observations were
+    normalised with those of their step, so the PPO ratio starts within rounding of 1, not
+    exactly at 1 (the statistics move by 1/count per observation).
+    """
+
+    def __init__(self, reference: Any, num_actions: int, index: int, eps: float = 1e-8) -> None:
+        super().__init__()
+        ref = torch.as_tensor(np.asarray(reference, dtype=np.float32))
+        if ref.ndim != 2 or len(ref) == 0:
+            raise ValueError(
+                f"NominalAnchor: reference must be (n, D) with n >= 1, got {tuple(ref.shape)}"
+            )
+        self.index = int(index)
+        self.eps = eps
+        self.register_buffer("reference", ref)
+        self.register_buffer("pinned", torch.zeros(len(ref), int(num_actions)))
+        self.log_scale = nn.Parameter(torch.zeros(len(ref)))  # pinned logits' temperature
+        self.register_buffer("active", torch.tensor(False))
+        self.register_buffer("dev_ms", torch.ones(ref.shape[1], dtype=torch.float64))
+        self.register_buffer("dev_count", torch.tensor(1e-4, dtype=torch.float64))
+
+    @torch.no_grad()
+    def observe(self, obs_raw: torch.Tensor) -> None:
+        """Merge raw observations' deviations from the reference into the running mean square."""
+        x = obs_raw.reshape(-1, self.reference.shape[1])
+        dev = (x - self.reference[self.steps(x)]).to(torch.float64)
+        total = self.dev_count + len(dev)
+        self.dev_ms.copy_((self.dev_ms * self.dev_count + (dev**2).sum(0)) / total)
+        self.dev_count.copy_(total)
+
+    def pinned_logits(self, t: torch.Tensor) -> torch.Tensor:
+        """The pinned logits of steps t, times their learned positive scale."""
+        return self.pinned[t] * torch.exp(self.log_scale[t])[:, None]
+
+    def deviation(self, obs_norm: torch.Tensor, ref_norm: torch.Tensor, norm: RunningMeanStd):
+        """The scaled deviation feature of normalised observations from their normalised
+        reference rows: (obs - ref) / rms deviation, clipped like the normaliser."""
+        obs_std = torch.where(norm.keep, 1.0, torch.sqrt(norm.var + norm.eps))
+        scale = (obs_std / torch.sqrt(self.dev_ms + self.eps)).to(obs_norm.dtype)
+        return torch.clamp((obs_norm - ref_norm) * scale, -norm.clip, norm.clip)
+
+    def spec(self) -> dict[str, Any]:
+        """What rebuilds this module before ``load_state_dict`` (JSON-able)."""
+        return {"reference": self.reference.tolist(), "index": self.index}
+
+    @staticmethod
+    def from_spec(spec: dict[str, Any] | None, num_actions: int) -> NominalAnchor | None:
+        if spec is None:
+            return None
+        return NominalAnchor(spec["reference"], num_actions, spec["index"])
+
+    def steps(self, obs_norm: torch.Tensor) -> torch.Tensor:
+        return plan_step(obs_norm, self.index, self.reference.shape[0])
+
+    @torch.no_grad()
+    def pin(self, agent: Agent, plan: Any = None) -> int:
+        """Store the agent's current logits on the reference and switch the anchor on. With a
+        ``plan`` (n,) of actions, a step whose argmax is not the plan's gets the plan's logit
+        raised to 1 above the row's maximum, so the pinned path follows the plan; returns how
+        many steps needed that."""
+        self.active.fill_(False)
+        logits = agent.policy_logits(agent.obs_norm(self.reference))  # deviation 0: the path
+        fixed = 0
+        if plan is not None:
+            plan = torch.as_tensor(np.asarray(plan), dtype=torch.int64).reshape(-1)
+            if plan.shape[0] != logits.shape[0]:
+                raise ValueError(f"NominalAnchor.pin: plan has {plan.shape[0]} steps, "
+                                 f"the reference {logits.shape[0]}")  # fmt: skip
+            wrong = torch.nonzero(logits.argmax(-1) != plan).reshape(-1)
+            logits[wrong, plan[wrong]] = logits[wrong].max(-1).values + 1.0
+            fixed = int(len(wrong))
+        self.pinned.copy_(logits)
+        self.active.fill_(True)
+        return fixed
 
 
 def plan_agent(
@@ -256,6 +365,22 @@ def plan_agent(
         agent.actor[-1].weight.zero_()
         agent.actor[-1].bias.zero_()
     return agent.eval()
+
+
+def agent_specs(agent: Agent) -> dict[str, Any]:
+    """The specs of an agent's prior and anchor (None when absent): with ``agent_from_specs``,
+    what rebuilds its shape before ``load_state_dict``."""
+    return {name: None if m is None else m.spec()
+            for name, m in (("prior", agent.prior), ("anchor", agent.anchor))}  # fmt: skip
+
+
+def agent_from_specs(
+    obs_dim: int, num_actions: int, hidden_size: int, clip_obs: float, specs: dict[str, Any]
+) -> Agent:
+    """An untrained agent of this shape with the prior and anchor of ``agent_specs``."""
+    return Agent(obs_dim, num_actions, hidden_size, clip_obs,
+                 prior=SequencePrior.from_spec(specs.get("prior"), num_actions),
+                 anchor=NominalAnchor.from_spec(specs.get("anchor"), num_actions))  # fmt: skip
 
 
 class NormalisedPolicy(nn.Module):
@@ -285,13 +410,24 @@ class Agent(nn.Module):
         clip_obs: float = 10.0,
         generator: torch.Generator | None = None,
         prior: SequencePrior | None = None,
+        anchor: NominalAnchor | None = None,
     ) -> None:
         super().__init__()
-        raw = () if prior is None else (prior.index % obs_dim,)
+        raw = tuple(sorted({m.index % obs_dim for m in (prior, anchor) if m is not None}))
         self.obs_norm = RunningMeanStd(obs_dim, clip=clip_obs, raw=raw)
-        self.actor = mlp(obs_dim, hidden_size, num_actions, 0.01, generator)
+        actor_in = obs_dim if anchor is None else 2 * obs_dim  # + the deviation feature
+        self.actor = mlp(actor_in, hidden_size, num_actions, 0.01, generator)
         self.critic = mlp(obs_dim, hidden_size, 1, 1.0, generator)
         self.prior = prior
+        self.anchor = anchor
+
+    @torch.no_grad()
+    def observe(self, obs_raw: torch.Tensor) -> None:
+        """Merge raw observations into the running statistics (normaliser, and the anchor's
+        deviations)."""
+        self.obs_norm.update(obs_raw)
+        if self.anchor is not None:
+            self.anchor.observe(obs_raw)
 
     @property
     def actor_with_norm(self) -> nn.Module:
@@ -299,8 +435,19 @@ class Agent(nn.Module):
         return NormalisedPolicy(self)
 
     def policy_logits(self, obs_norm: torch.Tensor) -> torch.Tensor:
-        """Action logits (B, n) of normalised observations: the actor's, plus the prior's."""
-        logits = self.actor(obs_norm)
+        """Action logits (B, n) of normalised observations: the actor's (anchored on the
+        reference path when there is an active ``NominalAnchor``), plus the prior's."""
+        anchor = self.anchor
+        if anchor is None:
+            logits = self.actor(obs_norm)
+        else:
+            t = anchor.steps(obs_norm)
+            ref = self.obs_norm(anchor.reference[t])
+            dev = anchor.deviation(obs_norm, ref, self.obs_norm)
+            logits = self.actor(torch.cat([obs_norm, dev], -1))
+            if bool(anchor.active):
+                on_path = self.actor(torch.cat([ref, torch.zeros_like(ref)], -1))
+                logits = logits - on_path + anchor.pinned_logits(t)
         if self.prior is not None:
             logits = logits + self.prior(obs_norm)
         return logits
@@ -413,7 +560,9 @@ def torch_generator(seed: np.random.SeedSequence) -> torch.Generator:
 class Trainer:
     """A PPO training run: agent, optimizer, RNGs, counters and the env's pending observation."""
 
-    def __init__(self, env: VecEnv, config: PPOConfig | None = None) -> None:
+    def __init__(
+        self, env: VecEnv, config: PPOConfig | None = None, anchor: NominalAnchor | None = None
+    ) -> None:
         self.config = config = config or PPOConfig()
         config.validate()
         if env.num_envs != config.num_envs:
@@ -434,9 +583,8 @@ class Trainer:
         root = np.random.SeedSequence(config.seed)
         init_seed, sample_seed, shuffle_seed, env_seed = root.spawn(4)
         init_gen = torch_generator(init_seed)
-        self.agent = Agent(
-            self.obs_dim, self.num_actions, config.hidden_size, config.clip_obs, init_gen
-        )
+        self.agent = Agent(self.obs_dim, self.num_actions, config.hidden_size, config.clip_obs,
+                           init_gen, anchor=anchor)  # fmt: skip
         self.optimizer = torch.optim.Adam(
             self.agent.parameters(), lr=config.learning_rate, eps=config.adam_eps
         )
@@ -453,7 +601,7 @@ class Trainer:
         """Take raw observations from the env into the running stats; return them as a tensor."""
         obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32))
         if self.config.norm_obs:
-            self.agent.obs_norm.update(obs_t)
+            self.agent.observe(obs_t)
         return obs_t
 
     def learning_rate_at(self, update: int) -> float:
@@ -645,7 +793,10 @@ class Trainer:
         if diff:
             detail = ", ".join(f"{k}: checkpoint {saved.get(k)!r} vs {ours[k]!r}" for k in diff)
             raise ValueError(f"checkpoint was made with a different PPOConfig ({detail})")
-        self.agent.load_state_dict(state["agent"])
+        try:
+            self.agent.load_state_dict(state["agent"])
+        except RuntimeError as e:  # another agent shape (hidden size, prior or anchor)
+            raise ValueError(f"checkpoint holds an agent of another shape ({e})") from None
         self.optimizer.load_state_dict(state["optimizer"])
         self.sample_gen.set_state(state["sample_gen"])
         self.shuffle_rng.bit_generator.state = state["shuffle_rng"]

@@ -33,7 +33,17 @@ import numpy as np
 import torch
 
 from codesign.env import EVALUATION_RANGES, EnvConfig, TrussBatch, TrussVecEnv
-from codesign.ppo import Agent, PPOConfig, SequencePrior, Trainer, plan_agent, save_torch
+from codesign.ppo import (
+    Agent,
+    NominalAnchor,
+    PPOConfig,
+    SequencePrior,
+    Trainer,
+    agent_from_specs,
+    agent_specs,
+    plan_agent,
+    save_torch,
+)
 from codesign.tasks import Task
 from export.design_files import ChannelMap, Sequence, load_channels, load_sequences
 from sim.jsonio import FileFormatError, read_json
@@ -178,6 +188,29 @@ def _play_sequence(
     return np.stack(ep_obs), np.cumsum(np.stack(ep_rew)[::-1], axis=0)[::-1], obs
 
 
+def nominal_episode(
+    design: Design, task: Task, cfg: EnvConfig, acts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The open-loop actions played from the nominal start in `cfg`'s world without
+    randomisation, in one simulator of one env (as `run_episodes` plays a nominal episode):
+    observations (T, 1, D) before each action and returns-to-go (T, 1)."""
+    nominal = TrussBatch(design.truss, design.channel_map.channels, task,
+                         dataclasses.replace(cfg, randomize=False), 1,
+                         design.channel_map.contraction)  # fmt: skip
+    start = nominal.reset([np.random.default_rng(0)])
+    return _play_sequence(lambda a: nominal.step(a)[:2], start, acts)[:2]
+
+
+def nominal_anchor(
+    design: Design, task: Task, cfg: EnvConfig, n_steps: int, period: float
+) -> NominalAnchor:
+    """An (unpinned) `NominalAnchor` on the path of the task's sequence from the nominal start
+    of `cfg`'s world, for an env of n_steps control periods."""
+    acts = open_loop_actions(design.sequence(task.name), n_steps, period)
+    obs, _ = nominal_episode(design, task, cfg, acts)
+    return NominalAnchor(obs[:, 0], 2**design.truss.n_channels, progress_index(design.truss))
+
+
 def warm_start(
     trainer: Trainer, env: TrussVecEnv, seq: Sequence, design: Design, task: Task
 ) -> dict:
@@ -206,11 +239,7 @@ def warm_start(
         ys.append(np.repeat(acts, n))
         gs.append(g.reshape(-1))
         clean.append(np.full(g.size, eps == 0.0))
-    nominal = TrussBatch(design.truss, design.channel_map.channels, task,
-                         dataclasses.replace(env.core.config, randomize=False), 1,
-                         design.channel_map.contraction)  # fmt: skip
-    start = nominal.reset([np.random.default_rng(0)])
-    o, g, _ = _play_sequence(lambda a: nominal.step(a)[:2], start, acts)
+    o, g = nominal_episode(design, task, env.core.config, acts)
     xs.append(np.repeat(o.reshape(-1, o.shape[-1]), n, axis=0))
     ys.append(np.repeat(acts, n))
     gs.append(np.repeat(g.reshape(-1), n))
@@ -219,13 +248,13 @@ def warm_start(
     y = torch.as_tensor(np.concatenate(ys))
     g = torch.as_tensor(np.concatenate(gs), dtype=torch.float32)
     mask = torch.as_tensor(np.concatenate(clean))
-    agent.obs_norm.update(x)
+    agent.observe(x)
     xn = agent.obs_norm(x)
     opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
     ce = torch.nn.CrossEntropyLoss(label_smoothing=0.1)
     for it in range(WARM_MAX_ITERATIONS):
         value_loss = ((agent.value(xn[mask]) - g[mask]) ** 2).mean()
-        logits = agent.actor(xn)
+        logits = agent.policy_logits(xn)
         loss = ce(logits, y) + 0.5 * value_loss
         opt.zero_grad()
         loss.backward()
@@ -233,11 +262,14 @@ def warm_start(
         if it >= 299 and it % 100 == 99 and bool((logits.argmax(-1) == y).all()):
             break
     with torch.no_grad():
-        hit = agent.actor(xn).argmax(-1) == y
+        hit = agent.policy_logits(xn).argmax(-1) == y
     trainer.next_obs = trainer._observe(obs)
-    return {"accuracy": float(hit.float().mean()), "nominal_accuracy":
-            float(hit[-len(acts) * n :].float().mean()), "loss": loss.item(),
-            "transitions": int(len(y)), "iterations": it + 1}  # fmt: skip
+    out = {"accuracy": float(hit.float().mean()), "nominal_accuracy":
+           float(hit[-len(acts) * n :].float().mean()), "loss": loss.item(),
+           "transitions": int(len(y)), "iterations": it + 1}  # fmt: skip
+    if agent.anchor is not None:
+        out["anchor_fixed_steps"] = agent.anchor.pin(agent, acts)
+    return out
 
 
 class Validator:
@@ -287,8 +319,7 @@ class Validator:
             "meets_nominal": bool(nominal["objective"][0] >= self.baseline - 1e-9),
         }
         if self.best is None or self._key(row) > self._key(self.best):
-            prior = None if agent.prior is None else agent.prior.spec()
-            save_torch({"row": row, "agent": agent.state_dict(), "prior": prior}, self.path)
+            save_torch({"row": row, "agent": agent.state_dict(), **agent_specs(agent)}, self.path)
             self.best = row
         return row
 
@@ -310,17 +341,11 @@ class Validator:
     def best_agent(self, trainer: Trainer) -> Agent:
         """The best validated agent (a fresh module; the trainer's agent is left alone)."""
         saved = torch.load(self.path, map_location="cpu", weights_only=True)
-        agent = new_agent(trainer, saved.get("prior"))
+        cfg = trainer.config
+        agent = agent_from_specs(trainer.obs_dim, trainer.num_actions, cfg.hidden_size,
+                                 cfg.clip_obs, saved)  # fmt: skip
         agent.load_state_dict(saved["agent"])
         return agent.eval()
-
-
-def new_agent(trainer: Trainer, prior: dict[str, Any] | None = None) -> Agent:
-    """An untrained agent shaped like the trainer's, with the prior `prior` (a
-    `SequencePrior.spec()`, or None), to load weights into."""
-    cfg = trainer.config
-    return Agent(trainer.obs_dim, trainer.num_actions, cfg.hidden_size, cfg.clip_obs,
-                 prior=SequencePrior.from_spec(prior, trainer.num_actions))  # fmt: skip
 
 
 def save_policy(
@@ -341,7 +366,7 @@ def save_policy(
             "num_actions": trainer.num_actions,
             "hidden_size": trainer.config.hidden_size,
             "clip_obs": trainer.config.clip_obs,
-            "prior": None if agent.prior is None else agent.prior.spec(),
+            **agent_specs(agent),
             "task": task.name,
             "truss_hash": design.truss.hash,
             "channel_map": design.channel_doc,
@@ -366,8 +391,7 @@ def load_policy_file(path: Path, design: Design, task: str) -> tuple[Agent, dict
         raise FileFormatError(f"{path}: trained for another truss (hash {d['truss_hash']})")
     if d["task"] != task:
         raise FileFormatError(f"{path}: trained for task {d['task']!r}, not {task!r}")
-    prior = SequencePrior.from_spec(d.get("prior"), d["num_actions"])
-    agent = Agent(d["obs_dim"], d["num_actions"], d["hidden_size"], d["clip_obs"], prior=prior)
+    agent = agent_from_specs(d["obs_dim"], d["num_actions"], d["hidden_size"], d["clip_obs"], d)
     agent.load_state_dict(d["agent"])
     agent.eval()
     return agent, d

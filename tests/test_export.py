@@ -272,11 +272,19 @@ def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) 
         catch_exceptions=False,
     )  # fmt: skip
     assert res.exit_code == 0, res.output
-    from codesign.training import load_design, load_policy_file
+    from codesign.training import env_config, load_design, load_policy_file, run_episodes
 
     design = load_design(tmp_path, str(ROOT / "examples" / "small.json"))
     agent, meta = load_policy_file(tmp_path / "policy_lower.pt", design, "lower")
     assert meta["control_period_s"] == 0.25  # a posture's default: the 3 s step in 12
+    # the trained agent is anchored: from the nominal start it replays the sequence exactly
+    task = get_task("lower")
+    last, _ = load_policy_file(tmp_path / "train_lower.last.pt", design, "lower")
+    assert last.anchor is not None and bool(last.anchor.active)
+    nominal = env_config(design, task, False, control_period_s=0.25)
+    trained = run_episodes(design, task, nominal, 1, 0, last)[1]
+    replay = run_episodes(design, task, env_config(design, task, False), 1, 0, None)[1]
+    np.testing.assert_array_equal(trained.trajectory().positions, replay.trajectory().positions)
     obs = _rollout_obs(9, steps=8, n=8)
     with torch.no_grad():
         expect = agent.act_deterministic(torch.as_tensor(obs)).numpy()

@@ -17,12 +17,16 @@ gym = pytest.importorskip("gymnasium")
 
 from codesign.ppo import (  # noqa: E402
     Agent,
+    NominalAnchor,
     PPOConfig,
     RunningMeanStd,
     SequencePrior,
     Trainer,
     UpdateStats,
+    agent_from_specs,
+    agent_specs,
     compute_gae,
+    layer_init,
     plan_agent,
 )
 from codesign.vecenv import GymVecEnv, StatefulVecEnv, VecEnv, derive_env_seeds  # noqa: E402
@@ -385,6 +389,93 @@ def test_sequence_prior_round_trips_and_exports_to_onnx() -> None:
         SequencePrior([0, 9], 8, index=5, weight=1.0)
     with pytest.raises(ValueError, match="power of 2"):
         SequencePrior([0, 1], 6, index=5, weight=1.0)
+
+
+def _anchored_agent(n: int = 5, dim: int = 6, actions: int = 8) -> tuple[Agent, torch.Tensor]:
+    gen = torch.Generator().manual_seed(11)
+    reference = torch.randn(n, dim, generator=gen) * 3
+    reference[:, -1] = torch.arange(n) / n
+    agent = Agent(dim, actions, hidden_size=16, generator=torch.Generator().manual_seed(0),
+                  anchor=NominalAnchor(reference, actions, index=dim - 1))  # fmt: skip
+    layer_init(agent.actor[4], 2.0, gen)
+    agent.obs_norm.update(torch.randn(300, dim, generator=gen) * 5 + 3)
+    return agent, reference
+
+
+def _off_reference(n: int, dim: int = 6, batch: int = 60) -> torch.Tensor:
+    obs = torch.randn(batch, dim, generator=torch.Generator().manual_seed(12)) * 4
+    obs[:, -1] = torch.arange(batch) % n / n
+    return obs
+
+
+def test_nominal_anchor_pins_the_reference_path_and_leaves_the_rest_to_the_actor() -> None:
+    """Pinning changes no logit anywhere; afterwards, however the actor and the normaliser
+    change, the logits on the reference stay the pinned ones, and off it they move."""
+    agent, reference = _anchored_agent()
+    obs = _off_reference(5)
+    before_ref, before_off = agent.logits(reference).detach(), agent.logits(obs).detach()
+    assert agent.anchor.pin(agent) == 0
+    torch.testing.assert_close(agent.logits(reference), before_ref)
+    torch.testing.assert_close(agent.logits(obs), before_off)
+    with torch.no_grad():
+        for p in agent.actor.parameters():
+            p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(13)))
+    agent.obs_norm.update(torch.randn(50, 6, generator=torch.Generator().manual_seed(14)))
+    torch.testing.assert_close(agent.logits(reference), before_ref, rtol=0, atol=1e-5)
+    assert float((agent.logits(obs).detach() - before_off).abs().max()) > 0.1
+    # the one thing training may change on the path: each step's positive temperature
+    with torch.no_grad():
+        agent.anchor.log_scale.copy_(torch.tensor([-2.0, -0.5, 0.0, 1.0, 3.0]))
+    scaled = agent.logits(reference).detach()
+    torch.testing.assert_close(scaled, before_ref * agent.anchor.log_scale.exp()[:, None],
+                               rtol=1e-5, atol=1e-5)  # fmt: skip
+    assert torch.equal(scaled.argmax(-1), before_ref.argmax(-1))
+
+
+def test_nominal_anchor_scales_deviations_to_their_running_spread() -> None:
+    """The actor's deviation input is exactly 0 on the path and, for deviations 1/1000 of
+    the observations' spread, of order 1 once the anchor has observed such deviations."""
+    agent, reference = _anchored_agent()
+    gen = torch.Generator().manual_seed(15)
+    steps = torch.arange(400) % 5
+    near = reference[steps] + 0.005 * torch.randn(400, 6, generator=gen)
+    near[:, -1] = reference[steps, -1]
+    agent.observe(near)
+    anchor, norm = agent.anchor, agent.obs_norm
+    on_path = anchor.deviation(norm(reference), norm(reference), norm)
+    assert torch.equal(on_path, torch.zeros_like(on_path))
+    dev = anchor.deviation(norm(near), norm(reference[steps]), norm)
+    rms = dev[:, :-1].pow(2).mean(0).sqrt()
+    assert torch.all((rms > 0.8) & (rms < 1.2)), rms
+    assert float((norm(near) - norm(reference[steps])).abs().max()) < 0.01
+
+
+def test_nominal_anchor_pinned_to_a_plan_follows_it_and_round_trips_to_onnx() -> None:
+    pytest.importorskip("onnx")
+    ort = pytest.importorskip("onnxruntime")
+    agent, reference = _anchored_agent()
+    plan = [3, 3, 5, 0, 7]
+    unpinned = agent.act_deterministic(reference).tolist()
+    fixed = agent.anchor.pin(agent, plan)
+    assert fixed == sum(a != b for a, b in zip(unpinned, plan, strict=True))
+    assert fixed > 0
+    assert agent.act_deterministic(reference).tolist() == plan
+    with pytest.raises(ValueError, match="plan has 2 steps, the reference 5"):
+        agent.anchor.pin(agent, [0, 1])
+    twin = agent_from_specs(6, 8, 16, 10.0, agent_specs(agent))
+    twin.load_state_dict(agent.state_dict())
+    obs = torch.cat([reference, _off_reference(5)])
+    torch.testing.assert_close(twin.logits(obs), agent.logits(obs))
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(agent.actor_with_norm, (torch.zeros(2, 6),), buffer, dynamo=False,
+                          input_names=["obs"], output_names=["logits"], opset_version=17,
+                          dynamic_axes={"obs": {0: "batch"}, "logits": {0: "batch"}})  # fmt: skip
+    (logits,) = ort.InferenceSession(buffer.getvalue()).run(None, {"obs": obs.numpy()})
+    np.testing.assert_allclose(logits, agent.logits(obs).detach().numpy(), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match=r"reference must be \(n, D\)"):
+        NominalAnchor(torch.zeros(0, 6), 8, index=5)
 
 
 def test_plan_agent_replays_the_plan_whatever_its_observation() -> None:

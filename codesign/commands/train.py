@@ -69,6 +69,12 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
     "0.25 s for lower and tilt].",
 )
 @click.option("--no-warm-start", is_flag=True, help="Start PPO from scratch, not from the GA.")
+@click.option(
+    "--no-anchor",
+    is_flag=True,
+    help="Let PPO change the policy on the nominal path too (default: pinned there to the "
+    "warm start, which replays the GA sequence).",
+)
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
 @click.option("--fresh", is_flag=True, help="Ignore an existing checkpoint and start over.")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
@@ -77,7 +83,7 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
 )
 def train(
     design_dir, task_name, updates, seed, randomize, reward, control_period, no_warm_start,
-    truss_path, fresh, threads, validate_every,
+    no_anchor, truss_path, fresh, threads, validate_every,
 ) -> None:  # fmt: skip
     """Train a closed-loop PPO policy for one task on the GA design in DIR."""
     from codesign.cli import UserError
@@ -89,6 +95,7 @@ def train(
         default_ppo_config,
         env_config,
         load_design,
+        nominal_anchor,
         run_episodes,
         save_policy,
         sequence_prior,
@@ -106,9 +113,11 @@ def train(
                       design.channel_map.contraction, seed=seed)  # fmt: skip
     updates = updates or default_updates(task.seconds)
     ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
-    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads))
-    plan = None if no_warm_start else sequence_prior(design, task, env.core.n_steps,
-                                                     env.core.period)  # fmt: skip
+    n_steps, step_s = env.core.n_steps, env.core.period
+    anchored = not (no_warm_start or no_anchor)
+    anchor = nominal_anchor(design, task, cfg, n_steps, step_s) if anchored else None
+    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads), anchor)
+    plan = None if no_warm_start else sequence_prior(design, task, n_steps, step_s)
     ckpt = folder / f"train_{task.name}.ckpt"
     side = folder / f"train_{task.name}.json"
     validator = Validator(
@@ -116,7 +125,8 @@ def train(
     )
     scale = env.return_scale
     record = {"task": task.name, "updates": updates, "seed": seed, "randomize": randomize,
-              "reward": reward, "control_period_s": cfg.control_period_s, "warm_start": None,
+              "reward": reward, "control_period_s": cfg.control_period_s, "anchored": anchored,
+              "warm_start": None,
               "curve": [], "validation": [], "seconds": 0.0}  # fmt: skip
     if ckpt.is_file() and not fresh:
         try:
@@ -127,7 +137,7 @@ def train(
                 "--randomize/--reward, or --fresh to start over"
             ) from None
         saved = read_json(side) if side.is_file() else {}
-        for key in ("seed", "randomize", "reward", "control_period_s"):
+        for key in ("seed", "randomize", "reward", "control_period_s", "anchored"):
             if key in saved and saved[key] != record[key]:
                 raise UserError(
                     f"{ckpt} was trained with {key}={saved[key]!r}, not {record[key]!r}; "
