@@ -445,9 +445,9 @@ class Agent(nn.Module):
             ref = self.obs_norm(anchor.reference[t])
             dev = anchor.deviation(obs_norm, ref, self.obs_norm)
             logits = self.actor(torch.cat([obs_norm, dev], -1))
-            if bool(anchor.active):
-                on_path = self.actor(torch.cat([ref, torch.zeros_like(ref)], -1))
-                logits = logits - on_path + anchor.pinned_logits(t)
+            on_path = self.actor(torch.cat([ref, torch.zeros_like(ref)], -1))
+            on = anchor.active.to(logits.dtype)  # a tensor, so that the ONNX trace keeps it
+            logits = (logits - on * on_path) + on * anchor.pinned_logits(t)  # exact on the path
         if self.prior is not None:
             logits = logits + self.prior(obs_norm)
         return logits

@@ -10,6 +10,15 @@ Choices the paper leaves open, written down here:
   and the critic to their returns-to-go. The paper trains RL "on top of" the GA's design; we
   also start it on top of the GA's sequence, so that a few minutes of CPU refine the sequence
   instead of rediscovering it among 2**C actions per step. `--no-warm-start` turns it off.
+- Anchor (default with a warm start; `--no-anchor` turns it off). The trained agent carries a
+  `NominalAnchor` on the path the sequence takes from the nominal start at the training
+  control period (`nominal_anchor`): after the warm start its logits on that path are pinned
+  (a step whose warm argmax missed the sequence is corrected), and its actor also reads the
+  deviation from that path scaled to its running spread. From the nominal start the agent
+  then replays the sequence exactly whatever PPO does, and PPO learns feedback on the
+  deviation. Without it, PPO's policies traded nominal performance for perturbed (lower on
+  the 2026-12-15 design: 2.7 mm worse nominally, 7.8 mm better perturbed) and the
+  selection, which asks for both, refused them.
 - The sequence itself is candidate zero. `plan_agent` builds a network that replays the
   GA's sequence exactly from every state (a `SequencePrior` on a zero actor head; the same
   file format, ONNX graph and host code as any policy). Validation keeps it unless a trained
