@@ -277,8 +277,10 @@ class NominalAnchor(nn.Module):
     feedback on the deviation. One thing PPO may change on the path: ``pinned[t]`` is
     multiplied by a learned positive scale per step (``log_scale``, 0 at first), which never
     moves the argmax but lets training sharpen the warm start's exploration where it costs
-    (a posture that 10 % random valve states keep shaking) instead of living with it. Before ``pin`` nothing is pinned. All state is buffers, so it
-    travels in ``state_dict`` and into the ONNX graph (Gathers by step). In training the
+    (a posture that 10 % random valve states keep shaking) instead of living with it (on the
+    table it moved by less than 0.09 in 33-98 updates). Before ``pin`` nothing is pinned. The
+    state is buffers and that one parameter, so it travels in ``state_dict`` and into the
+    ONNX graph (Gathers by step). In training the
     reference is normalised with the statistics of the moment while stored observations were
     normalised with those of their step, so the PPO ratio starts within rounding of 1, not
     exactly at 1 (the statistics move by 1/count per observation).
