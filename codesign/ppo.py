@@ -286,8 +286,14 @@ class NominalAnchor(nn.Module):
     exactly at 1 (the statistics move by 1/count per observation).
     """
 
-    def __init__(self, reference: Any, num_actions: int, index: int, eps: float = 1e-8) -> None:
+    def __init__(
+        self, reference: Any, num_actions: int, index: int, eps: float = 1e-8,
+        fade: float | None = None,
+    ) -> None:  # fmt: skip
         super().__init__()
+        if fade is not None and not fade > 0:
+            raise ValueError(f"NominalAnchor: fade must be > 0 or None, got {fade}")
+        self.fade = None if fade is None else float(fade)
         ref = torch.as_tensor(np.asarray(reference, dtype=np.float32))
         if ref.ndim != 2 or len(ref) == 0:
             raise ValueError(
@@ -324,13 +330,22 @@ class NominalAnchor(nn.Module):
 
     def spec(self) -> dict[str, Any]:
         """What rebuilds this module before ``load_state_dict`` (JSON-able)."""
-        return {"reference": self.reference.tolist(), "index": self.index}
+        return {"reference": self.reference.tolist(), "index": self.index, "fade": self.fade}
 
     @staticmethod
     def from_spec(spec: dict[str, Any] | None, num_actions: int) -> NominalAnchor | None:
         if spec is None:
             return None
-        return NominalAnchor(spec["reference"], num_actions, spec["index"])
+        return NominalAnchor(spec["reference"], num_actions, spec["index"],
+                             fade=spec.get("fade"))  # fmt: skip
+
+    def pull(self, dev: torch.Tensor) -> torch.Tensor:
+        """How much (B, 1) of the pinning applies at scaled deviations dev (B, D): 1, or with a
+        ``fade`` width w, exp(-mean(dev^2) / w^2), which is exactly 1 on the path and fades
+        where the deviation is w times its training spread or more."""
+        if self.fade is None:
+            return torch.ones_like(dev[:, :1])
+        return torch.exp(-(dev**2).mean(-1, keepdim=True) / self.fade**2)
 
     def steps(self, obs_norm: torch.Tensor) -> torch.Tensor:
         return plan_step(obs_norm, self.index, self.reference.shape[0])
@@ -448,7 +463,7 @@ class Agent(nn.Module):
             dev = anchor.deviation(obs_norm, ref, self.obs_norm)
             logits = self.actor(torch.cat([obs_norm, dev], -1))
             on_path = self.actor(torch.cat([ref, torch.zeros_like(ref)], -1))
-            on = anchor.active.to(logits.dtype)  # a tensor, so that the ONNX trace keeps it
+            on = anchor.active.to(logits.dtype) * anchor.pull(dev)  # tensors: the trace keeps them
             logits = (logits - on * on_path) + on * anchor.pinned_logits(t)  # exact on the path
         if self.prior is not None:
             logits = logits + self.prior(obs_norm)

@@ -211,13 +211,15 @@ def nominal_episode(
 
 
 def nominal_anchor(
-    design: Design, task: Task, cfg: EnvConfig, n_steps: int, period: float
-) -> NominalAnchor:
+    design: Design, task: Task, cfg: EnvConfig, n_steps: int, period: float,
+    fade: float | None = None,
+) -> NominalAnchor:  # fmt: skip
     """An (unpinned) `NominalAnchor` on the path of the task's sequence from the nominal start
     of `cfg`'s world, for an env of n_steps control periods."""
     acts = open_loop_actions(design.sequence(task.name), n_steps, period)
     obs, _ = nominal_episode(design, task, cfg, acts)
-    return NominalAnchor(obs[:, 0], 2**design.truss.n_channels, progress_index(design.truss))
+    return NominalAnchor(obs[:, 0], 2**design.truss.n_channels, progress_index(design.truss),
+                         fade=fade)  # fmt: skip
 
 
 def warm_start(

@@ -432,6 +432,28 @@ def test_nominal_anchor_pins_the_reference_path_and_leaves_the_rest_to_the_actor
     assert torch.equal(scaled.argmax(-1), before_ref.argmax(-1))
 
 
+def test_a_fading_anchor_pins_the_path_and_lets_go_far_from_it() -> None:
+    agent, reference = _anchored_agent()
+    agent.anchor.fade = 0.5
+    obs = reference + 30.0 * torch.randn(5, 6, generator=torch.Generator().manual_seed(16))
+    obs[:, -1] = reference[:, -1]
+    free = agent.logits(obs).detach()
+    agent.anchor.pin(agent, [3, 3, 5, 0, 7])
+    assert agent.act_deterministic(reference).tolist() == [3, 3, 5, 0, 7]
+    with torch.no_grad():
+        for p in agent.actor.parameters():
+            p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(17)))
+    assert agent.act_deterministic(reference).tolist() == [3, 3, 5, 0, 7]
+    norm = agent.obs_norm
+    dev = agent.anchor.deviation(norm(obs), norm(reference), norm)
+    assert float(agent.anchor.pull(dev).max()) < 1e-6  # far away: the actor alone
+    ours = agent.actor(torch.cat([norm(obs), dev], -1)).detach()
+    torch.testing.assert_close(agent.logits(obs).detach(), ours, rtol=0, atol=1e-4)
+    assert not torch.allclose(ours, free)
+    with pytest.raises(ValueError, match="fade must be > 0"):
+        NominalAnchor(reference, 8, index=5, fade=0.0)
+
+
 def test_nominal_anchor_scales_deviations_to_their_running_spread() -> None:
     """The actor's deviation input is exactly 0 on the path and, for deviations 1/1000 of
     the observations' spread, of order 1 once the anchor has observed such deviations."""

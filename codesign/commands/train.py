@@ -75,6 +75,13 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
     help="Let PPO change the policy on the nominal path too (default: pinned there to the "
     "warm start, which replays the GA sequence).",
 )
+@click.option(
+    "--anchor-fade",
+    type=float,
+    default=None,
+    help="Let the anchor's pull fade with the deviation: exp(-mean(dev^2) / W^2), dev in units "
+    "of its training spread [no fading].",
+)
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
 @click.option("--fresh", is_flag=True, help="Ignore an existing checkpoint and start over.")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
@@ -83,7 +90,7 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
 )
 def train(
     design_dir, task_name, updates, seed, randomize, reward, control_period, no_warm_start,
-    no_anchor, truss_path, fresh, threads, validate_every,
+    no_anchor, anchor_fade, truss_path, fresh, threads, validate_every,
 ) -> None:  # fmt: skip
     """Train a closed-loop PPO policy for one task on the GA design in DIR."""
     from codesign.cli import UserError
@@ -115,7 +122,7 @@ def train(
     ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
     n_steps, step_s = env.core.n_steps, env.core.period
     anchored = not (no_warm_start or no_anchor)
-    anchor = nominal_anchor(design, task, cfg, n_steps, step_s) if anchored else None
+    anchor = nominal_anchor(design, task, cfg, n_steps, step_s, anchor_fade) if anchored else None
     trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads), anchor)
     plan = None if no_warm_start else sequence_prior(design, task, n_steps, step_s)
     ckpt = folder / f"train_{task.name}.ckpt"
@@ -126,7 +133,7 @@ def train(
     scale = env.return_scale
     record = {"task": task.name, "updates": updates, "seed": seed, "randomize": randomize,
               "reward": reward, "control_period_s": cfg.control_period_s, "anchored": anchored,
-              "warm_start": None,
+              "anchor_fade": anchor_fade, "warm_start": None,
               "curve": [], "validation": [], "seconds": 0.0}  # fmt: skip
     if ckpt.is_file() and not fresh:
         try:
@@ -137,7 +144,7 @@ def train(
                 "--randomize/--reward, or --fresh to start over"
             ) from None
         saved = read_json(side) if side.is_file() else {}
-        for key in ("seed", "randomize", "reward", "control_period_s", "anchored"):
+        for key in ("seed", "randomize", "reward", "control_period_s", "anchored", "anchor_fade"):
             if key in saved and saved[key] != record[key]:
                 raise UserError(
                     f"{ckpt} was trained with {key}={saved[key]!r}, not {record[key]!r}; "
