@@ -274,7 +274,10 @@ class NominalAnchor(nn.Module):
     actor, and right after pinning equals ``actor(x, dev(x))`` everywhere. So an agent pinned
     after its warm start (whose argmax on the reference is the plan) replays the plan from the
     nominal start, and PPO changes only what it does off that path: feedforward plus learned
-    feedback on the deviation. One thing PPO may change on the path: ``pinned[t]`` is
+    feedback on the deviation. With a ``fade`` width the pinned term is weighted by ``pull``
+    (1 on the path, fading with the deviation), so far from the path the policy is the actor
+    alone instead of the actor pulled towards the plan by the pinned margin. One thing PPO
+    may change on the path: ``pinned[t]`` is
     multiplied by a learned positive scale per step (``log_scale``, 0 at first), which never
     moves the argmax but lets training sharpen the warm start's exploration where it costs
     (a posture that 10 % random valve states keep shaking) instead of living with it (on the

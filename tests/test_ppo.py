@@ -476,6 +476,7 @@ def test_nominal_anchor_pinned_to_a_plan_follows_it_and_round_trips_to_onnx() ->
     pytest.importorskip("onnx")
     ort = pytest.importorskip("onnxruntime")
     agent, reference = _anchored_agent()
+    agent.anchor.fade = 3.0  # the default width's pull, fading, must export too
     plan = [3, 3, 5, 0, 7]
     unpinned = agent.act_deterministic(reference).tolist()
     fixed = agent.anchor.pin(agent, plan)

@@ -20,6 +20,12 @@ import numpy as np
 
 MAX_DEFAULT_PERIOD_S = 1.0  # gaits (forward, turn_left)
 MAX_POSE_PERIOD_S = 0.25  # postures (lower, tilt: Task.pose)
+ANCHOR_FADE = 1.0
+"""Default width of the anchor's pull (`NominalAnchor.pull`): at the training worlds' typical
+deviation it is exp(-1) = 0.37. On the 2026-12-15 table design, against a pull that does not
+fade (same seed and budget; `evaluate`'s 50 worlds): lower 0.1138 against 0.1113 m (which
+is the sequence's), tilt -1.186 against -1.201 deg; forward and turn_left kept their
+sequences either way (docs/policies.md)."""
 SIM_SECONDS_BUDGET = 75_000.0
 """Default training budget in simulated truss-seconds (all envs together): about 12 minutes
 alone on one core of this 2-core machine (two runs side by side take about as long)."""
@@ -78,9 +84,10 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
 @click.option(
     "--anchor-fade",
     type=float,
-    default=None,
-    help="Let the anchor's pull fade with the deviation: exp(-mean(dev^2) / W^2), dev in units "
-    "of its training spread [no fading].",
+    default=ANCHOR_FADE,
+    show_default=True,
+    help="Width W of the anchor's pull, exp(-mean(dev^2) / W^2) with dev in units of its "
+    "training spread (0 = a pull that does not fade).",
 )
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
 @click.option("--fresh", is_flag=True, help="Ignore an existing checkpoint and start over.")
@@ -122,7 +129,10 @@ def train(
     ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
     n_steps, step_s = env.core.n_steps, env.core.period
     anchored = not (no_warm_start or no_anchor)
-    anchor = nominal_anchor(design, task, cfg, n_steps, step_s, anchor_fade) if anchored else None
+    fade = anchor_fade if anchor_fade and anchor_fade > 0 else None
+    if anchor_fade is not None and anchor_fade < 0:
+        raise UserError(f"--anchor-fade must be >= 0, got {anchor_fade:g}")
+    anchor = nominal_anchor(design, task, cfg, n_steps, step_s, fade) if anchored else None
     trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads), anchor)
     plan = None if no_warm_start else sequence_prior(design, task, n_steps, step_s)
     ckpt = folder / f"train_{task.name}.ckpt"
@@ -133,7 +143,7 @@ def train(
     scale = env.return_scale
     record = {"task": task.name, "updates": updates, "seed": seed, "randomize": randomize,
               "reward": reward, "control_period_s": cfg.control_period_s, "anchored": anchored,
-              "anchor_fade": anchor_fade, "warm_start": None,
+              "anchor_fade": fade if anchored else None, "warm_start": None,
               "curve": [], "validation": [], "seconds": 0.0}  # fmt: skip
     if ckpt.is_file() and not fresh:
         try:
