@@ -336,6 +336,19 @@ def test_onnx_export_contains_normalisation() -> None:
     assert not math.isclose(float(np.abs(logits).sum()), 0.0)
 
 
+def _assert_onnx_matches(agent: Agent, obs: torch.Tensor, ort) -> None:
+    """The agent's `actor_with_norm`, exported to ONNX, gives its logits on `obs`."""
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(agent.actor_with_norm, (torch.zeros(2, obs.shape[1]),), buffer,
+                          dynamo=False, input_names=["obs"], output_names=["logits"],
+                          opset_version=17,
+                          dynamic_axes={"obs": {0: "batch"}, "logits": {0: "batch"}})  # fmt: skip
+    (logits,) = ort.InferenceSession(buffer.getvalue()).run(None, {"obs": obs.numpy()})
+    np.testing.assert_allclose(logits, agent.logits(obs).detach().numpy(), rtol=1e-5, atol=1e-5)
+
+
 def _prior_agent(plan: list[int], dim: int = 6, actions: int = 8) -> Agent:
     prior = SequencePrior(plan, actions, index=dim - 1, weight=math.log(9.0))
     agent = Agent(dim, actions, hidden_size=16, generator=torch.Generator().manual_seed(0),
@@ -377,14 +390,7 @@ def test_sequence_prior_round_trips_and_exports_to_onnx() -> None:
     obs = torch.randn(40, 6, generator=torch.Generator().manual_seed(7)) * 4
     obs[:, -1] = torch.arange(40) % 5 / 4
     torch.testing.assert_close(twin.logits(obs), agent.logits(obs))
-    buffer = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(agent.actor_with_norm, (torch.zeros(2, 6),), buffer, dynamo=False,
-                          input_names=["obs"], output_names=["logits"], opset_version=17,
-                          dynamic_axes={"obs": {0: "batch"}, "logits": {0: "batch"}})  # fmt: skip
-    (logits,) = ort.InferenceSession(buffer.getvalue()).run(None, {"obs": obs.numpy()})
-    np.testing.assert_allclose(logits, agent.logits(obs).detach().numpy(), rtol=1e-5, atol=1e-5)
+    _assert_onnx_matches(agent, obs, ort)
     with pytest.raises(ValueError, match="actions must be in"):
         SequencePrior([0, 9], 8, index=5, weight=1.0)
     with pytest.raises(ValueError, match="power of 2"):
@@ -489,14 +495,7 @@ def test_nominal_anchor_pinned_to_a_plan_follows_it_and_round_trips_to_onnx() ->
     twin.load_state_dict(agent.state_dict())
     obs = torch.cat([reference, _off_reference(5)])
     torch.testing.assert_close(twin.logits(obs), agent.logits(obs))
-    buffer = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(agent.actor_with_norm, (torch.zeros(2, 6),), buffer, dynamo=False,
-                          input_names=["obs"], output_names=["logits"], opset_version=17,
-                          dynamic_axes={"obs": {0: "batch"}, "logits": {0: "batch"}})  # fmt: skip
-    (logits,) = ort.InferenceSession(buffer.getvalue()).run(None, {"obs": obs.numpy()})
-    np.testing.assert_allclose(logits, agent.logits(obs).detach().numpy(), rtol=1e-5, atol=1e-5)
+    _assert_onnx_matches(agent, obs, ort)
     with pytest.raises(ValueError, match=r"reference must be \(n, D\)"):
         NominalAnchor(torch.zeros(0, 6), 8, index=5)
 
