@@ -10,6 +10,16 @@ Choices the paper leaves open, written down here:
   and the critic to their returns-to-go. The paper trains RL "on top of" the GA's design; we
   also start it on top of the GA's sequence, so that a few minutes of CPU refine the sequence
   instead of rediscovering it among 2**C actions per step. `--no-warm-start` turns it off.
+- Rollout expert (`train --expert`; the default for gaits, whose PPO never moved off the
+  sequence). The warm start of a gait imitates the sequence *paused* where that pays: in
+  `EXPERT_WORLDS` training worlds, once per sequence step, a rollout of the rest of the
+  episode decides between the sequence's row and holding the current valve state
+  (`codesign.expert`). That expert knows its world; the student only its
+  observation, so it learns what the pauses have in common (a turn that is ahead of the
+  sequence's own heading pauses). Its episodes weigh `EXPERT_REPEAT` times the sequence's
+  noisy DAgger episodes, which are kept so that the student recovers from strays; the
+  sequence's clean episodes are left out (they would teach "never pause"). Postures keep the
+  sequence as expert: their PPO already beats it.
 - Anchor (default with a warm start; `--no-anchor` turns it off). The trained agent carries a
   `NominalAnchor` on the path the sequence takes from the nominal start at the training
   control period (`nominal_anchor`): after the warm start its logits on that path are pinned
@@ -43,6 +53,7 @@ import numpy as np
 import torch
 
 from codesign.env import EVALUATION_RANGES, EnvConfig, TrussBatch, TrussVecEnv
+from codesign.expert import ExpertEpisodes, rollout_expert
 from codesign.ppo import (
     Agent,
     NominalAnchor,
@@ -159,6 +170,10 @@ def default_ppo_config(task: Task, num_updates: int, seed: int, n_steps: int) ->
 
 
 WARM_CLEAN, WARM_NOISY, WARM_EPSILON = 2, 3, 0.25
+EXPERTS = ("sequence", "rollout")
+EXPERT_WORLDS = 48  # training worlds the rollout expert plays in the warm start
+EXPERT_REPEAT = 2  # weight of the expert's episodes in the fit (the sequence's noisy ones: 1)
+EXPERT_MARGIN = 1e-3  # a rollout-expert deviation must gain this fraction of the return scale
 WARM_MAX_ITERATIONS = 3000  # full-batch Adam steps; stops early once every argmax is right
 
 
@@ -224,11 +239,15 @@ def nominal_anchor(
 
 
 def warm_start(
-    trainer: Trainer, env: TrussVecEnv, seq: Sequence, design: Design, task: Task
-) -> dict:
-    """Fit the actor to the open-loop sequence and the critic to its returns (module docstring).
+    trainer: Trainer, env: TrussVecEnv, seq: Sequence, design: Design, task: Task,
+    expert: str = "sequence",
+) -> dict:  # fmt: skip
+    """Fit the actor to an expert and the critic to its returns (module docstring).
 
-    The expert is the sequence itself: at step t its action is row t whatever the state. Data:
+    With `expert="rollout"` the fit's data are the rollout expert's episodes (weighted
+    `EXPERT_REPEAT`), the noisy batches below and the nominal episode (module docstring).
+    With `expert="sequence"` the expert is the sequence itself: at step t its action is row t
+    whatever the state. Data:
     `WARM_CLEAN` batches of the sequence played in `env` (the trainer's own env, so its
     generators move on as training would), `WARM_NOISY` batches where each env strays with a
     random action with probability `WARM_EPSILON` (labelled with the sequence's action, as
@@ -238,12 +257,27 @@ def warm_start(
     The fit runs until every fitted state's argmax is the sequence's action (at most
     `WARM_MAX_ITERATIONS` steps).
     """
+    if expert not in EXPERTS:
+        raise ValueError(f"expert must be one of {EXPERTS}, got {expert!r}")
     agent, n = trainer.agent, env.num_envs
     acts = open_loop_actions(seq, env.core.n_steps, env.core.period)
     rng = np.random.default_rng(np.random.SeedSequence([trainer.config.seed, 5]))
     xs, ys, gs, clean = [], [], [], []
+    out: dict[str, Any] = {"expert": expert}
     obs, _ = env.reset()
-    for k in range(WARM_CLEAN + WARM_NOISY):
+    if expert == "rollout":
+        ex = _rollout_expert_episodes(design, task, env, seq, acts, trainer.config.seed)
+        r = EXPERT_REPEAT
+        xs.append(np.repeat(ex.obs.reshape(-1, ex.obs.shape[-1]), r, axis=0))
+        ys.append(np.repeat(ex.actions.reshape(-1), r))
+        gs.append(np.repeat(ex.returns_to_go.reshape(-1), r))
+        clean.append(np.ones(ex.actions.size * r, dtype=bool))
+        out["rollout_expert"] = {
+            "worlds": int(ex.actions.shape[1]), "deviations": ex.deviations,
+            "objective": float(ex.objective.mean()),
+            "sequence_objective": float(ex.sequence_objective.mean()),
+        }  # fmt: skip
+    for k in range(0 if expert == "sequence" else WARM_CLEAN, WARM_CLEAN + WARM_NOISY):
         eps = 0.0 if k < WARM_CLEAN else WARM_EPSILON
         step = lambda a: env.step(a)[:2]  # noqa: E731
         o, g, obs = _play_sequence(step, obs, acts, rng, eps, trainer.num_actions)  # autoreset
@@ -252,10 +286,11 @@ def warm_start(
         gs.append(g.reshape(-1))
         clean.append(np.full(g.size, eps == 0.0))
     o, g = nominal_episode(design, task, env.core.config, acts)
-    xs.append(np.repeat(o.reshape(-1, o.shape[-1]), n, axis=0))
-    ys.append(np.repeat(acts, n))
-    gs.append(np.repeat(g.reshape(-1), n))
-    clean.append(np.ones(len(acts) * n, dtype=bool))
+    rep = n
+    xs.append(np.repeat(o.reshape(-1, o.shape[-1]), rep, axis=0))
+    ys.append(np.repeat(acts, rep))
+    gs.append(np.repeat(g.reshape(-1), rep))
+    clean.append(np.ones(len(acts) * rep, dtype=bool))
     x = torch.as_tensor(np.concatenate(xs))
     y = torch.as_tensor(np.concatenate(ys))
     g = torch.as_tensor(np.concatenate(gs), dtype=torch.float32)
@@ -276,12 +311,26 @@ def warm_start(
     with torch.no_grad():
         hit = agent.policy_logits(xn).argmax(-1) == y
     trainer.next_obs = trainer._observe(obs)
-    out = {"accuracy": float(hit.float().mean()), "nominal_accuracy":
-           float(hit[-len(acts) * n :].float().mean()), "loss": loss.item(),
-           "transitions": int(len(y)), "iterations": it + 1}  # fmt: skip
+    out.update({"accuracy": float(hit.float().mean()), "nominal_accuracy":
+                float(hit[-len(acts) * rep :].float().mean()), "loss": loss.item(),
+                "transitions": int(len(y)), "iterations": it + 1})  # fmt: skip
     if agent.anchor is not None:
         out["anchor_fixed_steps"] = agent.anchor.pin(agent, acts)
     return out
+
+
+def _rollout_expert_episodes(
+    design: Design, task: Task, env: TrussVecEnv, seq: Sequence, acts: np.ndarray, seed: int
+) -> ExpertEpisodes:
+    """The rollout expert (`codesign.expert`) in `EXPERT_WORLDS` training worlds of `env`'s
+    config, drawn from their own seed stream, deciding once per sequence step."""
+    core = env.core
+    per_row = max(1, round(seq.step_seconds / core.period))
+    rngs = [np.random.default_rng(s)
+            for s in np.random.SeedSequence([seed, 6]).spawn(EXPERT_WORLDS)]  # fmt: skip
+    return rollout_expert(design.truss, design.channel_map.channels, task, core.config, rngs,
+                          acts, per_row, design.channel_map.contraction,
+                          margin=EXPERT_MARGIN * core.return_scale)  # fmt: skip
 
 
 class Validator:

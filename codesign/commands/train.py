@@ -21,6 +21,10 @@ import numpy as np
 MAX_DEFAULT_PERIOD_S = 1.0  # gaits (forward, turn_left)
 MAX_POSE_PERIOD_S = 0.25  # postures (lower, tilt: Task.pose)
 ANCHOR_FADE = 1.0
+GAIT_EXPERT, POSE_EXPERT = "rollout", "sequence"  # what the warm start imitates by default
+RESUME_KEYS = ("seed", "randomize", "reward", "control_period_s", "anchored", "anchor_fade",
+               "expert")  # fmt: skip
+"""Settings a resumed run must share with the run it continues."""
 """Default width of the anchor's pull (`NominalAnchor.pull`): at the training worlds' typical
 deviation it is exp(-1) = 0.37. On the 2026-12-15 table design, against a pull that does not
 fade (same seed and budget; `evaluate`'s 50 worlds): lower 0.1138 against 0.1113 m (which
@@ -89,6 +93,14 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
     help="Width W of the anchor's pull, exp(-mean(dev^2) / W^2) with dev in units of its "
     "training spread (0 = a pull that does not fade).",
 )
+@click.option(
+    "--expert",
+    type=click.Choice(["sequence", "rollout"]),
+    default=None,
+    help="What the warm start imitates: the GA sequence, or the sequence paused where rollouts "
+    f"in each training world say it pays (codesign.expert) [{GAIT_EXPERT} for a gait, "
+    f"{POSE_EXPERT} for a posture].",
+)
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
 @click.option("--fresh", is_flag=True, help="Ignore an existing checkpoint and start over.")
 @click.option("--threads", type=int, default=1, show_default=True, help="Torch CPU threads.")
@@ -97,7 +109,7 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
 )
 def train(
     design_dir, task_name, updates, seed, randomize, reward, control_period, no_warm_start,
-    no_anchor, anchor_fade, truss_path, fresh, threads, validate_every,
+    no_anchor, anchor_fade, expert, truss_path, fresh, threads, validate_every,
 ) -> None:  # fmt: skip
     """Train a closed-loop PPO policy for one task on the GA design in DIR."""
     from codesign.cli import UserError
@@ -129,6 +141,7 @@ def train(
     ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
     n_steps, step_s = env.core.n_steps, env.core.period
     anchored = not (no_warm_start or no_anchor)
+    expert = expert or (POSE_EXPERT if task.pose else GAIT_EXPERT)
     fade = anchor_fade if anchor_fade and anchor_fade > 0 else None
     if anchor_fade is not None and anchor_fade < 0:
         raise UserError(f"--anchor-fade must be >= 0, got {anchor_fade:g}")
@@ -143,7 +156,8 @@ def train(
     scale = env.return_scale
     record = {"task": task.name, "updates": updates, "seed": seed, "randomize": randomize,
               "reward": reward, "control_period_s": cfg.control_period_s, "anchored": anchored,
-              "anchor_fade": fade if anchored else None, "warm_start": None,
+              "anchor_fade": fade if anchored else None,
+              "expert": None if no_warm_start else expert, "warm_start": None,
               "curve": [], "validation": [], "seconds": 0.0}  # fmt: skip
     if ckpt.is_file() and not fresh:
         try:
@@ -154,7 +168,7 @@ def train(
                 "--randomize/--reward, or --fresh to start over"
             ) from None
         saved = read_json(side) if side.is_file() else {}
-        for key in ("seed", "randomize", "reward", "control_period_s", "anchored", "anchor_fade"):
+        for key in RESUME_KEYS:
             if key in saved and saved[key] != record[key]:
                 raise UserError(
                     f"{ckpt} was trained with {key}={saved[key]!r}, not {record[key]!r}; "
@@ -170,9 +184,9 @@ def train(
         if not no_warm_start:
             record["validation"].append(validator.validate_plan(trainer))
             record["warm_start"] = warm_start(
-                trainer, env, design.sequence(task.name), design, task
+                trainer, env, design.sequence(task.name), design, task, expert
             )
-            click.echo(f"warm start from the GA sequence: {record['warm_start']}")
+            click.echo(f"warm start ({expert} expert): {record['warm_start']}")
         record["validation"].append(validator(trainer.agent, 0, "warm start"))
         record["seconds"] += time.perf_counter() - t0
 

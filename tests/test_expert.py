@@ -1,0 +1,69 @@
+"""The rollout expert: it only pauses the sequence, never does worse than it, and reports what it
+played."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from codesign.env import EnvConfig, TrussBatch
+from codesign.expert import rollout_expert
+from codesign.tasks import get_task
+from sim.observation import encode_valves
+from sim.truss import load_truss
+
+SMALL = load_truss("examples/small.json")
+SMALL_CH = np.where(SMALL.passive, -1, np.arange(SMALL.n_beams) % SMALL.n_channels)
+FORWARD = get_task("forward")
+CFG = EnvConfig(control_period_s=0.5, episode_seconds=4.0, randomize=True)
+BASE = encode_valves(np.array([[1, 0, 1], [0, 1, 0], [1, 1, 0], [0, 0, 1]], dtype=bool))
+BASE = np.repeat(BASE, 2)  # a 1 s sequence step at 0.5 s control periods
+
+
+def _worlds(n: int, seed: int) -> list[np.random.Generator]:
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
+
+
+def _play(actions: np.ndarray, seed: int, n: int) -> np.ndarray:
+    """Objectives (n,) of per-world action lists (T, n) played in the worlds of `seed`."""
+    core = TrussBatch(SMALL, SMALL_CH, FORWARD, CFG, n)
+    core.reset(_worlds(n, seed))
+    for a in actions:
+        core.step(a)
+    return FORWARD.objective(SMALL, core.trajectory())
+
+
+def test_the_expert_is_never_worse_than_the_sequence_and_reports_what_it_played() -> None:
+    n = 3
+    ex = rollout_expert(SMALL, SMALL_CH, FORWARD, CFG, _worlds(n, 4), BASE, decide_every=2)
+    t = len(BASE)
+    assert ex.obs.shape[:2] == (t, n) and ex.actions.shape == (t, n)
+    # Decisions hold for a whole sequence step, and each is the sequence's row or a pause.
+    np.testing.assert_array_equal(ex.actions[0::2], ex.actions[1::2])
+    for d in range(0, t, 2):
+        held = ex.actions[d - 1] if d else np.zeros(n, dtype=np.int64)
+        assert np.all((ex.actions[d] == BASE[d]) | (ex.actions[d] == held))
+    # Replaying its actions in the same worlds gives what it reports; the sequence likewise.
+    np.testing.assert_allclose(_play(ex.actions, 4, n), ex.objective, rtol=1e-6, atol=1e-9)
+    seq = _play(np.repeat(BASE[:, None], n, axis=1), 4, n)
+    np.testing.assert_allclose(seq, ex.sequence_objective, rtol=1e-6, atol=1e-9)
+    assert np.all(ex.objective >= ex.sequence_objective - 1e-9)
+    # It paused somewhere (three random worlds of a hand-made sequence leave room) and gained.
+    assert ex.deviations > 0 and ex.objective.mean() > ex.sequence_objective.mean()
+    # Shaped returns-to-go: the whole return at t = 0 is the objective, nothing is left at the end.
+    np.testing.assert_allclose(ex.returns_to_go[0] * FORWARD.fall_penalty, ex.objective,
+                               rtol=1e-5, atol=1e-7)  # fmt: skip
+
+
+def test_a_margin_larger_than_any_gain_keeps_the_sequence() -> None:
+    ex = rollout_expert(SMALL, SMALL_CH, FORWARD, CFG, _worlds(2, 4), BASE, 2, margin=1e9)
+    assert ex.deviations == 0
+    np.testing.assert_array_equal(ex.actions, np.repeat(BASE[:, None], 2, axis=1))
+    np.testing.assert_allclose(ex.objective, ex.sequence_objective, rtol=1e-9)
+
+
+def test_bad_arguments_are_refused() -> None:
+    with pytest.raises(ValueError, match="decide_every"):
+        rollout_expert(SMALL, SMALL_CH, FORWARD, CFG, _worlds(1, 0), BASE, 0)
+    with pytest.raises(ValueError, match="base has 3 actions"):
+        rollout_expert(SMALL, SMALL_CH, FORWARD, CFG, _worlds(1, 0), BASE[:3], 2)
