@@ -159,7 +159,8 @@ def run_pipeline(
     )  # fmt: skip
     for task in tasks:
         upd = [] if budget.updates is None else ["--updates", str(budget.updates)]
-        stage(f"training a closed-loop policy for {task} (PPO, warm-started from the GA's sequence)",
+        start = "its rollout expert" if not get_task(task).pose else "the GA's sequence"
+        stage(f"training a closed-loop policy for {task} (PPO, warm-started from {start})",
               [tool("truss-codesign"), "train", str(design), "--task", task, "--seed", str(seed), *upd])  # fmt: skip
     stage("exporting every policy to ONNX (and the sequences for playback)",
           [tool("truss-codesign"), "export", str(design), "--all", "--out", str(policies)])  # fmt: skip
