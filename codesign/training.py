@@ -286,11 +286,10 @@ def warm_start(
         gs.append(g.reshape(-1))
         clean.append(np.full(g.size, eps == 0.0))
     o, g = nominal_episode(design, task, env.core.config, acts)
-    rep = n
-    xs.append(np.repeat(o.reshape(-1, o.shape[-1]), rep, axis=0))
-    ys.append(np.repeat(acts, rep))
-    gs.append(np.repeat(g.reshape(-1), rep))
-    clean.append(np.ones(len(acts) * rep, dtype=bool))
+    xs.append(np.repeat(o.reshape(-1, o.shape[-1]), n, axis=0))
+    ys.append(np.repeat(acts, n))
+    gs.append(np.repeat(g.reshape(-1), n))
+    clean.append(np.ones(len(acts) * n, dtype=bool))
     x = torch.as_tensor(np.concatenate(xs))
     y = torch.as_tensor(np.concatenate(ys))
     g = torch.as_tensor(np.concatenate(gs), dtype=torch.float32)
@@ -312,7 +311,7 @@ def warm_start(
         hit = agent.policy_logits(xn).argmax(-1) == y
     trainer.next_obs = trainer._observe(obs)
     out.update({"accuracy": float(hit.float().mean()), "nominal_accuracy":
-                float(hit[-len(acts) * rep :].float().mean()), "loss": loss.item(),
+                float(hit[-len(acts) * n :].float().mean()), "loss": loss.item(),
                 "transitions": int(len(y)), "iterations": it + 1})  # fmt: skip
     if agent.anchor is not None:
         out["anchor_fixed_steps"] = agent.anchor.pin(agent, acts)
