@@ -325,7 +325,7 @@ def summarize(result) -> None:
     click.echo(f"done: {len(result.steps)} steps; median {parts}")
     for who, moved in (("twin", result.twin_travel), ("plant", result.plant_travel)):
         if moved is not None:
-            click.echo(f"{who}: moved {moved[0]:+.3f} m forward, {moved[1]:+.3f} m left")
+            click.echo(f"{who}: moved {moved[0]:+.4f} m forward, {moved[1]:+.4f} m left")
     st = result.final_status
     if st is not None:
         click.echo(

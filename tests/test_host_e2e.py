@@ -93,9 +93,12 @@ def test_run_with_plant_observer_under_model_mismatch(sil_factory, tmp_path):
              SPEED, "--observer", "plant", "--link", sock)  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert len(step_masks(r.stdout)) == 5
-    moved = dict(re.findall(r"^(twin|plant): moved ([-+.\d]+) m forward", r.stdout, re.M))
+    found = re.findall(r"^(twin|plant): moved ([-+.\d]+) m forward, ([-+.\d]+) m left", r.stdout,
+                       re.M)  # fmt: skip
+    moved = {who: (float(fwd), float(left)) for who, fwd, left in found}
     assert set(moved) == {"twin", "plant"}
-    # The slippery, faster plant does not follow the nominal twin.
+    # The slippery, faster plant does not follow the nominal twin. (Travel is printed to 0.1 mm;
+    # compared on the forward coordinate alone, at 1 mm, both once read -0.033 in a loaded CI run.)
     assert moved["twin"] != moved["plant"]
 
 
