@@ -255,6 +255,8 @@ def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) 
     assert (tmp_path / "train_lower.ckpt").is_file() and (tmp_path / "train_lower.rrd").is_file()
     again = runner.invoke(cli, args, catch_exceptions=False)
     assert "resuming" in again.output and "at update 2/2" in again.output
+    other = runner.invoke(cli, [*args, "--expert", "rollout"])  # a posture's default: sequence
+    assert other.exit_code != 0 and "expert='sequence', not 'rollout'" in other.output
     table = runner.invoke(
         cli,
         ["evaluate", str(tmp_path), "--task", "lower", "--episodes", "6", "--truss",
