@@ -322,11 +322,13 @@ def _rollout_expert_episodes(
     design: Design, task: Task, env: TrussVecEnv, seq: Sequence, acts: np.ndarray, seed: int
 ) -> ExpertEpisodes:
     """The rollout expert (`codesign.expert`) in `EXPERT_WORLDS` training worlds of `env`'s
-    config, drawn from their own seed stream, deciding once per sequence step."""
+    config (one, the nominal world, without randomisation), drawn from their own seed stream,
+    deciding once per sequence step."""
     core = env.core
     per_row = max(1, round(seq.step_seconds / core.period))
+    worlds = EXPERT_WORLDS if core.config.randomize else 1
     rngs = [np.random.default_rng(s)
-            for s in np.random.SeedSequence([seed, 6]).spawn(EXPERT_WORLDS)]  # fmt: skip
+            for s in np.random.SeedSequence([seed, 6]).spawn(worlds)]  # fmt: skip
     return rollout_expert(design.truss, design.channel_map.channels, task, core.config, rngs,
                           acts, per_row, design.channel_map.contraction,
                           margin=EXPERT_MARGIN * core.return_scale)  # fmt: skip
