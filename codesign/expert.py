@@ -75,14 +75,7 @@ def rollout_expert(
     w = len(rngs)
     cfg = dataclasses.replace(config, reward="terminal")
     core = TrussBatch(truss, channels, task, cfg, w * k, contraction)
-    states = [copy.deepcopy(g.bit_generator.state) for g in rngs]
-
-    def copies(state: dict) -> np.random.Generator:
-        g = np.random.default_rng()
-        g.bit_generator.state = copy.deepcopy(state)
-        return g
-
-    obs = core.reset([copies(s) for s in states for _ in range(k)])
+    obs = core.reset([copy.deepcopy(g) for g in rngs for _ in range(k)])  # k copies per world
     t_max = core.n_steps
     if len(base) < t_max:
         raise ValueError(f"base has {len(base)} actions, the episode {t_max} steps")
