@@ -17,7 +17,7 @@ One generation, with N = `population` and K = N // 2 survivors:
   `archive_size`), since a new loop replaces the population. The final front is the archive.
 
 Specialists (`specialist_generations` S > 0, our addition): before the multi-task loops, the
-GA spends S generations on each task alone (K tasks: generations 0 .. S K - 1), the same
+GA spends S generations on each task alone, one task after the other, the same
 mutation-only scheme with survival by that one objective (duplicates dropped), starting from
 N random genes. Only that task is simulated; the others' objectives stay unknown (NaN) until
 the phase ends; the phase's genes hold that task's sequence only, so every sequence mutation
@@ -26,6 +26,24 @@ random sequences for their other tasks, with random genes filling the population
 objectives nearly every design is non-dominated, so NSGA-II's pressure on any one objective
 is weak, and a channel layout that can do a rare motion (lowering the table level by a fifth)
 was never found in 60 generations, while 20 generations on that task alone found one.
+A task whose specialists are still below its floor after S generations (they cannot do it
+at all yet) keeps evolving alone, up to `specialist_extra` more generations, and stops as
+soon as its best reaches the floor: on the table with the held-posture measures, 16
+lowering generations reached 0.063 m (the floor is 0.104 m), 28 reached 0.153 m, at about
+1.2 s per generation.
+
+Feasibility first (`feasible_first`, our addition, off by default): in the multi-task
+generations survival, tournaments and the archive rank designs by Deb's constrained
+domination (`nsga2`), the constraint being every task's floor (`Task.floor`, the least that
+does the task at all: walk 0.5 m/min, lower a fifth of the standing height, ...). A design
+that reaches every floor dominates one that does not; among those that do not, the smaller
+largest shortfall (`floor_shortfall`) wins, and equal ones compare by objectives. Why: the
+issue asks for one design that does all four tasks, and with plain domination the front
+fills with designs that excel at three and cannot do the fourth (on the table, walkers of
+0.9-1.0 m that cannot lower at all), which the pick then has to pass over. The largest, not
+the sum: a summed shortfall ranked a lowering specialist with three random sequences (three
+tasks failed) below any design failing only the lowering, and a 14-minute run never lowered.
+Specialists are unaffected (one objective each).
 
 `random_search=True` replaces every generation's offspring by fresh random genes (N per
 generation), for baselines: same bookkeeping, no evolution.
@@ -45,6 +63,7 @@ import numpy as np
 from codesign import nsga2
 from codesign.gene import Gene, GeneSpec, crossover, hold_postures, mutate, random_gene
 from codesign.symmetry import half_graph
+from codesign.tasks import TASKS, get_task
 from sim.truss import Truss
 
 CHECKPOINT_FORMAT = "truss-evolve-checkpoint/1"
@@ -60,7 +79,9 @@ class GAConfig:
     archive_size: int = 64
     random_search: bool = False
     specialist_generations: int = 0  # single-task generations per task first (see module doc)
+    specialist_extra: int = 0  # at most this many more for a task still below its floor
     reuse: bool = True  # reuse simulated (channels, task, sequence) objectives, see `GA`
+    feasible_first: bool = False  # constrained domination on the tasks' floors (module doc)
 
 
 @dataclass
@@ -92,18 +113,37 @@ class Pool:
         return Pool([Gene.from_json(g) for g in d["genes"]], F)
 
 
-def front_of(pool: Pool, cap: int, rng: np.random.Generator) -> Pool:
-    """Non-dominated members of a pool (duplicates dropped), cut to `cap` by crowding."""
+def floor_shortfall(F: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """Per design (rows of maximised objectives F (N, K)), its largest shortfall below a
+    task's floor (K,), each task's as a fraction of its floor's size (|floor|, 1 at a zero
+    floor) capped at 1 (a fall scores far below any floor; failing is failing). 0 = every
+    floor reached. Tasks without a floor (-inf) and unknown objectives (NaN) count 0."""
+    F = np.asarray(F, dtype=np.float64)
+    floor = np.asarray(floor, dtype=np.float64)
+    has = np.isfinite(floor)
+    size = np.where(has & (floor != 0), np.abs(np.where(has, floor, 1.0)), 1.0)
+    short = np.where(has, np.maximum(0.0, np.where(has, floor, 0.0) - F), 0.0)
+    out = np.nan_to_num(np.minimum(1.0, short / size), nan=0.0)
+    return out.max(axis=1) if out.shape[1] else np.zeros(len(F))
+
+
+def front_of(
+    pool: Pool, cap: int, rng: np.random.Generator, floor: np.ndarray | None = None
+) -> Pool:
+    """Non-dominated members of a pool (duplicates dropped), cut to `cap` by crowding; with
+    `floor` (K,), by constrained domination on it (`floor_shortfall`)."""
     if not len(pool):
         return pool
     keys: dict[bytes, int] = {}
     for i, g in enumerate(pool.genes):
         keys.setdefault(g.key(), i)
     pool = pool.take(np.array(sorted(keys.values())))
-    front = nsga2.fast_non_dominated_sort(-pool.F)[0]
+    v = None if floor is None else floor_shortfall(pool.F, floor)
+    front = nsga2.fast_non_dominated_sort(-pool.F, v)[0]
     pool = pool.take(front)
     if len(pool) > cap:
-        pool = pool.take(np.sort(nsga2.select(-pool.F, cap, rng)))
+        v = None if floor is None else floor_shortfall(pool.F, floor)
+        pool = pool.take(np.sort(nsga2.select(-pool.F, cap, rng, v)))
     return pool
 
 
@@ -150,6 +190,21 @@ class GA:
         self.rollouts = 0  # task rollouts simulated (one design on one task)
         self.best_ever = np.full(k, -np.inf)
         self.memo: dict[bytes, float] = {}
+        # Each task's floor; a task the registry does not know (a test's own objective) has none.
+        self.task_floor = np.array([get_task(t).floor_for(truss) if t in TASKS else -np.inf
+                                    for t in spec.tasks])  # fmt: skip
+        # The multi-task generations' constraint, None = plain domination.
+        use = cfg.feasible_first and not cfg.random_search
+        self.floor = self.task_floor if use else None
+        # Specialist phase: the task now evolving alone (K when done), its generations so far,
+        # and the phase's generations in all.
+        self.spec_task = 0 if self.specialists_on else k
+        self.spec_gen = 0
+        self.spec_used = 0
+
+    def violation(self, F: np.ndarray) -> np.ndarray | None:
+        """Constrained domination's violation of designs F (N, K), or None without it."""
+        return None if self.floor is None else floor_shortfall(F, self.floor)
 
     def _task_key(self, gene: Gene, k: int) -> bytes:
         """Memory key of task k's rollout; a one-task gene (specialist phase) holds only
@@ -171,17 +226,29 @@ class GA:
         return max(1, self.cfg.population // 2)
 
     @property
+    def specialists_on(self) -> bool:
+        """Whether the run has a specialist phase (not for one task, nor random search)."""
+        return (not self.cfg.random_search and len(self.spec.tasks) >= 2
+                and self.cfg.specialist_generations > 0)  # fmt: skip
+
+    @property
+    def in_specialists(self) -> bool:
+        return self.spec_task < len(self.spec.tasks)
+
+    @property
     def total_generations(self) -> int:
-        """Specialist generations plus the multi-task `generations`."""
+        """Specialist generations plus the multi-task `generations`; while the specialist
+        phase runs, its known part (a task's extension is counted as it happens)."""
         return self.specialist_total + self.cfg.generations
 
     @property
     def specialist_total(self) -> int:
-        """Generations of the specialist phase (0 without it, or with one task)."""
-        K = len(self.spec.tasks)
-        if self.cfg.random_search or K < 2:
-            return 0
-        return max(0, self.cfg.specialist_generations) * K
+        """Generations of the specialist phase (0 without it): those run so far, plus, while
+        it runs, the rest of the current task's S (at least one) and S per task still to come."""
+        if not self.in_specialists:
+            return self.spec_used
+        S, K = self.cfg.specialist_generations, len(self.spec.tasks)
+        return self.spec_used + max(1, S - self.spec_gen) + S * (K - self.spec_task - 1)
 
     def _evaluate(self, genes: list[Gene], only: int | None = None) -> Pool:
         """Objectives of `genes`: remembered ones reused, the rest simulated in one batch per
@@ -247,7 +314,9 @@ class GA:
     def _offspring(self, n: int, only: int | None = None) -> list[Gene]:
         spec = self._task_spec(only)
         if only is None:
-            rank, crowd = nsga2.rank_and_crowding(-self.survivors.F)
+            rank, crowd = nsga2.rank_and_crowding(
+                -self.survivors.F, self.violation(self.survivors.F)
+            )
         else:  # one objective: rank by it, ties broken at random by the tournament
             rank = _ranks_desc(self.survivors.F[:, only : only + 1])[:, 0]
             crowd = np.zeros(len(rank))
@@ -264,7 +333,7 @@ class GA:
     def _survive(self, pool: Pool, n: int) -> Pool:
         if len(pool) <= n:
             return pool
-        return pool.take(np.sort(nsga2.select(-pool.F, n, self.rng)))
+        return pool.take(np.sort(nsga2.select(-pool.F, n, self.rng, self.violation(pool.F))))
 
     @staticmethod
     def _survive_on(pool: Pool, n: int, k: int) -> Pool:
@@ -279,7 +348,7 @@ class GA:
     def _specialist_step(self) -> Pool:
         """One generation of the specialist phase (module docstring); returns its pool."""
         N, S, K = self.cfg.population, self.cfg.specialist_generations, len(self.spec.tasks)
-        k, g = divmod(self.generation, S)
+        k, g = self.spec_task, self.spec_gen
         if g == 0:
             new = self._evaluate(self._random(N, only=k), only=k)
             pool = new
@@ -287,9 +356,14 @@ class GA:
             new = self._evaluate(self._offspring(N - self.n_keep, only=k), only=k)
             pool = self.survivors + new
         self.survivors = self._survive_on(pool, self.n_keep, k)
-        if g == S - 1:  # this task's best join the seeds of the first multi-task loop
+        self.spec_gen += 1
+        self.spec_used += 1
+        reached = self.survivors.F[:, k].max() >= self.task_floor[k]
+        if self.spec_gen >= S and (reached or self.spec_gen >= S + self.cfg.specialist_extra):
+            # this task's best join the seeds of the first multi-task loop
             best = self._survive_on(self.survivors, max(1, self.n_keep // K), k)
             self.elites = self.elites + best
+            self.spec_task, self.spec_gen = k + 1, 0
         return pool
 
     def _seeded_start(self) -> Pool:
@@ -310,7 +384,7 @@ class GA:
         population was taken from the full elite pool (nothing new to evaluate yet)."""
         N = self.cfg.population
         if self.generation > 0:
-            front = front_of(self.survivors, N, self.rng)
+            front = front_of(self.survivors, N, self.rng, self.floor)
             self.elites = self._survive(self.elites + front, N)
         if len(self.elites) >= N:
             self.survivors = self._survive(self.elites, self.n_keep)
@@ -322,17 +396,17 @@ class GA:
         """Run one generation; returns its history record."""
         N, g = self.cfg.population, self.generation
         phase = "multi-task"
-        if g < self.specialist_total:
+        if self.in_specialists:
+            phase = f"specialist:{self.spec.tasks[self.spec_task]}"
             pool = self._specialist_step()
-            phase = f"specialist:{self.spec.tasks[g // self.cfg.specialist_generations]}"
         else:
             if self.cfg.random_search:
                 new = self._evaluate(self._random(N))
                 pool = self.survivors + new
             else:
-                g -= self.specialist_total
+                g -= self.spec_used
                 new = None
-                if g == 0 and self.specialist_total:
+                if g == 0 and self.spec_used:
                     new = self._seeded_start()
                 elif g % self.cfg.loop_generations == 0:
                     new = self._start_loop()
@@ -342,7 +416,9 @@ class GA:
                 else:
                     pool = new
             self.survivors = self._survive(pool, self.n_keep)
-            self.archive = front_of(self.archive + new, self.cfg.archive_size, self.rng)
+            self.archive = front_of(
+                self.archive + new, self.cfg.archive_size, self.rng, self.floor
+            )
         self.generation += 1
         best = {t: (None if np.isinf(v) else v)
                 for t, v in zip(self.spec.tasks, self.best_ever.tolist(), strict=True)}  # fmt: skip
@@ -370,6 +446,8 @@ class GA:
             "evaluations": self.evaluations,
             "rollouts": self.rollouts,
             "best_ever": self.best_ever.tolist(),
+            "specialists": {"task": self.spec_task, "generation": self.spec_gen,
+                            "used": self.spec_used},  # fmt: skip
             "rng": self.rng.bit_generator.state,
             "survivors": self.survivors.to_json(),
             "elites": self.elites.to_json(),
@@ -403,6 +481,14 @@ class GA:
         self.elites = Pool.from_json(d["elites"], k)
         self.archive = Pool.from_json(d["archive"], k)
         self.rollouts = int(d.get("rollouts", self.evaluations * k))
+        if "specialists" in d:
+            sp = d["specialists"]
+            self.spec_task, self.spec_gen, self.spec_used = sp["task"], sp["generation"], sp["used"]
+        elif self.specialists_on:  # a checkpoint from before extensions: S per task
+            S = self.cfg.specialist_generations
+            done = min(self.generation, S * k)
+            self.spec_task, self.spec_gen = divmod(done, S)
+            self.spec_used = done
         self.memo = {}
         for pool in (self.survivors, self.elites, self.archive):
             self.remember(pool)

@@ -26,6 +26,12 @@ Choices the paper leaves open, fixed here:
 - A front of one or two rows is all ``+inf`` (both are boundary points), as in pymoo.
 - Cutting the last front keeps the largest crowding distances; ties go to the lower index,
   or to a uniformly random order when a Generator is given.
+- Constraints (optional ``violation``, one number >= 0 per row, 0 = feasible) follow Deb et
+  al.'s constrained domination (Section VI of the same paper): a feasible row dominates every
+  infeasible one, of two infeasible rows the smaller violation dominates, and two feasible
+  rows compare by objectives; so do two infeasible rows of equal violation (as in pymoo's
+  ``Dominator``: Deb leaves that case open). Without it (or with every violation 0) nothing
+  changes.
 """
 
 import numpy as np
@@ -43,21 +49,39 @@ def _as_objectives(F: np.ndarray) -> np.ndarray:
     return F
 
 
-def domination_matrix(F: np.ndarray) -> np.ndarray:
-    """Return D with ``D[i, j]`` true when row i dominates row j (minimisation), O(N^2) memory."""
+def _as_violation(violation: np.ndarray | None, n: int) -> np.ndarray | None:
+    """Return ``violation`` as a finite float (n,) array >= 0, or None, or raise saying why."""
+    if violation is None:
+        return None
+    v = np.asarray(violation, dtype=float)
+    if v.shape != (n,):
+        raise ValueError(f"violation must have one entry per row ({n}), got shape {v.shape}")
+    if not np.all(np.isfinite(v)) or (v < 0).any():
+        raise ValueError("violation must be finite and >= 0 (0 = feasible)")
+    return v
+
+
+def domination_matrix(F: np.ndarray, violation: np.ndarray | None = None) -> np.ndarray:
+    """Return D with ``D[i, j]`` true when row i dominates row j (minimisation), O(N^2) memory;
+    with ``violation``, constrained domination (module docstring)."""
     F = _as_objectives(F)
     n = len(F)
+    v = _as_violation(violation, n)
     all_le = np.ones((n, n), dtype=bool)
     any_lt = np.zeros((n, n), dtype=bool)
     for f in F.T:
         all_le &= f[:, None] <= f[None, :]
         any_lt |= f[:, None] < f[None, :]
-    return all_le & any_lt
+    D = all_le & any_lt
+    if v is None:
+        return D
+    return (v[:, None] < v[None, :]) | ((v[:, None] == v[None, :]) & D)
 
 
-def fast_non_dominated_sort(F: np.ndarray) -> list[np.ndarray]:
-    """Split rows of ``F`` into Pareto fronts, best first, by Deb's domination counting."""
-    D = domination_matrix(F)
+def fast_non_dominated_sort(F: np.ndarray, violation: np.ndarray | None = None) -> list[np.ndarray]:
+    """Split rows of ``F`` into Pareto fronts, best first, by Deb's domination counting
+    (constrained domination with ``violation``)."""
+    D = domination_matrix(F, violation)
     n_dominators = D.sum(axis=0)
     unassigned = np.ones(len(D), dtype=bool)
     fronts: list[np.ndarray] = []
@@ -69,11 +93,11 @@ def fast_non_dominated_sort(F: np.ndarray) -> list[np.ndarray]:
     return fronts
 
 
-def ranks(F: np.ndarray) -> np.ndarray:
+def ranks(F: np.ndarray, violation: np.ndarray | None = None) -> np.ndarray:
     """Return each row's front number (0 = non-dominated), for tournaments and reporting."""
     F = _as_objectives(F)
     rank = np.empty(len(F), dtype=int)
-    for k, front in enumerate(fast_non_dominated_sort(F)):
+    for k, front in enumerate(fast_non_dominated_sort(F, violation)):
         rank[front] = k
     return rank
 
@@ -106,12 +130,14 @@ def crowding_distance(F_front: np.ndarray) -> np.ndarray:
     return distance
 
 
-def rank_and_crowding(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def rank_and_crowding(
+    F: np.ndarray, violation: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Return each row's front number and its crowding distance within that front."""
     F = _as_objectives(F)
     rank = np.empty(len(F), dtype=int)
     crowding = np.empty(len(F))
-    for k, front in enumerate(fast_non_dominated_sort(F)):
+    for k, front in enumerate(fast_non_dominated_sort(F, violation)):
         rank[front] = k
         crowding[front] = crowding_distance(F[front])
     return rank, crowding
@@ -125,14 +151,20 @@ def _descending_order(values: np.ndarray, rng: np.random.Generator | None) -> np
     return shuffle[np.argsort(-values[shuffle], kind="stable")]
 
 
-def select(F: np.ndarray, n_keep: int, rng: np.random.Generator | None = None) -> np.ndarray:
-    """Return the indices of the ``n_keep`` NSGA-II survivors: whole fronts, then most crowded."""
+def select(
+    F: np.ndarray,
+    n_keep: int,
+    rng: np.random.Generator | None = None,
+    violation: np.ndarray | None = None,
+) -> np.ndarray:
+    """Return the indices of the ``n_keep`` NSGA-II survivors: whole fronts, then most crowded
+    (fronts by constrained domination with ``violation``)."""
     F = _as_objectives(F)
     if not 0 <= n_keep <= len(F):
         raise ValueError(f"n_keep must be between 0 and the population size {len(F)}, got {n_keep}")
     kept: list[np.ndarray] = []
     n_kept = 0
-    for front in fast_non_dominated_sort(F):
+    for front in fast_non_dominated_sort(F, violation):
         if n_kept == n_keep:
             break
         if n_kept + len(front) > n_keep:

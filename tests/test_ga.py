@@ -11,8 +11,8 @@ from click.testing import CliRunner
 
 from codesign.commands import evolve as evolve_cmd
 from codesign.evaluate import EvalConfig, Evaluator
-from codesign.ga import GA, GAConfig, pick, pick_order
-from codesign.gene import Gene, GeneSpec
+from codesign.ga import GA, GAConfig, Pool, floor_shortfall, pick, pick_order
+from codesign.gene import Gene, GeneSpec, random_gene
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task
 from export.design_files import load_channels, load_sequences
 from sim.symmetry import channel_problems
@@ -174,7 +174,10 @@ def test_reuse_gives_the_same_run_with_fewer_rollouts() -> None:
     # A resumed run rebuilds the memory from its pools and still reuses.
     again, ev = _ga(seed=4)
     again.load_state(json.loads(json.dumps(reused.state())))
-    assert len(again.memo) >= len(again.archive) * 3
+    for pool in (again.survivors, again.elites, again.archive):
+        for g, f in zip(pool.genes, pool.F, strict=True):
+            assert [again.memo[again._task_key(g, k)] for k in range(3)] == f.tolist()
+    assert len(again.memo) > 0
 
 
 def test_random_search_evaluates_only_fresh_designs() -> None:
@@ -244,6 +247,38 @@ def test_specialist_phase_runs_each_task_alone_then_seeds_the_first_loop() -> No
     assert ga.specialist_total == 6
 
 
+def test_a_task_below_its_floor_keeps_its_specialists_longer() -> None:
+    """After S generations a task whose best is below its floor goes on alone, up to
+    `specialist_extra` more, and stops the moment its best reaches the floor; the others
+    take S. A resumed run continues the extension exactly."""
+    reach_at = 4  # turn's specialists reach its floor (-10 deg) from their 4th generation on
+
+    def ev(genes, seed, tasks=TASK_NAMES):
+        out = np.tile([0.3, -20.0, -1.0], (len(genes), 1))
+        if ev.turn_calls >= reach_at:
+            out[:, 1] = -5.0
+        ev.turn_calls += tasks == ("_ga_turn",)
+        return out[:, [TASK_NAMES.index(t) for t in tasks]]
+
+    spec = GeneSpec(tasks=TASK_NAMES, n_steps=2)
+    for extra, turn_gens in ((0, 2), (1, 3), (9, 5)):
+        ev.turn_calls = 0
+        cfg = GAConfig(population=6, generations=2, loop_generations=2, specialist_generations=2,
+                       specialist_extra=extra, reuse=False)  # fmt: skip
+        ga = GA(SMALL, spec, cfg, 0, ev)
+        assert ga.total_generations == 8
+        phases = []
+        while ga.generation < ga.total_generations:
+            if len(phases) == 4:  # resume once, where the extension begins
+                again = GA(SMALL, spec, cfg, 0, ev)
+                again.load_state(json.loads(json.dumps(ga.state())))
+                ga = again
+            phases.append(ga.step()["phase"])
+        want = ["specialist:_ga_forward"] * 2 + ["specialist:_ga_turn"] * turn_gens
+        assert phases == want + ["specialist:_ga_tilt"] * 2 + ["multi-task"] * 2
+        assert ga.specialist_total == 4 + turn_gens
+
+
 def test_specialist_phase_is_off_for_one_task_and_random_search() -> None:
     one = GA(SMALL, GeneSpec(tasks=("x",), n_steps=2), GAConfig(specialist_generations=5), 0,
              _fake_objectives)  # fmt: skip
@@ -263,7 +298,8 @@ def _invoke(args: list[str]):
 def _args(out: Path, gens: int, specialists: int = 0) -> list[str]:
     return ["--tasks", ",".join(TASK_NAMES), "--population", "6", "--generations", str(gens),
             "--loop", "2", "--steps", "2", "--workers", "1", "--refine", "1",
-            "--specialists", str(specialists), "--out", str(out)]  # fmt: skip
+            "--specialists", str(specialists), "--specialist-extra", "0",
+            "--out", str(out)]  # fmt: skip
 
 
 def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
@@ -427,3 +463,63 @@ def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) ->
     (rnd / "history.jsonl").write_text(json.dumps(lines[0]) + "\n")
     with pytest.raises(SystemExit, match="fewer than 150 random designs"):
         compare(ga_dir, rnd)
+
+
+def test_floor_shortfall_by_hand() -> None:
+    """The largest of the tasks' shortfalls below their floors, each as a fraction of the
+    floor's size, capped at 1."""
+    floor = np.array([0.2, -10.0, -np.inf, 0.0])
+    F = np.array([
+        [0.3, -5.0, -99.0, 1.0],     # every floor reached (the third task has none)
+        [0.1, -15.0, 0.0, -0.5],     # half of forward's floor, half again of turn's, 0.5 below 0
+        [-5.0, -1000.0, 0.0, -9.0],  # a fall: capped at 1 per task
+        [np.nan, -10.0, 0.0, 0.0],   # unknown objectives add nothing; at the floor is enough
+    ])  # fmt: skip
+    np.testing.assert_allclose(floor_shortfall(F, floor), [0.0, 0.5, 1.0, 0.0])
+
+
+def _floored_objectives(genes, seed, tasks=TASK_NAMES) -> np.ndarray:
+    """Fake objectives straddling the short tasks' floors (forward 0.2 m: 0.5 m/min over the
+    table's 24 s; turn and tilt within 10 and 5 deg)."""
+    u = _fake_objectives(genes, seed, ("x", "y"))
+    lo = np.array([0.0, -20.0, -10.0])
+    hi = np.array([0.4, 0.0, 0.0])
+    out = np.empty((len(genes), 3))
+    out[:, :2] = u
+    out[:, 2] = (u[:, 0] * 7.0) % 1.0
+    out = lo + out * (hi - lo)
+    return out[:, [TASK_NAMES.index(t) for t in tasks]]
+
+
+@pytest.mark.parametrize("feasible_first", [True, False])
+def test_feasible_first_keeps_designs_that_reach_every_floor(feasible_first: bool) -> None:
+    """With constrained domination the archive holds only designs reaching every task's floor
+    once any evaluated design does, and survivors that do come before those that do not;
+    with plain domination designs that fail a floor stay on the front."""
+    seen = []
+
+    def ev(genes, seed, tasks=TASK_NAMES):
+        F = _floored_objectives(genes, seed, tasks)
+        seen.append(F)
+        return F
+
+    spec = GeneSpec(tasks=TASK_NAMES, n_steps=2)
+    cfg = GAConfig(population=8, generations=6, loop_generations=3, reuse=False,
+                   feasible_first=feasible_first)  # fmt: skip
+    ga = GA(SMALL, spec, cfg, 3, ev)
+    assert ga.floor.tolist() == [0.2, -10.0, -5.0] if feasible_first else ga.floor is None
+    floor = np.array([0.2, -10.0, -5.0])
+    _run(ga, 6)
+    everything = np.concatenate(seen)
+    assert (everything >= floor).all(axis=1).any()
+    meets = (ga.archive.F >= floor).all(axis=1)
+    if feasible_first:
+        assert meets.all()
+        pool = Pool([random_gene(ga.hg, spec, ga.rng) for _ in range(len(everything))],
+                    everything)  # fmt: skip
+        kept = ga._survive(pool, 10)
+        v, v_all = ga.violation(kept.F), ga.violation(everything)
+        assert v.max() <= np.sort(v_all)[9]  # the 10 least short of the floors
+        assert (v == 0).sum() == min(10, (v_all == 0).sum())
+    else:
+        assert not meets.all()

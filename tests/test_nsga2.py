@@ -339,3 +339,57 @@ def test_zdt1_reaches_true_hypervolume() -> None:
     print(f"ZDT1 hypervolume ratio {ratio:.4f} after {n_gen} generations in {elapsed:.1f} s")
     assert ratio >= 0.98
     assert elapsed < 60
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_constrained_domination_matches_pymoo(seed: int) -> None:
+    """With a violation per row, domination and fronts equal pymoo's constrained ones
+    (`Dominator.calc_domination_matrix_loop` with G = the violation), many rows tied."""
+    rng = np.random.default_rng(seed)
+    for n, m in ((1, 2), (7, 2), (30, 3), (60, 4)):
+        F = rng.integers(0, 4, size=(n, m)).astype(float)
+        v = np.where(rng.random(n) < 0.4, 0.0, rng.integers(1, 4, n).astype(float))
+        M = Dominator.calc_domination_matrix_loop(F, v[:, None])
+        np.testing.assert_array_equal(nsga2.domination_matrix(F, v), M == 1)
+        fronts = nsga2.fast_non_dominated_sort(F, v)
+        rank = np.empty(n, dtype=int)
+        for k, f in enumerate(fronts):
+            rank[f] = k
+        # Every feasible row ranks before every infeasible one; infeasible by violation.
+        if (v == 0).any() and (v > 0).any():
+            assert rank[v == 0].max() < rank[v > 0].min()
+        for i in range(n):
+            for j in range(n):
+                if v[i] < v[j]:
+                    assert rank[i] < rank[j]
+
+
+@settings(max_examples=200, deadline=None)
+@given(objective_matrices, st.data())
+def test_zero_violation_changes_nothing_and_select_prefers_feasible(
+    F: np.ndarray, data: st.DataObject
+) -> None:
+    """All-feasible constrained sorting is plain sorting; survival keeps feasible rows first."""
+    F = F.astype(float)
+    n = len(F)
+    zero = np.zeros(n)
+    assert [f.tolist() for f in nsga2.fast_non_dominated_sort(F, zero)] == [
+        f.tolist() for f in nsga2.fast_non_dominated_sort(F)
+    ]
+    v = np.array(data.draw(st.lists(st.sampled_from([0.0, 0.5, 2.0]), min_size=n, max_size=n)))
+    n_keep = data.draw(st.integers(0, n))
+    kept = nsga2.select(F, n_keep, np.random.default_rng(0), v)
+    assert len(kept) == n_keep == len(set(kept.tolist()))
+    rejected = np.setdiff1d(np.arange(n), kept)
+    if n_keep and len(rejected):
+        assert v[kept].max() <= v[rejected].min()
+
+
+def test_violation_is_checked() -> None:
+    F = np.zeros((3, 2))
+    with pytest.raises(ValueError, match="one entry per row"):
+        nsga2.select(F, 1, violation=np.zeros(2))
+    with pytest.raises(ValueError, match=">= 0"):
+        nsga2.ranks(F, np.array([0.0, -1.0, 0.0]))
+    with pytest.raises(ValueError, match="finite"):
+        nsga2.ranks(F, np.array([0.0, np.nan, 0.0]))

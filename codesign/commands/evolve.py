@@ -29,6 +29,7 @@ PARETO_FORMAT = "truss-pareto/1"
 DEFAULT_TASKS = "forward,turn_left,lower,tilt"
 GA_SHARE = 0.6  # of --max-minutes for the GA; the rest is kept for refinement and replays
 DEFAULT_SPECIALIST_GENERATIONS = 16  # per task (GAConfig's own default is 0: none)
+DEFAULT_SPECIALIST_EXTRA = 32  # more for a task whose specialists are still below its floor
 CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest polishes the pick
 RESTARTS = 128  # random sequences per task tried on each refined candidate first
 POLISH_RESTARTS = 256  # random sequences per task tried on the pick before its polish
@@ -176,7 +177,7 @@ def _refine(
         refine(i, n, until, f"refined candidate {n + 1}/{len(order)}", restarts=RESTARTS,
                mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
     refined = {ga.archive.genes[i].key() for i in order.tolist()}
-    ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what refinement beat
+    ga.archive = front_of(ga.archive, len(ga.archive), ga.rng, ga.floor)  # drop what it beat
     chosen = pick(ga.archive.F, tasks, rule, *pick_scales(ga.truss, tasks))
     if ga.archive.genes[chosen].key() not in refined:
         click.echo("note: the final pick is a front member that was not refined")
@@ -184,7 +185,7 @@ def _refine(
         refine(chosen, len(order), deadline, "polished the pick", pairs=True, held=False,
                restarts=POLISH_RESTARTS, starts=POLISH_STARTS,
                mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
-        ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)
+        ga.archive = front_of(ga.archive, len(ga.archive), ga.rng, ga.floor)
         chosen = pick(ga.archive.F, tasks, rule, *pick_scales(ga.truss, tasks))
     log = [{"candidate": n + 1, **r} for n, lg in sorted(logs.items()) for r in lg]
     return chosen, log
@@ -230,6 +231,14 @@ def _line(h: dict, total: int, dt: float) -> str:
     help="Single-task generations per task before the multi-task loops (0 = none).",
 )
 @click.option(
+    "--specialist-extra",
+    type=int,
+    default=DEFAULT_SPECIALIST_EXTRA,
+    show_default=True,
+    help="At most this many more single-task generations for a task whose best is still "
+    "below its floor (stops as soon as it reaches it).",
+)
+@click.option(
     "--loop",
     "loop_generations",
     type=int,
@@ -269,6 +278,11 @@ def _line(h: dict, total: int, dt: float) -> str:
     show_default=True,
     help="Stop cleanly (resumable) before this wall time; 0 = no limit.",
 )
+@click.option(
+    "--feasible-first",
+    is_flag=True,
+    help="Multi-task survival by constrained domination on the tasks' floors (see codesign/ga.py).",
+)
 @click.option("--random-search", is_flag=True, help="Baseline: only random buildable designs.")
 @click.option(
     "--refine",
@@ -286,9 +300,11 @@ def _line(h: dict, total: int, dt: float) -> str:
     help="How many of the rule's first picks to refine before the final pick.",
 )
 @click.option("--no-rrd", is_flag=True, help="Skip evolve.rrd.")
-def evolve(truss_path, tasks, population, generations, specialist_generations, loop_generations,
+def evolve(truss_path, tasks, population, generations, specialist_generations, specialist_extra,
+           loop_generations,
            n_steps, contraction, seed, workers, out_dir, resume, rule, max_minutes,
-           random_search, refine_rounds, refine_candidates, no_rrd) -> None:  # fmt: skip
+           feasible_first, random_search, refine_rounds, refine_candidates,
+           no_rrd) -> None:  # fmt: skip
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
     truss = load_truss(truss_path)
     names = tuple(t.strip() for t in tasks.split(",") if t.strip())
@@ -296,6 +312,8 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, l
         get_task(t)
     if population < 4:
         raise click.BadParameter("at least 4", param_hint="--population")
+    if specialist_generations < 0 or specialist_extra < 0:
+        raise click.BadParameter("must be >= 0", param_hint="--specialists / --specialist-extra")
     pick(np.zeros((1, len(names))), names, rule)  # reject a bad rule before hours of work
     out = Path(out_dir)
     ckpt = out / "checkpoint.json"
@@ -304,7 +322,8 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, l
     spec = GeneSpec(tasks=names, n_steps=n_steps, evolve_contraction=contraction)
     cfg = GAConfig(population=population, generations=generations,
                    loop_generations=loop_generations, random_search=random_search,
-                   specialist_generations=specialist_generations)  # fmt: skip
+                   specialist_generations=specialist_generations,
+                   specialist_extra=specialist_extra, feasible_first=feasible_first)  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     hist = out / "history.jsonl"
     signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as cleanly as Ctrl-C
