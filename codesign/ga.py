@@ -26,11 +26,12 @@ random sequences for their other tasks, with random genes filling the population
 objectives nearly every design is non-dominated, so NSGA-II's pressure on any one objective
 is weak, and a channel layout that can do a rare motion (lowering the table level by a fifth)
 was never found in 60 generations, while 20 generations on that task alone found one.
-A task whose specialists are still below its floor after S generations (they cannot do it
-at all yet) keeps evolving alone, up to `specialist_extra` more generations, and stops as
-soon as its best reaches the floor: on the table with the held-posture measures, 16
-lowering generations reached 0.063 m (the floor is 0.104 m), 28 reached 0.153 m, at about
-1.2 s per generation.
+With `specialist_extra` E > 0, a task whose specialists are still below its floor after S
+generations (they cannot do it at all yet) keeps evolving alone, up to E more generations,
+and stops as soon as its best reaches the floor. Off by default: on the table (seed 0, E =
+32) lowering went from 0.063 m at its 16th generation to 0.114 m (floor 0.104) at its 22nd,
+but that layout could not turn (35 degrees off after refinement) and the run's pick could
+not lower, where the default run's pick lowers 0.121 m (one run each; README).
 
 Feasibility first (`feasible_first`, our addition, off by default): in the multi-task
 generations survival, tournaments and the archive rank designs by Deb's constrained
@@ -43,7 +44,9 @@ fills with designs that excel at three and cannot do the fourth (on the table, w
 0.9-1.0 m that cannot lower at all), which the pick then has to pass over. The largest, not
 the sum: a summed shortfall ranked a lowering specialist with three random sequences (three
 tasks failed) below any design failing only the lowering, and a 14-minute run never lowered.
-Specialists are unaffected (one objective each).
+Specialists are unaffected (one objective each). Off by default: with the largest shortfall
+(and `specialist_extra` 32) no multi-task design reached every floor in 14 minutes either,
+and the pick lowered 0.019 m (README).
 
 `random_search=True` replaces every generation's offspring by fresh random genes (N per
 generation), for baselines: same bookkeeping, no evolution.
