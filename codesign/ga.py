@@ -419,9 +419,7 @@ class GA:
                 else:
                     pool = new
             self.survivors = self._survive(pool, self.n_keep)
-            self.archive = front_of(
-                self.archive + new, self.cfg.archive_size, self.rng, self.floor
-            )
+            self.archive = front_of(self.archive + new, self.cfg.archive_size, self.rng, self.floor)
         self.generation += 1
         best = {t: (None if np.isinf(v) else v)
                 for t, v in zip(self.spec.tasks, self.best_ever.tolist(), strict=True)}  # fmt: skip
@@ -449,8 +447,11 @@ class GA:
             "evaluations": self.evaluations,
             "rollouts": self.rollouts,
             "best_ever": self.best_ever.tolist(),
-            "specialists": {"task": self.spec_task, "generation": self.spec_gen,
-                            "used": self.spec_used},  # fmt: skip
+            "specialists": {
+                "task": self.spec_task,
+                "generation": self.spec_gen,
+                "used": self.spec_used,
+            },  # fmt: skip
             "rng": self.rng.bit_generator.state,
             "survivors": self.survivors.to_json(),
             "elites": self.elites.to_json(),
