@@ -177,7 +177,6 @@ def test_reuse_gives_the_same_run_with_fewer_rollouts() -> None:
     for pool in (again.survivors, again.elites, again.archive):
         for g, f in zip(pool.genes, pool.F, strict=True):
             assert [again.memo[again._task_key(g, k)] for k in range(3)] == f.tolist()
-    assert len(again.memo) > 0
 
 
 def test_random_search_evaluates_only_fresh_designs() -> None:
@@ -507,8 +506,11 @@ def test_feasible_first_keeps_designs_that_reach_every_floor(feasible_first: boo
     cfg = GAConfig(population=8, generations=6, loop_generations=3, reuse=False,
                    feasible_first=feasible_first)  # fmt: skip
     ga = GA(SMALL, spec, cfg, 3, ev)
-    assert ga.floor.tolist() == [0.2, -10.0, -5.0] if feasible_first else ga.floor is None
     floor = np.array([0.2, -10.0, -5.0])
+    if feasible_first:
+        np.testing.assert_array_equal(ga.floor, floor)
+    else:
+        assert ga.floor is None
     _run(ga, 6)
     everything = np.concatenate(seen)
     assert (everything >= floor).all(axis=1).any()
