@@ -177,6 +177,7 @@ def test_reuse_gives_the_same_run_with_fewer_rollouts() -> None:
     for pool in (again.survivors, again.elites, again.archive):
         for g, f in zip(pool.genes, pool.F, strict=True):
             assert [again.memo[again._task_key(g, k)] for k in range(3)] == f.tolist()
+    assert len(again.memo) > 0
 
 
 def test_random_search_evaluates_only_fresh_designs() -> None:
