@@ -508,6 +508,40 @@ def _ranks_desc(F: np.ndarray) -> np.ndarray:
     return out
 
 
+def as_picked(
+    F: np.ndarray, resolution: np.ndarray | None = None, enough: np.ndarray | None = None
+) -> np.ndarray:
+    """Objectives (N, K) as pick rules compare them: capped at `enough`, rounded to
+    `resolution` (see `pick_order`)."""
+    F = np.asarray(F, dtype=np.float64)
+    if enough is not None:
+        F = np.minimum(F, np.asarray(enough, dtype=np.float64))
+    if resolution is not None:
+        res = np.asarray(resolution, dtype=np.float64)
+        F = np.where(res > 0, np.round(F / np.where(res > 0, res, 1.0)) * res, F)
+    return F
+
+
+def improves(
+    cands: np.ndarray,
+    current: np.ndarray,
+    resolution: np.ndarray | None = None,
+    enough: np.ndarray | None = None,
+    floor: np.ndarray | None = None,
+) -> np.ndarray:
+    """Which candidates (rows of cands (N, K)) improve on `current` (K,) as pick rules see
+    objectives (capped and rounded, `as_picked`): at least as good on every task, better
+    on one, and every floor `current` reaches still reached."""
+    cands = np.atleast_2d(np.asarray(cands, dtype=np.float64))
+    current = np.asarray(current, dtype=np.float64)
+    a, b = as_picked(cands, resolution, enough), as_picked(current[None], resolution, enough)
+    ok = (a >= b).all(axis=1) & (a > b).any(axis=1)
+    if floor is not None:
+        kept = current >= floor
+        ok &= (cands[:, kept] >= np.asarray(floor)[kept]).all(axis=1)
+    return ok
+
+
 def pick(
     F: np.ndarray,
     tasks: tuple[str, ...],
@@ -515,9 +549,10 @@ def pick(
     resolution: np.ndarray | None = None,
     enough: np.ndarray | None = None,
     floor: np.ndarray | None = None,
+    nearest: bool = False,
 ) -> int:
     """Index of the design a rule chooses from a front of maximised objectives (N, K)."""
-    return int(pick_order(F, tasks, rule, resolution, enough, floor)[0])
+    return int(pick_order(F, tasks, rule, resolution, enough, floor, nearest)[0])
 
 
 def pick_order(
@@ -527,6 +562,7 @@ def pick_order(
     resolution: np.ndarray | None = None,
     enough: np.ndarray | None = None,
     floor: np.ndarray | None = None,
+    nearest: bool = False,
 ) -> np.ndarray:
     """Front members from most to least preferred by a rule, on maximised objectives (N, K).
 
@@ -540,14 +576,13 @@ def pick_order(
     differences too small to matter (a tenth of a degree of tilt) do not outrank real ones.
     With `floor` (K,), members at or above every task's floor come first (each group in the
     rule's order): a design that does all tasks beats one that excels at three and fails one.
+    With `nearest` too, those that miss a floor come nearest first (smallest largest
+    shortfall, `floor_shortfall`; equal ones in the rule's order): for a pick whose layout
+    and sequences are refined further, which can close a small gap but not a large one.
     """
-    F = np.asarray(F, dtype=np.float64)
-    meets = np.ones(len(F), dtype=bool) if floor is None else (F >= floor).all(axis=1)
-    if enough is not None:
-        F = np.minimum(F, np.asarray(enough, dtype=np.float64))
-    if resolution is not None:
-        res = np.asarray(resolution, dtype=np.float64)
-        F = np.where(res > 0, np.round(F / np.where(res > 0, res, 1.0)) * res, F)
+    F_raw = np.asarray(F, dtype=np.float64)
+    meets = np.ones(len(F_raw), dtype=bool) if floor is None else (F_raw >= floor).all(axis=1)
+    F = as_picked(F_raw, resolution, enough)
     r = _ranks_desc(F)
     worst, total = r.max(axis=1), r.sum(axis=1)
     if rule == "worst-rank":
@@ -561,4 +596,8 @@ def pick_order(
         order = np.lexsort((np.arange(len(F)), worst, -F[:, tasks.index(t)]))
     else:
         raise ValueError(f"unknown pick rule {rule!r} (use worst-rank, rank-sum or best:TASK)")
-    return np.concatenate([order[meets[order]], order[~meets[order]]])
+    rest = order[~meets[order]]
+    if nearest and floor is not None and len(rest):
+        short = floor_shortfall(F_raw[rest], floor)
+        rest = rest[np.argsort(short, kind="stable")]
+    return np.concatenate([order[meets[order]], rest])

@@ -196,6 +196,33 @@ def _move_keeps_buildable(hg: HalfGraph, full: np.ndarray, o: int, c_new: int) -
     return True
 
 
+def _boundary_moves(hg: HalfGraph, full: np.ndarray) -> list[tuple[int, int]]:
+    """Every (orbit, channel) move of a boundary orbit to a channel one of its beam's
+    neighbours has (a self-mirrored orbit only to self-mirrored channels); whether a move
+    keeps the map buildable is `_move_keeps_buildable`'s question."""
+    moves = []
+    for o in range(hg.n_orbits):
+        nb = full[hg.neighbours[hg.reps[o]]]
+        chans = np.unique(nb[(nb >= 0) & (nb != full[hg.reps[o]])])
+        if hg.self_orbit[o]:
+            chans = chans[hg.channel_mirror[chans] == chans]
+        moves.extend((o, int(c)) for c in chans)
+    return moves
+
+
+def neighbour_layouts(hg: HalfGraph, half: np.ndarray) -> list[np.ndarray]:
+    """Every buildable half assignment one channel move away from `half` (the moves
+    `mutate_channels` draws from), in a fixed order (by orbit, then channel)."""
+    full = hg.expand(half)
+    out = []
+    for o, c in _boundary_moves(hg, full):
+        if _move_keeps_buildable(hg, full, o, c):
+            moved = half.copy()
+            moved[o] = c
+            out.append(moved)
+    return out
+
+
 def mutate_channels(
     hg: HalfGraph, half: np.ndarray, rng: np.random.Generator, n_moves: int = 1
 ) -> tuple[np.ndarray, int]:
@@ -205,13 +232,7 @@ def mutate_channels(
     made = 0
     for _ in range(n_moves):
         full = hg.expand(half)
-        moves = []
-        for o in range(hg.n_orbits):
-            nb = full[hg.neighbours[hg.reps[o]]]
-            chans = np.unique(nb[(nb >= 0) & (nb != full[hg.reps[o]])])
-            if hg.self_orbit[o]:
-                chans = chans[hg.channel_mirror[chans] == chans]
-            moves.extend((o, int(c)) for c in chans)
+        moves = _boundary_moves(hg, full)
         if not moves:
             break
         for i in rng.permutation(len(moves)).tolist():

@@ -13,6 +13,7 @@ from codesign.commands import evolve as evolve_cmd
 from codesign.evaluate import EvalConfig, Evaluator
 from codesign.ga import GA, GAConfig, Pool, floor_shortfall, pick, pick_order
 from codesign.gene import Gene, GeneSpec, random_gene
+from codesign.symmetry import half_graph
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task
 from export.design_files import load_channels, load_sequences
 from sim.symmetry import channel_problems
@@ -334,6 +335,21 @@ def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
     assert a["members"] == b["members"] and a["evaluations"] == b["evaluations"]
 
 
+def test_evolve_layout_moves_log_their_rounds_and_the_pick_is_real(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    r = _invoke([*_args(out, 2), "--layout-moves", "--no-rrd"])
+    assert r.exit_code == 0, r.output
+    assert "moved the pick's layout" in r.output
+    pareto = json.loads((out / "pareto.json").read_text())
+    rounds = [x for x in pareto["refinement"] if "layout_round" in x]
+    assert rounds and all(x["neighbours"] > 0 for x in rounds)
+    cmap = load_channels(out / "channels.json", SMALL)  # a moved layout is still buildable
+    assert channel_problems(SMALL, cmap.channels) == []
+    plain = tmp_path / "plain"
+    r = _invoke([*_args(plain, 2), "--no-rrd"])
+    assert "moved the pick's layout" not in r.output
+
+
 def test_ctrl_c_keeps_the_last_generation(tmp_path: Path, monkeypatch) -> None:
     calls = {"n": 0}
     real = evolve_cmd.GA._evaluate
@@ -437,6 +453,126 @@ def test_refinement_climbs_from_several_starts_and_keeps_the_best_end() -> None:
         assert np.allclose(fake([new], None, None)[0], F)
         ends[starts] = F[0]
     assert ends == {1: 20.0, 3: 25.0}
+
+
+def test_nearest_orders_designs_short_of_a_floor_by_how_short() -> None:
+    tasks = ("a", "b")
+    floor = np.array([0.5, -10.0])
+    F = np.array([[2.0, -9.0], [1.0, -20.0], [0.1, -1.0], [0.9, -11.0], [0.95, -11.0]])
+    # shortfalls: 0 (meets both), 1 (b: 10 of 10), 0.8 (a: 0.4 of 0.5), 0.1, 0.1
+    order = pick_order(F, tasks, floor=floor, nearest=True).tolist()
+    assert order == [0, 4, 3, 2, 1]  # 4 before 3: the rule's order (better on a)
+    # none reaching both: X is 0.05 short on b, Y 0.1 on a, Z 0.6 on a
+    G = np.array([[1.0, -10.5], [0.45, -1.0], [0.2, -2.0]])
+    assert pick_order(G, tasks, floor=floor).tolist() == [1, 0, 2]  # Y's worst rank is best
+    assert pick_order(G, tasks, floor=floor, nearest=True).tolist() == [0, 1, 2]
+    assert pick(G, tasks, floor=floor, nearest=True) == 0
+    assert pick_order(F, tasks, nearest=True).tolist() == pick_order(F, tasks).tolist()
+
+
+def test_improves_sees_objectives_as_the_pick_rules_do() -> None:
+    from codesign.ga import improves
+
+    res, enough = np.array([0.01, 1.0]), np.array([np.inf, -2.5])
+    cur = np.array([0.50, -6.0])
+    cands = np.array([
+        [0.52, -6.0],   # better forward, same turn: improves
+        [0.502, -6.0],  # forward better by less than its resolution: not
+        [0.60, -7.0],   # a trade: not
+        [0.50, -1.0],   # turn better: improves
+        [0.50, -6.0],   # equal: not
+    ])  # fmt: skip
+    assert improves(cands, cur, res, enough).tolist() == [True, False, False, True, False]
+    # past `enough` a better turn is no better
+    assert not improves(np.array([[0.5, -0.1]]), np.array([0.5, -2.0]), res, enough)[0]
+    # a floor the current reaches must stay reached, even where the rounded view cannot tell
+    floor = np.array([0.5, -10.0])
+    assert improves(np.array([[0.5, -5.0]]), cur, res, enough, floor)[0]
+    assert not improves(np.array([[0.498, -5.0]]), cur, res, enough, floor)[0]
+    # one the current misses need not be reached
+    assert improves(np.array([[0.6, -20.0]]), np.array([0.5, -20.0]), res, enough, floor)[0]
+
+
+def test_layout_refinement_moves_channels_and_its_objectives_are_real() -> None:
+    from codesign.commands.evolve import pick_scales
+    from codesign.gene import neighbour_layouts
+    from codesign.refine import refine_layout
+
+    tasks = TASK_NAMES
+    ga, ev = _ga(seed=4)
+    with ev:
+        _run(ga, 2)
+        i = int(np.argmax(ga.archive.F[:, 0]))
+        g, f = ga.archive.genes[i], ga.archive.F[i]
+        new, F, n, log = refine_layout(
+            g, f, tasks, ev, 0, 2, lambda h: neighbour_layouts(ga.hg, h),
+            pick_scales(SMALL, tasks), restarts=2,
+        )  # fmt: skip
+        again = ev([new], np.random.SeedSequence(9))[0]
+    assert np.allclose(again, F)  # the moved design's objectives are its own
+    assert n >= len(tasks) * log[0]["neighbours"] and 1 <= len(log) <= 2
+    moves = sum("objectives" in r for r in log)
+    assert int((new.half != g.half).sum()) <= moves
+    if moves == 0:
+        assert np.array_equal(F, f) and np.array_equal(new.half, g.half)
+
+
+def _layout_fake(orig: np.ndarray, lure: int):
+    """forward: orbits on channel 0 + the first sequence bit, +10 for moving orbit `lure`;
+    lower: 1 while orbit `lure` keeps its channel, else 0."""
+
+    def fake(genes, seed, tasks):
+        out = []
+        for g in genes:
+            lured = g.half[lure] != orig[lure]
+            if tasks[0] == "forward":
+                out.append((g.half == 0).sum() + float(g.sequences[0][0, 0]) + 10.0 * lured)
+            else:
+                out.append(0.0 if lured else 1.0)
+        return np.array(out, dtype=np.float64)[:, None]
+
+    return fake
+
+
+def test_layout_refinement_keeps_posture_floors_and_verifies_by_refining() -> None:
+    from codesign.gene import neighbour_layouts
+    from codesign.refine import refine_layout
+
+    hg = half_graph(SMALL)
+    spec = GeneSpec(tasks=("forward", "lower"), n_steps=2)
+    gene = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)._random(1)[0]
+    gene.half = gene.half.copy()
+    gene.sequences[:, 0, 0] = False
+    nbs = neighbour_layouts(hg, gene.half)
+    lure = int(np.flatnonzero(nbs[0] != gene.half)[0])  # a move the fake rewards on forward
+    fake = _layout_fake(gene.half.copy(), lure)
+    f = np.array([fake([Gene(gene.half, gene.sequences[k : k + 1])], None, (t,))[0, 0]
+                  for k, t in enumerate(spec.tasks)])  # fmt: skip
+    scales = (np.zeros(2), np.full(2, np.inf), np.array([-np.inf, 0.5]))  # lowering's floor
+    new, F, n, log = refine_layout(
+        gene, f, spec.tasks, fake, 0, 4, lambda h: neighbour_layouts(hg, h), scales,
+        verify=1, restarts=4,
+    )  # fmt: skip
+    assert new.half[lure] == gene.half[lure]  # the lure (+10 forward, no lowering) is refused
+    assert F[1] == 1.0 and F[0] > f[0]
+    assert new.sequences[0][0, 0]  # the verification's refinement set the bit
+    for k, t in enumerate(spec.tasks):  # each kept sequence gives the kept objective
+        assert F[k] == fake([Gene(new.half, new.sequences[k : k + 1])], None, (t,))[0, 0]
+    assert log[0]["neighbours"] == len(nbs) and len(log[0]["verified"]) == 1
+    assert all(len(r["verified"]) <= 1 for r in log)
+    assert int((new.half != gene.half).sum()) <= sum("objectives" in r for r in log)
+    assert n > 2 * len(nbs)  # the screen, then the refinement
+    # a layout no neighbour beats on any task ends the climb at once, unmoved
+    top = Gene(new.half, new.sequences, None)
+    best = np.array([fake([Gene(top.half, top.sequences[k : k + 1])], None, (t,))[0, 0]
+                     for k, t in enumerate(spec.tasks)])  # fmt: skip
+    nb_f = [fake([Gene(h, top.sequences[:1])], None, ("forward",))[0, 0] for h in
+            neighbour_layouts(hg, top.half) if h[lure] == top.half[lure]]  # fmt: skip
+    if max(nb_f, default=-np.inf) <= best[0]:
+        _, F2, _, log2 = refine_layout(
+            top, best, spec.tasks, fake, 0, 4, lambda h: neighbour_layouts(hg, h), scales, verify=1
+        )
+        assert np.array_equal(F2, best) and log2[-1]["verified"] == []
 
 
 def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) -> None:

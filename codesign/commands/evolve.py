@@ -17,8 +17,8 @@ import numpy as np
 
 from codesign.evaluate import EvalConfig, Evaluator, replay
 from codesign.ga import GA, GAConfig, front_of, pick, pick_order
-from codesign.gene import Gene, GeneSpec
-from codesign.refine import refine_sequences
+from codesign.gene import Gene, GeneSpec, neighbour_layouts
+from codesign.refine import refine_layout, refine_sequences
 from codesign.symmetry import half_graph
 from codesign.tasks import get_task
 from export.design_files import Sequence, channel_map, save_channels, save_sequences
@@ -30,10 +30,14 @@ DEFAULT_TASKS = "forward,turn_left,lower,tilt"
 GA_SHARE = 0.6  # of --max-minutes for the GA; the rest is kept for refinement and replays
 DEFAULT_SPECIALIST_GENERATIONS = 16  # per task (GAConfig's own default is 0: none)
 DEFAULT_SPECIALIST_EXTRA = 0  # more for a task whose specialists are still below its floor
-CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest polishes the pick
+CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest for the pick
 RESTARTS = 128  # random sequences per task tried on each refined candidate first
 POLISH_RESTARTS = 256  # random sequences per task tried on the pick before its polish
 POLISH_STARTS = 3  # climbs per task in the polish (its best sequence and two restarts)
+# With --layout-moves: the candidates' share, then that of the time left moving the pick's layout
+LAYOUT_CANDIDATE_SHARE, LAYOUT_SHARE = 0.45, 0.5
+LAYOUT_VERIFY = 2  # neighbouring layouts of the pick refined per round of its layout moves
+LAYOUT_RESTARTS = 32  # random sequences per task tried on each of them first
 
 
 def pick_scales(truss: Truss, tasks: tuple[str, ...]) -> tuple[np.ndarray, ...]:
@@ -141,28 +145,47 @@ def _write_rrd(path: Path, truss: Truss, history: Path, cmap, trajs: dict) -> No
 
 
 def _refine(
-    ga: GA, ev: Evaluator, rule: str, rounds: int, n_cand: int, deadline: float
+    ga: GA,
+    ev: Evaluator,
+    rule: str,
+    rounds: int,
+    n_cand: int,
+    deadline: float,
+    layout_moves: bool = False,
 ) -> tuple[int, list[dict]]:
     """Refine `n_cand` candidates: the front's best design on each task, then the rule's
     first picks (each refined design replaces its original; together they get
     `CANDIDATE_SHARE` of the time left before `deadline`, monotonic seconds, inf = none):
     `RESTARTS` random sequences per task, held states, then hill climbing. Then drop front
-    members the refined ones now dominate, pick again from the whole front, and polish the
-    pick for the rest of the time: `POLISH_RESTARTS` more random sequences per task, then
-    `POLISH_STARTS` climbs per task with single and paired flips. A task's best layout is a
+    members the refined ones now dominate and pick again from the whole front. With
+    `layout_moves` (candidates then get `LAYOUT_CANDIDATE_SHARE`), move
+    the pick's layout (`refine_layout`, `LAYOUT_SHARE` of the time left: each round screens
+    every one-move neighbour with the pick's sequences and refines the `LAYOUT_VERIFY` most
+    promising, `LAYOUT_RESTARTS` random sequences per task first), pick again, and polish
+    the pick for the rest of the time: `POLISH_RESTARTS` more random sequences per task, then
+    `POLISH_STARTS` climbs per task with single and paired flips. Why the layout moves: the
+    table's one lowering layout of a run walked 0.69 m at best, while a neighbour one
+    channel move away, lowering as well, walked 0.81 m and another 0.85 m once re-tuned
+    (offline, seed 0's committed design). A task's best layout is a
     candidate because random restarts often give it good sequences for the other tasks (the
     table's best lowering layout also walks 0.68 m with one of 512 random gaits)."""
     tasks = ga.spec.tasks
-    ranked = pick_order(ga.archive.F, tasks, rule, *pick_scales(ga.truss, tasks)).tolist()
+    scales = pick_scales(ga.truss, tasks)
+
+    def choose() -> int:  # the rule's pick; with layout moves, nearest its floors first
+        return pick(ga.archive.F, tasks, rule, *scales, nearest=layout_moves)
+
+    ranked = pick_order(ga.archive.F, tasks, rule, *scales, nearest=layout_moves).tolist()
     firsts = [int(np.argmax(ga.archive.F[:, k])) for k in range(len(tasks))]
     order = np.array(list(dict.fromkeys(firsts + ranked))[:n_cand], dtype=np.int64)
     logs: dict[int, list[dict]] = {}
-    share_end = time.monotonic() + CANDIDATE_SHARE * (deadline - time.monotonic())
+    share = LAYOUT_CANDIDATE_SHARE if layout_moves else CANDIDATE_SHARE
+    share_end = time.monotonic() + share * (deadline - time.monotonic())
 
-    def refine(i: int, n: int, until: float, label: str, **kw) -> None:
+    def refine(i: int, n: int, until: float, label: str, how=refine_sequences, **kw) -> None:
         before = ga.archive.F[i].copy()
-        gene, F, used, log = refine_sequences(
-            ga.archive.genes[i], before, tasks, ev, ga.seed + n, rounds,
+        gene, F, used, log = how(
+            ga.archive.genes[i], before, tasks, ev, ga.seed + n, rounds=rounds,
             should_stop=lambda: time.monotonic() > until, **kw,
         )  # fmt: skip
         ga.archive.genes[i], ga.archive.F[i] = gene, F
@@ -178,16 +201,25 @@ def _refine(
                mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
     refined = {ga.archive.genes[i].key() for i in order.tolist()}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng, ga.floor)  # drop what it beat
-    chosen = pick(ga.archive.F, tasks, rule, *pick_scales(ga.truss, tasks))
+    chosen = choose()
     if ga.archive.genes[chosen].key() not in refined:
         click.echo("note: the final pick is a front member that was not refined")
+    if layout_moves and time.monotonic() < deadline:
+        until = time.monotonic() + LAYOUT_SHARE * (deadline - time.monotonic())
+        refine(chosen, len(order) + 1, until, "moved the pick's layout", how=refine_layout,
+               neighbours=lambda half: neighbour_layouts(ga.hg, half),
+               scales=scales, rule=rule, verify=LAYOUT_VERIFY,
+               deadline=until, restarts=LAYOUT_RESTARTS,
+               mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
+        ga.archive = front_of(ga.archive, len(ga.archive), ga.rng, ga.floor)
+        chosen = choose()
     if time.monotonic() < deadline:
         refine(chosen, len(order), deadline, "polished the pick", pairs=True, held=False,
                restarts=POLISH_RESTARTS, starts=POLISH_STARTS,
                mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
         ga.archive = front_of(ga.archive, len(ga.archive), ga.rng, ga.floor)
-        chosen = pick(ga.archive.F, tasks, rule, *pick_scales(ga.truss, tasks))
-    log = [{"candidate": n + 1, **r} for n, lg in sorted(logs.items()) for r in lg]
+        chosen = choose()
+    log = [{"candidate": n + 1, **r} for n, lg in logs.items() for r in lg]  # as they ran
     return chosen, log
 
 
@@ -299,11 +331,17 @@ def _line(h: dict, total: int, dt: float) -> str:
     show_default=True,
     help="How many of the rule's first picks to refine before the final pick.",
 )
+@click.option(
+    "--layout-moves",
+    is_flag=True,
+    help="After the candidates, move the pick's channel layout one channel at a time, "
+    "re-tuning the sequences of the most promising neighbours (see codesign/refine.py).",
+)
 @click.option("--no-rrd", is_flag=True, help="Skip evolve.rrd.")
 def evolve(truss_path, tasks, population, generations, specialist_generations, specialist_extra,
            loop_generations,
            n_steps, contraction, seed, workers, out_dir, resume, rule, max_minutes,
-           feasible_first, random_search, refine_rounds, refine_candidates,
+           feasible_first, random_search, refine_rounds, refine_candidates, layout_moves,
            no_rrd) -> None:  # fmt: skip
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
     truss = load_truss(truss_path)
@@ -371,7 +409,9 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, s
             snapshot = (list(ga.archive.genes), ga.archive.F.copy(), ga.evaluations)
             try:
                 deadline = t0 + max_minutes * 60 if max_minutes > 0 else float("inf")
-                chosen, log = _refine(ga, ev, rule, refine_rounds, refine_candidates, deadline)
+                chosen, log = _refine(
+                    ga, ev, rule, refine_rounds, refine_candidates, deadline, layout_moves
+                )
             except KeyboardInterrupt:
                 stopped = "Ctrl-C"
                 ga.archive.genes, ga.archive.F, ga.evaluations = snapshot
