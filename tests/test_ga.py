@@ -541,7 +541,6 @@ def test_layout_refinement_keeps_posture_floors_and_verifies_by_refining() -> No
     hg = half_graph(SMALL)
     spec = GeneSpec(tasks=("forward", "lower"), n_steps=2)
     gene = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)._random(1)[0]
-    gene.half = gene.half.copy()
     gene.sequences[:, 0, 0] = False
     nbs = neighbour_layouts(hg, gene.half)
     lure = int(np.flatnonzero(nbs[0] != gene.half)[0])  # a move the fake rewards on forward
@@ -568,11 +567,11 @@ def test_layout_refinement_keeps_posture_floors_and_verifies_by_refining() -> No
                      for k, t in enumerate(spec.tasks)])  # fmt: skip
     nb_f = [fake([Gene(h, top.sequences[:1])], None, ("forward",))[0, 0] for h in
             neighbour_layouts(hg, top.half) if h[lure] == top.half[lure]]  # fmt: skip
-    if max(nb_f, default=-np.inf) <= best[0]:
-        _, F2, _, log2 = refine_layout(
-            top, best, spec.tasks, fake, 0, 4, lambda h: neighbour_layouts(hg, h), scales, verify=1
-        )
-        assert np.array_equal(F2, best) and log2[-1]["verified"] == []
+    assert max(nb_f, default=-np.inf) <= best[0]  # the climb above ended at such a layout
+    _, F2, _, log2 = refine_layout(
+        top, best, spec.tasks, fake, 0, 4, lambda h: neighbour_layouts(hg, h), scales, verify=1
+    )
+    assert np.array_equal(F2, best) and log2[-1]["verified"] == []
 
 
 def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) -> None:
