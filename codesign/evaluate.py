@@ -172,7 +172,7 @@ def replay(
     task_name: str,
     seconds: float | None = None,
     contraction: np.ndarray | None = None,
-    record_every_s: float = 0.25,
+    record_every_s: float = RECORD_EVERY_S,
 ) -> tuple[Trajectory, dict[str, float]]:
     """Replay one design's task in float64 and return its trajectory and physical measures."""
     task = get_task(task_name)

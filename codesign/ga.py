@@ -518,7 +518,8 @@ def as_picked(
         F = np.minimum(F, np.asarray(enough, dtype=np.float64))
     if resolution is not None:
         res = np.asarray(resolution, dtype=np.float64)
-        F = np.where(res > 0, np.round(F / np.where(res > 0, res, 1.0)) * res, F)
+        unit = np.where(res > 0, res, 1.0)
+        F = np.where(res > 0, np.round(F / unit) * unit, F)
     return F
 
 

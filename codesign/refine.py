@@ -187,8 +187,11 @@ def refine_layout(
     the moved gene, its objectives, the number of evaluations and the log. The sequence
     polish (`refine_sequences`) cannot leave a layout; this can.
 
-    Each round screens every neighbouring layout (`neighbours(half)`, one channel move) on
-    every task with the gene's own sequences (one batch per task). Sequences tuned for the
+    Each round screens every neighbouring layout (`neighbours(half)`, one channel move) with
+    the gene's own sequences, one batch per task: first the posture floors the gene reaches,
+    then the other tasks on the neighbours that keep them (the table's lowering layouts lose
+    the floor with about half of their moves, and a gait rollout costs two to three posture
+    ones). Sequences tuned for the
     old layout can fail on a new one where a re-tuned gait would not (on the table, a move
     whose carried gait walked 0.85 m instead of 0.69 fell over turning with the carried turn,
     and turned within 0.01 degree once re-tuned), so the screen only nominates: for each
@@ -216,14 +219,17 @@ def refine_layout(
         if not layouts or should_stop() or time.monotonic() > deadline:
             break
         N, K = len(layouts), len(tasks)
-        Fn = np.empty((N, K))
-        for k, name in enumerate(tasks):
-            genes = [Gene(h, gene.sequences[k : k + 1], gene.contraction) for h in layouts]
-            n_eval += N
-            ss = np.random.SeedSequence(seed, spawn_key=(5, r, k))
-            Fn[:, k] = evaluate(genes, ss, (name,))[:, 0]
+        Fn = np.full((N, K), -np.inf)  # -inf: not screened (it lost a posture floor first)
         keep = pose & (F >= floor)
-        ok = (Fn[:, keep] >= floor[keep]).all(axis=1)
+        ok = np.ones(N, dtype=bool)
+        for k in sorted(range(K), key=lambda k: not keep[k]):  # the floors to keep first
+            idx = np.flatnonzero(ok)
+            genes = [Gene(layouts[j], gene.sequences[k : k + 1], gene.contraction) for j in idx]
+            n_eval += len(idx)
+            ss = np.random.SeedSequence(seed, spawn_key=(5, r, k))
+            Fn[idx, k] = evaluate(genes, ss, (tasks[k],))[:, 0] if len(idx) else []
+            if keep[k]:
+                ok &= Fn[:, k] >= floor[k]
         gain = (as_picked(Fn, resolution, enough) - as_picked(F[None], resolution, enough)) / unit
         nominees: dict[int, float] = {}
         for k in range(K):
@@ -232,7 +238,8 @@ def refine_layout(
                 j = int(cand[np.argmax(Fn[cand, k])])
                 nominees[j] = max(nominees.get(j, 0.0), float(gain[j, k]))
         chosen = sorted(nominees, key=lambda j: (-nominees[j], j))[:verify]
-        record: dict = {"layout_round": r + 1, "neighbours": N, "verified": []}
+        record: dict = {"layout_round": r + 1, "neighbours": N, "kept_floors": int(ok.sum()),
+                        "verified": []}  # fmt: skip
         log.append(record)
         if not chosen:
             break

@@ -384,6 +384,10 @@ def test_simulate_replays_a_designed_task(tmp_path: Path) -> None:
     pareto = json.loads((out / "pareto.json").read_text())
     replayed = pareto["chosen_replay"]["_ga_turn"]["objective"]
     assert f"objective {replayed:.4g} deg" in r.output
+    for task in TASK_NAMES:  # every measure as evolve replayed it (same frames: largest tilt...)
+        r = CliRunner().invoke(cli, [*args[:-1], task], catch_exceptions=False)
+        line = evolve_cmd.format_measures(task, pareto["chosen_replay"][task])
+        assert "  " + line in r.output.splitlines(), (task, line, r.output)
     bad = CliRunner().invoke(cli, [*args[:-1], "fly"])
     assert bad.exit_code != 0 and "no sequence for 'fly'" in bad.output
 
@@ -453,6 +457,54 @@ def test_refinement_climbs_from_several_starts_and_keeps_the_best_end() -> None:
         assert np.allclose(fake([new], None, None)[0], F)
         ends[starts] = F[0]
     assert ends == {1: 20.0, 3: 25.0}
+
+
+def test_only_candidates_that_hold_the_postures_are_refined_further() -> None:
+    from collections import Counter
+
+    spec = GeneSpec(tasks=("forward", "lower"), n_steps=2)
+    ga = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)
+    genes, seen = [], set()
+    while len(genes) < 6:  # six layouts, no two alike
+        g = ga._random(1)[0]
+        if g.half.tobytes() not in seen:
+            seen.add(g.half.tobytes())
+            genes.append(g)
+    holders = {genes[1].half.tobytes(), genes[4].half.tobytes()}  # only they can lower
+    calls: Counter = Counter()
+
+    def fake(gs, seed, tasks):  # forward: bits set; lower: 1 m when held on a holder layout
+        out = []
+        for g in gs:
+            calls[g.half.tobytes(), tasks[0]] += 1
+            seq = g.sequences[0]
+            if tasks[0] == "forward":
+                out.append(float(seq.sum()))
+            else:
+                out.append(float((seq == seq[0]).all() and g.half.tobytes() in holders))
+        return np.array(out, dtype=np.float64)[:, None]
+
+    for g in genes:  # none lowers with the sequence it came with
+        g.sequences[1] = False
+        g.sequences[1][0, 0] = True
+    F = np.array([[fake([Gene(g.half, g.sequences[k : k + 1])], None, (t,))[0, 0]
+                   for k, t in enumerate(spec.tasks)] for g in genes])  # fmt: skip
+    assert (F[:, 1] == 0).all() and get_task("lower").floor_for(SMALL) < 1.0
+    ga.archive = Pool(genes, F)
+    before, used = dict(calls), ga.evaluations
+    chosen, log = evolve_cmd._refine(ga, fake, "worst-rank", 3, 6, np.inf)
+    n_held = 2**SMALL.n_channels
+    for g in genes:
+        key = g.half.tobytes()
+        new_calls = {t: calls[key, t] - before.get((key, t), 0) for t in spec.tasks}
+        if key in holders:  # held states, then restarts and climbing
+            assert new_calls["forward"] >= evolve_cmd.RESTARTS
+        else:  # the held states alone
+            assert new_calls == {"forward": 0, "lower": n_held}
+    assert ga.archive.genes[chosen].half.tobytes() in holders
+    assert ga.archive.F[chosen, 1] == 1.0
+    assert [r["candidate"] for r in log if "held_state" in r] == list(range(1, 7))
+    assert ga.evaluations - used == sum(calls.values()) - sum(before.values())
 
 
 def test_nearest_orders_designs_short_of_a_floor_by_how_short() -> None:
@@ -558,6 +610,8 @@ def test_layout_refinement_keeps_posture_floors_and_verifies_by_refining() -> No
     for k, t in enumerate(spec.tasks):  # each kept sequence gives the kept objective
         assert F[k] == fake([Gene(new.half, new.sequences[k : k + 1])], None, (t,))[0, 0]
     assert log[0]["neighbours"] == len(nbs) and len(log[0]["verified"]) == 1
+    assert log[0]["kept_floors"] == sum(h[lure] == gene.half[lure] for h in nbs)  # the rest
+    # were never screened on forward, so the lure's +10 there was not even seen
     assert all(len(r["verified"]) <= 1 for r in log)
     assert int((new.half != gene.half).sum()) <= sum("objectives" in r for r in log)
     assert n > 2 * len(nbs)  # the screen, then the refinement

@@ -34,8 +34,8 @@ CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest for
 RESTARTS = 128  # random sequences per task tried on each refined candidate first
 POLISH_RESTARTS = 256  # random sequences per task tried on the pick before its polish
 POLISH_STARTS = 3  # climbs per task in the polish (its best sequence and two restarts)
-# With --layout-moves: the candidates' share, then that of the time left moving the pick's layout
-LAYOUT_CANDIDATE_SHARE, LAYOUT_SHARE = 0.45, 0.5
+# With --layout-moves: the share of the time after the candidates for moving the pick's layout
+LAYOUT_SHARE = 0.5
 LAYOUT_VERIFY = 2  # neighbouring layouts of the pick refined per round of its layout moves
 LAYOUT_RESTARTS = 32  # random sequences per task tried on each of them first
 
@@ -155,10 +155,15 @@ def _refine(
 ) -> tuple[int, list[dict]]:
     """Refine `n_cand` candidates: the front's best design on each task, then the rule's
     first picks (each refined design replaces its original; together they get
-    `CANDIDATE_SHARE` of the time left before `deadline`, monotonic seconds, inf = none):
-    `RESTARTS` random sequences per task, held states, then hill climbing. Then drop front
-    members the refined ones now dominate and pick again from the whole front. With
-    `layout_moves` (candidates then get `LAYOUT_CANDIDATE_SHARE`), move
+    `CANDIDATE_SHARE` of the time left before `deadline`, monotonic seconds, inf = none).
+    Triage first: every candidate tries every held valve state on the posture tasks, and
+    only those that then reach every posture floor (all of them when none does) go on:
+    `RESTARTS` random sequences per task, then hill climbing, each with an equal share of
+    the time. Why: on the table a layout that cannot hold the tabletop 20 % lower never
+    gets there by climbing, and the pick needs it; the one candidate that could (seed 0,
+    0.155 m) ran out of time 1.4 degrees short of the turn floor while five that could not
+    lower took the other five sixths. Then drop front members the refined ones now
+    dominate and pick again from the whole front. With `layout_moves`, move
     the pick's layout (`refine_layout`, `LAYOUT_SHARE` of the time left: each round screens
     every one-move neighbour with the pick's sequences and refines the `LAYOUT_VERIFY` most
     promising, `LAYOUT_RESTARTS` random sequences per task first), pick again, and polish
@@ -178,28 +183,40 @@ def _refine(
     ranked = pick_order(ga.archive.F, tasks, rule, *scales, nearest=layout_moves).tolist()
     firsts = [int(np.argmax(ga.archive.F[:, k])) for k in range(len(tasks))]
     order = np.array(list(dict.fromkeys(firsts + ranked))[:n_cand], dtype=np.int64)
-    logs: dict[int, list[dict]] = {}
-    share = LAYOUT_CANDIDATE_SHARE if layout_moves else CANDIDATE_SHARE
-    share_end = time.monotonic() + share * (deadline - time.monotonic())
+    records: list[dict] = []  # as they ran
+    share_end = time.monotonic() + CANDIDATE_SHARE * (deadline - time.monotonic())
 
     def refine(i: int, n: int, until: float, label: str, how=refine_sequences, **kw) -> None:
         before = ga.archive.F[i].copy()
         gene, F, used, log = how(
-            ga.archive.genes[i], before, tasks, ev, ga.seed + n, rounds=rounds,
-            should_stop=lambda: time.monotonic() > until, **kw,
+            ga.archive.genes[i], before, tasks, ev, ga.seed + n,
+            should_stop=lambda: time.monotonic() > until, **{"rounds": rounds, **kw},
         )  # fmt: skip
         ga.archive.genes[i], ga.archive.F[i] = gene, F
         ga.evaluations += used
         ga.best_ever = np.maximum(ga.best_ever, F)
-        logs.setdefault(n, []).extend(log)
+        records.extend({"candidate": n + 1, **r} for r in log)
         pairs = "  ".join(f"{t} {a:.3g}->{b:.3g}" for t, a, b in zip(tasks, before, F, strict=True))
         click.echo(f"{label} ({len(log)} rounds, {used} evaluations): {pairs}")
 
-    for n, i in enumerate(order.tolist()):
-        until = time.monotonic() + (share_end - time.monotonic()) / (len(order) - n)
-        refine(i, n, until, f"refined candidate {n + 1}/{len(order)}", restarts=RESTARTS,
-               mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
-    refined = {ga.archive.genes[i].key() for i in order.tolist()}
+    for n, i in enumerate(order.tolist()):  # triage: which candidates can hold the postures
+        refine(i, n, share_end, f"held states of candidate {n + 1}/{len(order)}", rounds=0)
+    pose = np.array([get_task(t).pose for t in tasks])
+    holds = [n for n, i in enumerate(order.tolist())
+             if (ga.archive.F[i, pose] >= scales[2][pose]).all()]  # fmt: skip
+    if holds:
+        names = ", ".join(str(n + 1) for n in holds)
+        click.echo(f"candidate{'s' * (len(holds) > 1)} {names} of {len(order)} reach"
+                   f"{'es' * (len(holds) == 1)} every posture floor with a held state: "
+                   "only they are refined further")  # fmt: skip
+    else:
+        holds = list(range(len(order)))
+        click.echo("no candidate reaches every posture floor with a held state: all are refined")
+    for m, n in enumerate(holds):
+        until = time.monotonic() + (share_end - time.monotonic()) / (len(holds) - m)
+        refine(int(order[n]), n, until, f"refined candidate {n + 1}/{len(order)}",
+               restarts=RESTARTS, held=False, mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
+    refined = {ga.archive.genes[int(order[n])].key() for n in holds}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng, ga.floor)  # drop what it beat
     chosen = choose()
     if ga.archive.genes[chosen].key() not in refined:
@@ -219,8 +236,7 @@ def _refine(
                mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
         ga.archive = front_of(ga.archive, len(ga.archive), ga.rng, ga.floor)
         chosen = choose()
-    log = [{"candidate": n + 1, **r} for n, lg in logs.items() for r in lg]  # as they ran
-    return chosen, log
+    return chosen, records
 
 
 def _interrupt(signum: int, frame: object) -> None:

@@ -75,7 +75,10 @@ def default_channels(truss: Truss) -> np.ndarray:
 )
 @click.option("--task", default=None, help="Task whose sequence to play; prints its measures.")
 @click.option(
-    "--sample-seconds", type=float, default=0.1, show_default=True, help="Recording interval."
+    "--sample-seconds",
+    type=float,
+    default=None,
+    help="Recording interval [0.1 s; with --task 0.25 s, the frames the GA measures tasks on].",
 )
 @click.option(
     "--out", type=click.Path(dir_okay=False), default=None, help="Write times/positions to .npz."
@@ -126,6 +129,10 @@ def simulate(
     else:
         pat = parse_pattern(pattern, truss.n_channels)
     seconds = seconds or 12.0
+    if sample_seconds is None:
+        from codesign.evaluate import RECORD_EVERY_S
+
+        sample_seconds = RECORD_EVERY_S if task else 0.1
     sim = Simulator(truss, channels[None], contraction=contraction)
     if contraction is None:
         sim.reset(settled_start(truss))
