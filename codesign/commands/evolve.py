@@ -208,7 +208,7 @@ def _refine(
         names = ", ".join(str(n + 1) for n in holds)
         click.echo(f"candidate{'s' * (len(holds) > 1)} {names} of {len(order)} reach"
                    f"{'es' * (len(holds) == 1)} every posture floor with a held state: "
-                   "only they are refined further")  # fmt: skip
+                   f"only {'they are' if len(holds) > 1 else 'it is'} refined further")  # fmt: skip
     else:
         holds = list(range(len(order)))
         click.echo("no candidate reaches every posture floor with a held state: all are refined")
