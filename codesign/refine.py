@@ -3,8 +3,9 @@
 Given a channel map, task k's objective depends only on sequence k, so the sequences can be
 improved one task at a time without any trade-off between tasks. Each round evaluates every
 single-bit flip of every still-improving task's sequence as one batch and keeps the best
-flip when it beats the current sequence; with `pairs`, when none does, every pair of flips
-(276 on the table's 4 x 6 bits) gets one batch; a task stops when neither improves (a local
+flip when it beats the current sequence; with `pairs`, when none does, the pairs of flips
+(276 on the table's 4 x 6 bits) are tried in random order, `PAIR_CHUNK` a batch, and the
+best of the first batch that holds a better sequence is kept; a task stops when neither improves (a local
 optimum of both neighbourhoods) or its time is up. Pose tasks
 (`Task.pose`: lower, tilt) first try holding each of the 2^C valve states for the whole
 rollout, the smoothest way into a posture (a table lowering level). With `restarts` R, every
@@ -30,6 +31,11 @@ import numpy as np
 
 from codesign.gene import Gene
 from codesign.tasks import get_task
+
+# Pair flips per batch when climbing (276 on the table's 4 x 6 bits, in random order): a
+# climb far from its optimum finds a better pair in the first batch or two instead of
+# paying for all of them.
+PAIR_CHUNK = 92
 
 TaskEvaluate = Callable[[list[Gene], np.random.SeedSequence, tuple[str, ...]], np.ndarray]
 
@@ -120,41 +126,93 @@ def refine_sequences(
         adopt_best(k, constant_patterns(S, C), (3, k))
         log.append({"round": 0, "held_state": name, "objective": float(F[k])})
 
-    # Climbers [task, sequence, objective]: each task's best, then its next best distinct starts.
-    climbers: list[list] = []
+    # Climbers [task, sequence, objective]: each task's best, then its next best distinct
+    # starts, in rounds that step every task's best climber first, then every task's second:
+    # a deadline mid-round cuts the later starts, not the last tasks' best climbs.
+    per_task: list[list[list]] = []
     for k in range(len(tasks)):
         keys = {gene.sequences[k].tobytes()}
-        climbers.append([k, gene.sequences[k].copy(), F[k]])
+        per_task.append([[k, gene.sequences[k].copy(), F[k]]])
         for f, c in sorted(found[k], key=lambda fc: -fc[0]):
             if len(keys) >= starts:
                 break
             if c.tobytes() not in keys:
                 keys.add(c.tobytes())
-                climbers.append([k, c.copy(), f])
+                per_task[k].append([k, c.copy(), f])
+    climbers = [c[rank] for rank in range(starts) for c in per_task if rank < len(c)]
+    order = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(6,)))
+
+    def step(j: int, r: int) -> bool | None:
+        """One climbing step of climber j: True if it moved, False at a local optimum,
+        None when stopped before it knew. Single flips are one batch; pair flips go in
+        random order, `PAIR_CHUNK` a batch, and the first batch holding a better one wins."""
+        k, seq, f_now = climbers[j]
+        for n_bits in (1, 2)[: 1 + pairs]:
+            cands = single_flips(seq) if n_bits == 1 else double_flips(seq)
+            chunk = len(cands)
+            if n_bits == 2:
+                cands, chunk = cands[order.permutation(len(cands))], PAIR_CHUNK
+            for c0 in range(0, len(cands), chunk):
+                if should_stop():
+                    return None
+                part = cands[c0 : c0 + chunk]
+                f = score(k, part, (2, r, j, n_bits, c0))
+                best = int(np.argmax(f))
+                if f[best] > f_now + 1e-12:
+                    climbers[j][1:] = [part[best], float(f[best])]
+                    return True
+        return False
+
     active = list(range(len(climbers)))
     for r in range(rounds):
         if not active or should_stop():
             break
         improved = []
         for j in list(active):
-            k, seq, f_now = climbers[j]
-            for n_bits, flips in ((1, single_flips), (2, double_flips))[: 1 + pairs]:
-                if should_stop():
-                    break
-                cands = flips(seq)
-                f = score(k, cands, (2, r, j, n_bits))
-                best = int(np.argmax(f))
-                if f[best] > f_now + 1e-12:
-                    climbers[j][1:] = [cands[best], float(f[best])]
-                    improved.append(tasks[k])
-                    break
-            else:
+            moved = step(j, r)
+            if moved:
+                improved.append(tasks[climbers[j][0]])
+            elif moved is False:
                 active.remove(j)
         for k, seq, f_now in climbers:
             if f_now > F[k] + 1e-12:
                 gene.sequences[k], F[k] = seq, f_now
         log.append({"round": r + 1, "improved": sorted(set(improved)),
                     "objectives": dict(zip(tasks, F.tolist(), strict=True))})  # fmt: skip
+    return gene, F, n_eval, log
+
+
+def screen_held(
+    gene: Gene,
+    F: np.ndarray,
+    tasks: tuple[str, ...],
+    evaluate: TaskEvaluate,
+    seed: int,
+    floor: np.ndarray,
+    order: tuple[int, ...],
+    should_stop: Callable[[], bool] = lambda: False,
+) -> tuple[Gene, np.ndarray, int, list[dict]]:
+    """Try every held valve state on the posture tasks `order` (task indices), one after the
+    other, stopping at the first that ends below its `floor` (K,) (or when `should_stop()`);
+    returns the gene with any better held state adopted, its objectives, the number of
+    evaluations and one record per task tried. Screening this way costs a layout that cannot
+    reach the first (scarcest) posture one batch of 2^C rollouts, not one per posture."""
+    gene = gene.copy()
+    F = np.asarray(F, dtype=np.float64).copy()
+    held = constant_patterns(*gene.sequences.shape[1:])
+    n_eval, log = 0, []
+    for k in order:
+        if should_stop():
+            break
+        genes = [Gene(gene.half, h[None], gene.contraction) for h in held]
+        f = evaluate(genes, np.random.SeedSequence(seed, spawn_key=(3, k)), (tasks[k],))[:, 0]
+        n_eval += len(genes)
+        b = int(np.argmax(f))
+        if f[b] > F[k] + 1e-12:
+            gene.sequences[k], F[k] = held[b], f[b]
+        log.append({"round": 0, "held_state": tasks[k], "objective": float(F[k])})
+        if F[k] < floor[k]:
+            break
     return gene, F, n_eval, log
 
 

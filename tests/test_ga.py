@@ -459,17 +459,67 @@ def test_refinement_climbs_from_several_starts_and_keeps_the_best_end() -> None:
     assert ends == {1: 20.0, 3: 25.0}
 
 
+def test_each_round_steps_every_tasks_best_climber_before_any_second_start() -> None:
+    from codesign.refine import refine_sequences
+
+    batches: list[tuple[str, int]] = []
+
+    def fake(genes, seed, tasks):  # more bits set is better: every climb step improves
+        batches.append((tasks[0], len(genes)))
+        return np.array([[float(g.sequences[0].sum())] for g in genes])
+
+    gene = Gene(np.zeros(3, dtype=np.int64), np.zeros((2, 2, 3), dtype=bool))
+    refine_sequences(gene, np.zeros(2), ("_ga_forward", "lower"), fake, 0, rounds=1,
+                     held=False, restarts=4, starts=2)  # fmt: skip
+    climbs = [t for t, n in batches if n == 6]  # single flips of 2 x 3 bits (restarts: 4)
+    assert climbs == ["_ga_forward", "lower", "_ga_forward", "lower"]
+
+
+def test_pair_flips_go_in_random_batches_and_the_first_batch_with_a_better_one_wins(
+    monkeypatch,
+) -> None:
+    import codesign.refine as refine
+
+    # From all-zero 2 x 3 bits only one pair flip scores (1.0); no single flip does.
+    target = np.zeros((2, 3), dtype=bool)
+    target[0, 1] = target[1, 2] = True
+    batches: list[list[float]] = []
+
+    def fake(genes, seed, tasks):
+        batches.append([float((g.sequences[0] == target).all()) for g in genes])
+        return np.array(batches[-1])[:, None]
+
+    monkeypatch.setattr(refine, "PAIR_CHUNK", 4)
+    gene = Gene(np.zeros(3, dtype=np.int64), np.zeros((1, 2, 3), dtype=bool))
+    positions = set()
+    for seed in range(6):
+        batches.clear()
+        new, F, n, log = refine.refine_sequences(gene, np.zeros(1), ("_ga_forward",), fake,
+                                                 seed, rounds=1, pairs=True)  # fmt: skip
+        assert F[0] == 1.0 and (new.sequences[0] == target).all()
+        sizes = [len(b) for b in batches]
+        assert sizes[0] == 6 and all(z <= 4 for z in sizes[1:]) and n == sum(sizes)
+        assert [max(b) for b in batches] == [0.0] * (len(batches) - 1) + [1.0]  # stops there
+        positions.add(len(batches))
+    assert len(positions) > 1  # the order is random: the winner is not always in one batch
+
+
+def _distinct_layouts(ga: GA, n: int) -> list[Gene]:
+    genes, seen = [], set()
+    while len(genes) < n:  # n layouts, no two alike
+        g = ga._random(1)[0]
+        if g.half.tobytes() not in seen:
+            seen.add(g.half.tobytes())
+            genes.append(g)
+    return genes
+
+
 def test_only_candidates_that_hold_the_postures_are_refined_further() -> None:
     from collections import Counter
 
     spec = GeneSpec(tasks=("forward", "lower"), n_steps=2)
     ga = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)
-    genes, seen = [], set()
-    while len(genes) < 6:  # six layouts, no two alike
-        g = ga._random(1)[0]
-        if g.half.tobytes() not in seen:
-            seen.add(g.half.tobytes())
-            genes.append(g)
+    genes = _distinct_layouts(ga, 6)
     holders = {genes[1].half.tobytes(), genes[4].half.tobytes()}  # only they can lower
     calls: Counter = Counter()
 
@@ -505,6 +555,47 @@ def test_only_candidates_that_hold_the_postures_are_refined_further() -> None:
     assert ga.archive.F[chosen, 1] == 1.0
     assert [r["candidate"] for r in log if "held_state" in r] == list(range(1, 7))
     assert ga.evaluations - used == sum(calls.values()) - sum(before.values())
+
+
+def test_the_triage_screens_the_rest_of_the_front_scarcest_posture_first() -> None:
+    from collections import Counter
+
+    spec = GeneSpec(tasks=("forward", "lower", "tilt"), n_steps=2)
+    ga = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)
+    genes = _distinct_layouts(ga, 8)
+    floor = get_task("lower").floor_for(SMALL)
+    own = {g.half.tobytes(): floor * j / 10 for j, g in enumerate(genes)}  # all short of it
+    holders = {genes[2].half.tobytes(), genes[6].half.tobytes()}
+    calls: Counter = Counter()
+
+    def fake(gs, seed, tasks):  # lowering held on a holder: 1 m; tilt always within 1 deg
+        out = []
+        for g in gs:
+            key, seq = g.half.tobytes(), g.sequences[0]
+            calls[key, tasks[0]] += 1
+            held = bool((seq == seq[0]).all())
+            out.append({"forward": float(seq.sum()), "tilt": -1.0,
+                        "lower": 1.0 if held and key in holders else own[key]}[tasks[0]])  # fmt: skip
+        return np.array(out, dtype=np.float64)[:, None]
+
+    F = np.array([[float(g.half.tobytes() == genes[0].half.tobytes()), own[g.half.tobytes()], -1.0]
+                  for g in genes])  # fmt: skip
+    ga.archive = Pool(genes, F)
+    chosen, log = evolve_cmd._refine(ga, fake, "worst-rank", 3, 2, np.inf)  # two candidates
+    n_held = 2**SMALL.n_channels
+    screened = [r["candidate"] for r in log if "held_state" in r and r["held_state"] == "lower"]
+    assert len(screened) == 8  # no time limit: the whole front
+    for g in genes:
+        key = g.half.tobytes()
+        if key not in holders:  # lowering is the scarce posture: tilt is never tried
+            assert (calls[key, "lower"], calls[key, "tilt"], calls[key, "forward"]) == (
+                n_held,
+                0,
+                0,
+            )
+        else:
+            assert calls[key, "tilt"] >= n_held and calls[key, "forward"] >= evolve_cmd.RESTARTS
+    assert ga.archive.genes[chosen].half.tobytes() in holders and ga.archive.F[chosen, 1] == 1.0
 
 
 def test_nearest_orders_designs_short_of_a_floor_by_how_short() -> None:

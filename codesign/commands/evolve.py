@@ -18,7 +18,7 @@ import numpy as np
 from codesign.evaluate import EvalConfig, Evaluator, replay
 from codesign.ga import GA, GAConfig, front_of, pick, pick_order
 from codesign.gene import Gene, GeneSpec, neighbour_layouts
-from codesign.refine import refine_layout, refine_sequences
+from codesign.refine import refine_layout, refine_sequences, screen_held
 from codesign.symmetry import half_graph
 from codesign.tasks import get_task
 from export.design_files import Sequence, channel_map, save_channels, save_sequences
@@ -31,8 +31,9 @@ GA_SHARE = 0.6  # of --max-minutes for the GA; the rest is kept for refinement a
 DEFAULT_SPECIALIST_GENERATIONS = 16  # per task (GAConfig's own default is 0: none)
 DEFAULT_SPECIALIST_EXTRA = 0  # more for a task whose specialists are still below its floor
 CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest for the pick
+SCREEN_SHARE = 0.25  # of the candidates' time: screening more front members' held postures
 RESTARTS = 128  # random sequences per task tried on each refined candidate first
-POLISH_RESTARTS = 256  # random sequences per task tried on the pick before its polish
+POLISH_RESTARTS = 64  # random sequences per task tried on the pick before its polish
 POLISH_STARTS = 3  # climbs per task in the polish (its best sequence and two restarts)
 # With --layout-moves: the share of the time after the candidates for moving the pick's layout
 LAYOUT_SHARE = 0.5
@@ -156,13 +157,19 @@ def _refine(
     """Refine `n_cand` candidates: the front's best design on each task, then the rule's
     first picks (each refined design replaces its original; together they get
     `CANDIDATE_SHARE` of the time left before `deadline`, monotonic seconds, inf = none).
-    Triage first: every candidate tries every held valve state on the posture tasks, and
-    only those that then reach every posture floor (all of them when none does) go on:
-    `RESTARTS` random sequences per task, then hill climbing, each with an equal share of
-    the time. Why: on the table a layout that cannot hold the tabletop 20 % lower never
-    gets there by climbing, and the pick needs it; the one candidate that could (seed 0,
-    0.155 m) ran out of time 1.4 degrees short of the turn floor while five that could not
-    lower took the other five sixths. Then drop front members the refined ones now
+    Triage first: every candidate tries every held valve state on the posture tasks
+    (`screen_held`: the posture fewest front members reach first, the next only when a
+    held state reached its floor), then so do the other front members, nearest that
+    scarcest posture first, for `SCREEN_SHARE` of the candidates' time. Those that then
+    reach every posture floor (the candidates when none does) go on: `RESTARTS` random
+    sequences per task, then hill climbing, each with an equal share of the time. Why: on
+    the table a layout that cannot hold the tabletop 20 % lower never gets there by
+    climbing, and the pick needs it; the one candidate that could (seed 0, 0.155 m) ran out
+    of time 1.4 degrees short of the turn floor while five that could not lower took the
+    other five sixths. And the front's best lowering layouts are not its best walkers: on
+    seed 0 the 16th member screened (lowering 0.016 m with its own sequence, 0.115 m held)
+    walked 1.17 m once refined and polished, the candidates' one lowering layout 0.86 m.
+    Then drop front members the refined ones now
     dominate and pick again from the whole front. With `layout_moves`, move
     the pick's layout (`refine_layout`, `LAYOUT_SHARE` of the time left: each round screens
     every one-move neighbour with the pick's sequences and refines the `LAYOUT_VERIFY` most
@@ -182,15 +189,25 @@ def _refine(
 
     ranked = pick_order(ga.archive.F, tasks, rule, *scales, nearest=layout_moves).tolist()
     firsts = [int(np.argmax(ga.archive.F[:, k])) for k in range(len(tasks))]
-    order = np.array(list(dict.fromkeys(firsts + ranked))[:n_cand], dtype=np.int64)
+    order = list(dict.fromkeys(firsts + ranked))[:n_cand]
+    floor = scales[2]
+    pose = [k for k, t in enumerate(tasks) if get_task(t).pose]
+    reached = (ga.archive.F >= floor).sum(axis=0)
+    postures = tuple(sorted(pose, key=lambda k: (reached[k], k)))  # the scarcest first
+    if postures:  # the rest of the front, nearest the scarcest posture first, may be screened
+        by_posture = np.argsort(-ga.archive.F[:, postures[0]], kind="stable").tolist()
+        order += [i for i in by_posture if i not in order]
     records: list[dict] = []  # as they ran
-    share_end = time.monotonic() + CANDIDATE_SHARE * (deadline - time.monotonic())
+    now = time.monotonic()
+    share_end = now + CANDIDATE_SHARE * (deadline - now)
+    screen_end = now + SCREEN_SHARE * (share_end - now)
 
-    def refine(i: int, n: int, until: float, label: str, how=refine_sequences, **kw) -> None:
+    def refine(i: int, n: int, until: float, label: str, how=refine_sequences, stream=None,
+               **kw) -> None:  # fmt: skip
         before = ga.archive.F[i].copy()
         gene, F, used, log = how(
-            ga.archive.genes[i], before, tasks, ev, ga.seed + n,
-            should_stop=lambda: time.monotonic() > until, **{"rounds": rounds, **kw},
+            ga.archive.genes[i], before, tasks, ev, ga.seed + (n if stream is None else stream),
+            should_stop=lambda: time.monotonic() > until, **kw,
         )  # fmt: skip
         ga.archive.genes[i], ga.archive.F[i] = gene, F
         ga.evaluations += used
@@ -199,31 +216,36 @@ def _refine(
         pairs = "  ".join(f"{t} {a:.3g}->{b:.3g}" for t, a, b in zip(tasks, before, F, strict=True))
         click.echo(f"{label} ({len(log)} rounds, {used} evaluations): {pairs}")
 
-    for n, i in enumerate(order.tolist()):  # triage: which candidates can hold the postures
-        refine(i, n, share_end, f"held states of candidate {n + 1}/{len(order)}", rounds=0)
-    pose = np.array([get_task(t).pose for t in tasks])
-    holds = [n for n, i in enumerate(order.tolist())
-             if (ga.archive.F[i, pose] >= scales[2][pose]).all()]  # fmt: skip
+    screened = []  # triage: which candidates (and other front members) hold the postures
+    for n, i in enumerate(order):
+        if n >= n_cand and (not postures or time.monotonic() > screen_end):
+            break
+        refine(i, n, share_end, f"held states of candidate {n + 1}", how=screen_held,
+               floor=floor, order=postures)  # fmt: skip
+        screened.append(i)
+    holds = [n for n, i in enumerate(screened) if (ga.archive.F[i, pose] >= floor[pose]).all()]
     if holds:
         names = ", ".join(str(n + 1) for n in holds)
-        click.echo(f"candidate{'s' * (len(holds) > 1)} {names} of {len(order)} reach"
+        click.echo(f"candidate{'s' * (len(holds) > 1)} {names} of {len(screened)} reach"
                    f"{'es' * (len(holds) == 1)} every posture floor with a held state: "
                    f"only {'they are' if len(holds) > 1 else 'it is'} refined further")  # fmt: skip
     else:
-        holds = list(range(len(order)))
-        click.echo("no candidate reaches every posture floor with a held state: all are refined")
+        holds = list(range(min(n_cand, len(screened))))
+        click.echo("no candidate reaches every posture floor with a held state: "
+                   f"the first {len(holds)} are refined")  # fmt: skip
     for m, n in enumerate(holds):
         until = time.monotonic() + (share_end - time.monotonic()) / (len(holds) - m)
-        refine(int(order[n]), n, until, f"refined candidate {n + 1}/{len(order)}",
+        refine(order[n], n, until, f"refined candidate {n + 1}", rounds=rounds,
                restarts=RESTARTS, held=False, mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
-    refined = {ga.archive.genes[int(order[n])].key() for n in holds}
+    refined = {ga.archive.genes[order[n]].key() for n in holds}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng, ga.floor)  # drop what it beat
     chosen = choose()
     if ga.archive.genes[chosen].key() not in refined:
         click.echo("note: the final pick is a front member that was not refined")
     if layout_moves and time.monotonic() < deadline:
         until = time.monotonic() + LAYOUT_SHARE * (deadline - time.monotonic())
-        refine(chosen, len(order) + 1, until, "moved the pick's layout", how=refine_layout,
+        refine(chosen, len(screened) + 1, until, "moved the pick's layout", how=refine_layout,
+               stream=n_cand + 1, rounds=rounds,
                neighbours=lambda half: neighbour_layouts(ga.hg, half),
                scales=scales, rule=rule, verify=LAYOUT_VERIFY,
                deadline=until, restarts=LAYOUT_RESTARTS,
@@ -231,7 +253,8 @@ def _refine(
         ga.archive = front_of(ga.archive, len(ga.archive), ga.rng, ga.floor)
         chosen = choose()
     if time.monotonic() < deadline:
-        refine(chosen, len(order), deadline, "polished the pick", pairs=True, held=False,
+        refine(chosen, len(screened), deadline, "polished the pick", stream=n_cand,
+               rounds=rounds, pairs=True, held=False,
                restarts=POLISH_RESTARTS, starts=POLISH_STARTS,
                mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
         ga.archive = front_of(ga.archive, len(ga.archive), ga.rng, ga.floor)
