@@ -33,7 +33,7 @@ DEFAULT_SPECIALIST_EXTRA = 0  # more for a task whose specialists are still belo
 CANDIDATE_SHARE = 0.6  # of the refinement time for the candidates; the rest for the pick
 SCREEN_SHARE = 0.25  # of the candidates' time: screening more front members' held postures
 RESTARTS = 128  # random sequences per task tried on each refined candidate first
-POLISH_RESTARTS = 64  # random sequences per task tried on the pick before its polish
+POLISH_RESTARTS = 256  # random sequences per task tried on the pick before its polish
 POLISH_STARTS = 3  # climbs per task in the polish (its best sequence and two restarts)
 # With --layout-moves: the share of the time after the candidates for moving the pick's layout
 LAYOUT_SHARE = 0.5
