@@ -168,7 +168,7 @@ def _refine(
     of time 1.4 degrees short of the turn floor while five that could not lower took the
     other five sixths. And the front's best lowering layouts are not its best walkers: on
     seed 0 the 16th member screened (lowering 0.016 m with its own sequence, 0.115 m held)
-    walked 1.17 m once refined and polished, the candidates' one lowering layout 0.86 m.
+    walked 1.10-1.17 m once refined and polished, the candidates' one lowering layout 0.86 m.
     Then drop front members the refined ones now
     dominate and pick again from the whole front. With `layout_moves`, move
     the pick's layout (`refine_layout`, `LAYOUT_SHARE` of the time left: each round screens
