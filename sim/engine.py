@@ -11,10 +11,15 @@ mu times that impulse, so a joint sticks while the push is below mu N and slides
 (F - mu N) / m above it. Integration is symplectic Euler at a step below the stability bound
 that `sim.physics.stable_time_step` computes.
 
-Layout. State is stored node-major with designs last, `(V, 6, B)` = position and velocity
-stacked, so one gather over beam ends yields both length and rate, and per-design parameters
-(friction, stiffness, speed, mass) broadcast along the last axis. Public accessors return
-`(B, V, 3)` arrays.
+Layout. State is stored node-major with designs last, positions and velocities `(V, 3, B)`,
+so per-design parameters (friction, stiffness, speed, mass) broadcast along the last axis.
+Public accessors return `(B, V, 3)` arrays.
+
+Backends. `backend="compiled"` (the default) runs `advance(n)` as one numba kernel
+(`sim.kernel`), designs in parallel over numba's threads; `backend="numpy"` runs the numpy
+step below, n times, and is the reference: the compiled kernel performs the same
+floating-point operations in the same order, so both give bit-identical states in float64
+and float32. Without numba the numpy step runs.
 """
 
 from __future__ import annotations
@@ -23,12 +28,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim import compiled
 from sim.physics import Physics, default_time_step, node_masses, stable_time_step
 from sim.truss import Truss
+
+BACKENDS = ("compiled", "numpy")
+DEFAULT_BACKEND = "compiled"  # the numpy step is the reference the compiled one must equal
 
 
 class SimulationError(ValueError):
     """Bad arguments to the simulator (shapes, channels, a time step beyond the stable bound)."""
+
+
+def resolve_backend(backend: str | None) -> str:
+    """The backend a Simulator uses: `backend`, or DEFAULT_BACKEND when None; "compiled"
+    falls back to "numpy" (with one line on stderr, once) when numba cannot be imported."""
+    name = DEFAULT_BACKEND if backend is None else backend
+    if name not in BACKENDS:
+        raise SimulationError(f"backend: expected one of {', '.join(BACKENDS)}, got {name!r}")
+    if name == "compiled" and not compiled.available():
+        return "numpy"
+    return name
 
 
 @dataclass(frozen=True)
@@ -72,7 +92,9 @@ class Simulator:
         variation: Variation | None = None,
         dtype: type = np.float64,
         time_step: float | None = None,
+        backend: str | None = None,
     ) -> None:
+        self.backend = resolve_backend(backend)
         self.truss = truss
         self.physics = p = (physics or Physics()).with_overrides(truss.physics)
         self.dtype = np.dtype(dtype)
@@ -142,6 +164,7 @@ class Simulator:
         order = np.argsort(he_node, kind="stable")
         self._he_row = he_row[order]
         self._he_start = np.searchsorted(he_node[order], np.arange(V))
+        self._he_bounds = np.append(self._he_start, 2 * E)  # node a: rows [a] .. [a + 1] - 1
 
         off = contracted_lengths(truss, contraction)
         off = np.broadcast_to(off, (B, E)).T  # (E, B)
@@ -171,6 +194,17 @@ class Simulator:
             "vb": np.zeros((4, V, B), self.dtype),
             "vt": np.zeros((V, 2, B), self.dtype),
         }
+        # The last step's normal impulse per unit mass and friction's change of tangential
+        # velocity, which `contact_forces` reads (views into the numpy step's buffers).
+        self._dn = self._buf["vb"][0]
+        self._dvt = self._buf["vt"]
+        if self.backend == "compiled":
+            self._kernel_args = (
+                self._ends[:E].copy(), self._ends[E:].copy(), self._he_row, self._he_bounds,
+                self._k, self._step_len, self._mu, np.ascontiguousarray(self._dtm[:, 0, :]),
+                np.array([self._c_dt, self._damp, self._gdt, -self._inv_dt, self._dt,
+                          f(1e-30), f(1.0), f(0.0)], dtype=self.dtype),
+            )  # fmt: skip
         self.reset()
 
     # ----------------------------------------------------------------- state
@@ -226,10 +260,9 @@ class Simulator:
     def contact_forces(self) -> np.ndarray:
         """Ground reaction on every joint during the last step (B, V, 3) in newtons: normal
         (z) and friction (x, y)."""
-        b = self._buf
         out = np.zeros((self.truss.n_nodes, 3, self.B))
-        out[:, 2] = b["vb"][0] * self.masses / self.dt
-        out[:, :2] = b["vt"] * (self.masses / self.dt)[:, None, :]
+        out[:, 2] = self._dn * self.masses / self.dt
+        out[:, :2] = self._dvt * (self.masses / self.dt)[:, None, :]
         return out.transpose(2, 0, 1)
 
     def energy(self) -> np.ndarray:
@@ -245,16 +278,37 @@ class Simulator:
     # ------------------------------------------------------------- stepping
     def advance(self, n_steps: int) -> None:
         """Advance every design by n_steps time steps with the current valve states."""
-        for _ in range(int(n_steps)):
-            self._step()
-        self.steps += int(n_steps)
+        n = int(n_steps)
+        if self.backend == "compiled":
+            self._compiled_advance(n)
+        else:
+            for _ in range(n):
+                self._step()
+        self.steps += n
         self.time = self.steps * self.dt
 
     def run(self, seconds: float) -> None:
         """Advance by `seconds` (rounded to whole steps)."""
         self.advance(round(seconds / self.dt))
 
+    def _compiled_advance(self, n: int) -> None:
+        """All n steps in the compiled kernel: designs in parallel when numba has more than
+        one thread and there is more than one design."""
+        if n <= 0:
+            return
+        ext = self.external_force
+        if ext is not None:
+            ext = np.ascontiguousarray(np.broadcast_to(ext, self.x.shape), dtype=self.dtype)
+        kern = compiled.kernels()
+        parallel = self.B > 1 and compiled.threads() > 1
+        (kern.advance_parallel if parallel else kern.advance_serial)(
+            n, self.x, self.v, self.rest, self.target, self._len_prev, self.z_min, self._dn,
+            self._dvt, self.x if ext is None else ext, ext is not None, self.track_contacts,
+            *self._kernel_args,
+        )  # fmt: skip
+
     def _step(self) -> None:
+        """One step of the numpy reference implementation."""
         b = self._buf
         x, v = self.x, self.v
         E = self.truss.n_beams

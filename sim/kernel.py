@@ -1,0 +1,234 @@
+"""Compiled step of `sim.engine.Simulator`: the same model and the same floating-point
+operations as the numpy step, in one numba kernel that runs all n steps of `advance(n)`.
+
+Each design is independent of the others, so the kernel runs designs in parallel (`prange`)
+and, for each one, copies its state into small contiguous local arrays, steps them n times
+and writes them back. Inside a step it keeps the numpy step's operation order exactly (beam
+pass; node sums over the half-edges in their sorted order, the first term plus numpy's pairwise sum of
+the others, as `np.add.reduceat` along the half-edge axis computes them; libm's `hypot`; no fused multiply-add, no reassociation:
+`fastmath=False`), so both backends give bit-identical positions, velocities and rest
+lengths in float64 and in float32. Every constant reaches the kernel as a value of the
+state's dtype, so float32 arithmetic never widens to float64.
+
+numba compiles the kernel once per machine and dtype (`cache=True`: the cache lives beside
+this module, or under `NUMBA_CACHE_DIR`); later processes load it from disk.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# Order of the scalar constants in the `consts` argument (all of the state's dtype).
+C_DT, DAMP, GDT, NEG_INV_DT, DT, TINY, ONE, ZERO = range(8)
+
+
+@njit(cache=True, nogil=True, fastmath=False)
+def _pairwise_sum(fv, he_row, lo, n, c):
+    """Sum of fv[he_row[lo + i], c] for i < n (n >= 1) in numpy's pairwise order
+    (`pairwise_sum` of numpy's add loops): below 8 terms one after another; up to 128 terms
+    eight running sums combined as a tree, then the remainder; beyond, two halves."""
+    if n < 8:
+        s = fv[he_row[lo], c]
+        for i in range(1, n):
+            s = s + fv[he_row[lo + i], c]
+        return s
+    if n <= 128:
+        r0 = fv[he_row[lo], c]
+        r1 = fv[he_row[lo + 1], c]
+        r2 = fv[he_row[lo + 2], c]
+        r3 = fv[he_row[lo + 3], c]
+        r4 = fv[he_row[lo + 4], c]
+        r5 = fv[he_row[lo + 5], c]
+        r6 = fv[he_row[lo + 6], c]
+        r7 = fv[he_row[lo + 7], c]
+        i = 8
+        while i < n - n % 8:
+            r0 = r0 + fv[he_row[lo + i], c]
+            r1 = r1 + fv[he_row[lo + i + 1], c]
+            r2 = r2 + fv[he_row[lo + i + 2], c]
+            r3 = r3 + fv[he_row[lo + i + 3], c]
+            r4 = r4 + fv[he_row[lo + i + 4], c]
+            r5 = r5 + fv[he_row[lo + i + 5], c]
+            r6 = r6 + fv[he_row[lo + i + 6], c]
+            r7 = r7 + fv[he_row[lo + i + 7], c]
+            i += 8
+        s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            s = s + fv[he_row[lo + i], c]
+            i += 1
+        return s
+    half = n // 2
+    half -= half % 8
+    return _pairwise_sum(fv, he_row, lo, half, c) + _pairwise_sum(fv, he_row, lo + half, n - half, c)
+
+
+@njit(cache=True, nogil=True, fastmath=False)
+def _advance_design(
+    b,
+    n_steps,
+    x,
+    v,
+    rest,
+    target,
+    len_prev,
+    z_min,
+    dn_out,
+    dvt_out,
+    ext_force,
+    has_ext,
+    track_contacts,
+    beam_i,
+    beam_j,
+    he_row,
+    he_start,
+    k,
+    step_len,
+    mu,
+    dtm,
+    consts,
+):
+    """Advance design `b` by `n_steps` steps in place (the arguments as in `advance`)."""
+    V = x.shape[0]
+    E = rest.shape[0]
+    c_dt = consts[C_DT]
+    damp = consts[DAMP]
+    gdt = consts[GDT]
+    neg_inv_dt = consts[NEG_INV_DT]
+    dt = consts[DT]
+    tiny = consts[TINY]
+    one = consts[ONE]
+    zero = consts[ZERO]
+    xl = np.empty((V, 3), dtype=x.dtype)
+    vl = np.empty((V, 3), dtype=x.dtype)
+    zl = np.empty(V, dtype=x.dtype)
+    dtml = np.empty(V, dtype=x.dtype)
+    rl = np.empty(E, dtype=x.dtype)
+    tl = np.empty(E, dtype=x.dtype)
+    pl = np.empty(E, dtype=x.dtype)
+    fv = np.empty((2 * E, 3), dtype=x.dtype)
+    force = np.empty((V, 3), dtype=x.dtype)
+    dn = np.zeros(V, dtype=x.dtype)
+    dvt = np.zeros((V, 2), dtype=x.dtype)
+    for a in range(V):
+        for c in range(3):
+            xl[a, c] = x[a, c, b]
+            vl[a, c] = v[a, c, b]
+        zl[a] = z_min[a, b]
+        dtml[a] = dtm[a, b]
+    for e in range(E):
+        rl[e] = rest[e, b]
+        tl[e] = target[e, b]
+        pl[e] = len_prev[e, b]
+    kb = k[b]
+    sl = step_len[b]
+    neg_sl = -sl
+    mub = mu[b]
+    for _ in range(n_steps):
+        # Beams: length, rest-length ramp, axial force per unit length q, end forces.
+        for e in range(E):
+            i = beam_i[e]
+            j = beam_j[e]
+            d0 = xl[j, 0] - xl[i, 0]
+            d1 = xl[j, 1] - xl[i, 1]
+            d2 = xl[j, 2] - xl[i, 2]
+            length = d0 * d0
+            length = length + d1 * d1
+            length = length + d2 * d2
+            length = math.sqrt(length)
+            step = tl[e] - rl[e]
+            step = min(step, sl)
+            step = max(step, neg_sl)
+            r = rl[e] + step
+            rl[e] = r
+            ext = (length - r) * kb
+            ext = ext + (length - pl[e]) * c_dt
+            q = ext / length
+            pl[e] = length
+            f0 = d0 * q
+            f1 = d1 * q
+            f2 = d2 * q
+            fv[e, 0] = f0
+            fv[e, 1] = f1
+            fv[e, 2] = f2
+            fv[E + e, 0] = -f0
+            fv[E + e, 1] = -f1
+            fv[E + e, 2] = -f2
+        # Joints: force sums, drag, gravity, ground contact, friction, positions.
+        for a in range(V):
+            h0 = he_start[a]
+            h1 = he_start[a + 1]
+            for c in range(3):
+                s = fv[he_row[h0], c]
+                if h1 - h0 > 1:
+                    s = s + _pairwise_sum(fv, he_row, h0 + 1, h1 - h0 - 1, c)
+                force[a, c] = s
+            if has_ext:
+                for c in range(3):
+                    force[a, c] = force[a, c] + ext_force[a, c, b]
+            m = dtml[a]
+            vx = vl[a, 0] * damp + force[a, 0] * m
+            vy = vl[a, 1] * damp + force[a, 1] * m
+            vz = vl[a, 2] * damp + force[a, 2] * m
+            vz = vz - gdt
+            lim = xl[a, 2] * neg_inv_dt
+            lim = max(vz, lim)
+            dn[a] = lim - vz
+            vz = lim
+            speed = math.hypot(vx, vy) + tiny
+            ratio = dn[a] * mub
+            ratio = ratio / speed
+            ratio = one - ratio
+            ratio = max(ratio, zero)
+            nx = vx * ratio
+            ny = vy * ratio
+            if track_contacts:
+                dvt[a, 0] = nx - vx
+                dvt[a, 1] = ny - vy
+            vl[a, 0] = nx
+            vl[a, 1] = ny
+            vl[a, 2] = vz
+            xl[a, 0] = xl[a, 0] + nx * dt
+            xl[a, 1] = xl[a, 1] + ny * dt
+            z = xl[a, 2] + vz * dt
+            xl[a, 2] = z
+            zl[a] = min(zl[a], z)
+    for a in range(V):
+        for c in range(3):
+            x[a, c, b] = xl[a, c]
+            v[a, c, b] = vl[a, c]
+        z_min[a, b] = zl[a]
+        if n_steps > 0:
+            dn_out[a, b] = dn[a]
+            if track_contacts:
+                dvt_out[a, 0, b] = dvt[a, 0]
+                dvt_out[a, 1, b] = dvt[a, 1]
+    for e in range(E):
+        rest[e, b] = rl[e]
+        len_prev[e, b] = pl[e]
+
+
+@njit(cache=True, nogil=True, fastmath=False)
+def advance_serial(n_steps, x, *args):
+    """Advance every design by `n_steps` steps in place, one design after another.
+
+    State (designs last, as the Simulator stores it): x, v (V, 3, B); rest, target,
+    len_prev (E, B); z_min (V, B). Outputs of the last step: dn_out (V, B) the normal
+    impulse per unit mass, dvt_out (V, 2, B) the friction's change of tangential velocity
+    (written only when `track_contacts`). ext_force (V, 3, B) is added to the node forces
+    when `has_ext`. Per design: k, step_len, mu (B,); dtm (V, B) = dt / mass. `he_row` lists
+    the half-edges sorted by node (row e: +q d on beam e's first end, row E + e: -q d on its
+    second); node `a` sums rows he_start[a] .. he_start[a + 1] - 1. `consts` holds the
+    scalars in the order of C_DT .. ZERO, in the state's dtype.
+    """
+    for b in range(x.shape[2]):
+        _advance_design(b, n_steps, x, *args)
+
+
+@njit(cache=True, nogil=True, fastmath=False, parallel=True)
+def advance_parallel(n_steps, x, *args):
+    """`advance_serial` with the designs spread over numba's threads."""
+    for b in prange(x.shape[2]):
+        _advance_design(b, n_steps, x, *args)
