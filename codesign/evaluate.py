@@ -12,6 +12,7 @@ deterministic, so the same seed and worker count always give the same objectives
 from __future__ import annotations
 
 import concurrent.futures as cf
+import os
 import signal
 from dataclasses import dataclass, replace
 
@@ -20,7 +21,8 @@ import numpy as np
 from codesign.gene import Gene
 from codesign.symmetry import half_graph
 from codesign.tasks import get_task
-from sim.engine import Simulator, Trajectory, Variation, rollout, settled_start
+from sim import compiled
+from sim.engine import Simulator, Trajectory, Variation, rollout, settled_start, warm_up
 from sim.truss import Truss
 
 SETTLE_SECONDS = 3.0  # designs with their own contraction settle this long before a task
@@ -105,9 +107,11 @@ def _chunks(n: int, workers: int) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
 
 
-def _ignore_sigint() -> None:
-    """Workers leave Ctrl-C to the parent, which stops the run cleanly."""
+def _init_worker(threads: int) -> None:
+    """Workers leave Ctrl-C to the parent, which stops the run cleanly, and share the cores:
+    each runs the compiled simulator on `threads` threads."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    compiled.set_threads(threads)
 
 
 class Evaluator:
@@ -126,8 +130,11 @@ class Evaluator:
         self._own = executor is None and self.workers > 1
         self.executor = executor
         if self._own:
+            # Compile (or load) the kernel once here, so that forked workers inherit it.
+            warm_up(np.dtype(cfg.dtype).type)
+            threads = max(1, (os.cpu_count() or 1) // self.workers)
             self.executor = cf.ProcessPoolExecutor(
-                max_workers=self.workers, initializer=_ignore_sigint
+                max_workers=self.workers, initializer=_init_worker, initargs=(threads,)
             )
 
     def __call__(

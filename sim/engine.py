@@ -15,7 +15,8 @@ Layout. State is stored node-major with designs last, positions and velocities `
 so per-design parameters (friction, stiffness, speed, mass) broadcast along the last axis.
 Public accessors return `(B, V, 3)` arrays.
 
-Backends. `backend="compiled"` (the default) runs `advance(n)` as one numba kernel
+Backends. `backend="compiled"` (the default; TRUSS_SIM_BACKEND=numpy in the environment
+makes every simulator of a process and its children use the reference instead) runs `advance(n)` as one numba kernel
 (`sim.kernel`), designs in parallel over numba's threads; `backend="numpy"` runs the numpy
 step below, n times, and is the reference: the compiled kernel performs the same
 floating-point operations in the same order, so both give bit-identical states in float64
@@ -24,16 +25,17 @@ and float32. Without numba the numpy step runs.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
 from sim import compiled
 from sim.physics import Physics, default_time_step, node_masses, stable_time_step
-from sim.truss import Truss
+from sim.truss import Truss, truss_from_dict
 
+_NO_FORCE = np.zeros((1, 1, 1))  # the kernel's external-force argument when there is none
 BACKENDS = ("compiled", "numpy")
-DEFAULT_BACKEND = "compiled"  # the numpy step is the reference the compiled one must equal
 
 
 class SimulationError(ValueError):
@@ -41,14 +43,17 @@ class SimulationError(ValueError):
 
 
 def resolve_backend(backend: str | None) -> str:
-    """The backend a Simulator uses: `backend`, or DEFAULT_BACKEND when None; "compiled"
-    falls back to "numpy" (with one line on stderr, once) when numba cannot be imported."""
-    name = DEFAULT_BACKEND if backend is None else backend
-    if name not in BACKENDS:
-        raise SimulationError(f"backend: expected one of {', '.join(BACKENDS)}, got {name!r}")
-    if name == "compiled" and not compiled.available():
+    """The backend a Simulator uses: `backend`, or when None the environment's
+    TRUSS_SIM_BACKEND, or "compiled". "compiled" falls back to "numpy" (with one line on
+    stderr, once per process) when numba cannot be imported."""
+    where = "backend"
+    if backend is None:
+        where, backend = "TRUSS_SIM_BACKEND", os.environ.get("TRUSS_SIM_BACKEND") or "compiled"
+    if backend not in BACKENDS:
+        raise SimulationError(f"{where}: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "compiled" and not compiled.available():
         return "numpy"
-    return name
+    return backend
 
 
 @dataclass(frozen=True)
@@ -200,11 +205,28 @@ class Simulator:
         self._dvt = self._buf["vt"]
         if self.backend == "compiled":
             self._kernel_args = (
-                self._ends[:E].copy(), self._ends[E:].copy(), self._he_row, self._he_bounds,
-                self._k, self._step_len, self._mu, np.ascontiguousarray(self._dtm[:, 0, :]),
-                np.array([self._c_dt, self._damp, self._gdt, -self._inv_dt, self._dt,
-                          f(1e-30), f(1.0), f(0.0)], dtype=self.dtype),
-            )  # fmt: skip
+                self._ends[:E].copy(),
+                self._ends[E:].copy(),
+                self._he_row,
+                self._he_bounds,
+                self._k,
+                self._step_len,
+                self._mu,
+                np.ascontiguousarray(self._dtm[:, 0, :]),
+                np.array(
+                    [
+                        self._c_dt,
+                        self._damp,
+                        self._gdt,
+                        -self._inv_dt,
+                        self._dt,
+                        f(1e-30),
+                        f(1.0),
+                        f(0.0),
+                    ],
+                    dtype=self.dtype,
+                ),
+            )
         self.reset()
 
     # ----------------------------------------------------------------- state
@@ -291,21 +313,34 @@ class Simulator:
         """Advance by `seconds` (rounded to whole steps)."""
         self.advance(round(seconds / self.dt))
 
-    def _compiled_advance(self, n: int) -> None:
-        """All n steps in the compiled kernel: designs in parallel when numba has more than
-        one thread and there is more than one design."""
+    def _compiled_advance(self, n: int, parallel: bool | None = None) -> None:
+        """All n steps in the compiled kernel: by default designs in parallel when numba has
+        more than one thread and there is more than one design."""
         if n <= 0:
             return
+        if parallel is None:
+            parallel = self.B > 1 and compiled.threads() > 1
+        # The push joins the force sum in float64, as numpy's `force += external_force` does
+        # (exact for float32 pushes too: one float32 rounding of an exact float64 sum).
         ext = self.external_force
         if ext is not None:
-            ext = np.ascontiguousarray(np.broadcast_to(ext, self.x.shape), dtype=self.dtype)
+            ext = np.ascontiguousarray(np.broadcast_to(ext, self.x.shape), dtype=np.float64)
         kern = compiled.kernels()
-        parallel = self.B > 1 and compiled.threads() > 1
         (kern.advance_parallel if parallel else kern.advance_serial)(
-            n, self.x, self.v, self.rest, self.target, self._len_prev, self.z_min, self._dn,
-            self._dvt, self.x if ext is None else ext, ext is not None, self.track_contacts,
+            n,
+            self.x,
+            self.v,
+            self.rest,
+            self.target,
+            self._len_prev,
+            self.z_min,
+            self._dn,
+            self._dvt,
+            _NO_FORCE if ext is None else ext,
+            ext is not None,
+            self.track_contacts,
             *self._kernel_args,
-        )  # fmt: skip
+        )
 
     def _step(self) -> None:
         """One step of the numpy reference implementation."""
@@ -433,6 +468,26 @@ def rollout(
         valves=np.stack(valves),
         z_min=sim.z_min.T.astype(np.float64),
     )
+
+
+def warm_up(dtype: type = np.float64) -> None:
+    """Compile (or load from numba's cache) the kernels for `dtype` now: one step of two
+    designs of a two-joint truss, serial and parallel. A parent calls this before it forks
+    workers, so that they do not each compile."""
+    if not compiled.available():
+        return
+    t = truss_from_dict(
+        {
+            "format": "truss/1",
+            "nodes": [[0, 0, 0], [0.17, 0, 0]],
+            "beams": [[0, 1]],
+            "channels": {"count": 1},
+            "actuator": {},
+        }
+    )
+    sim = Simulator(t, np.zeros((2, 1), dtype=np.int64), dtype=dtype, backend="compiled")
+    for parallel in (False, True):
+        sim._compiled_advance(1, parallel)
 
 
 _SETTLED: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}

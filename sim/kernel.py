@@ -62,7 +62,9 @@ def _pairwise_sum(fv, he_row, lo, n, c):
         return s
     half = n // 2
     half -= half % 8
-    return _pairwise_sum(fv, he_row, lo, half, c) + _pairwise_sum(fv, he_row, lo + half, n - half, c)
+    return _pairwise_sum(fv, he_row, lo, half, c) + _pairwise_sum(
+        fv, he_row, lo + half, n - half, c
+    )
 
 
 @njit(cache=True, nogil=True, fastmath=False)
@@ -217,8 +219,8 @@ def advance_serial(n_steps, x, *args):
     State (designs last, as the Simulator stores it): x, v (V, 3, B); rest, target,
     len_prev (E, B); z_min (V, B). Outputs of the last step: dn_out (V, B) the normal
     impulse per unit mass, dvt_out (V, 2, B) the friction's change of tangential velocity
-    (written only when `track_contacts`). ext_force (V, 3, B) is added to the node forces
-    when `has_ext`. Per design: k, step_len, mu (B,); dtm (V, B) = dt / mass. `he_row` lists
+    (written only when `track_contacts`). ext_force (V, 3, B) float64 is added to the node
+    forces when `has_ext`, in float64 and rounded to the state's dtype. Per design: k, step_len, mu (B,); dtm (V, B) = dt / mass. `he_row` lists
     the half-edges sorted by node (row e: +q d on beam e's first end, row E + e: -q d on its
     second); node `a` sums rows he_start[a] .. he_start[a + 1] - 1. `consts` holds the
     scalars in the order of C_DT .. ZERO, in the state's dtype.

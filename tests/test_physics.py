@@ -5,12 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim.engine import SimulationError, Simulator, rollout, settled_start
+from sim.engine import BACKENDS, SimulationError, Simulator, rollout, settled_start
 from sim.physics import Physics, max_angular_frequency, node_masses
 from sim.truss import load_truss, truss_from_dict, truss_to_dict
 
 TABLE = load_truss("examples/table.json")
 SMALL = load_truss("examples/small.json")
+
+
+@pytest.fixture(autouse=True, params=BACKENDS)
+def backend(request, monkeypatch):
+    """Every physics test runs on both backends."""
+    monkeypatch.setenv("TRUSS_SIM_BACKEND", request.param)
+    return request.param
 
 
 def beam_truss(z: float = 0.0, length: float = 0.17) -> object:
