@@ -1,21 +1,32 @@
-"""Simulator throughput: spring updates per second (beams x designs x steps / wall second)."""
+"""Simulator throughput on the table, both backends in the same run: spring updates per
+second (beams x designs x steps / wall second), the compiled kernel on one and on two
+threads, and its start-up (first compile, then a second process loading numba's cache)."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
+from sim import compiled
 from sim.engine import Simulator, settled_start
 from sim.truss import load_truss
 
+ROOT = Path(__file__).resolve().parents[1]
 REPEATS = 5
+SIZES = (1, 8, 64, 256)
 
 
-def spring_rate(truss, B: int, dtype: type, steps: int) -> tuple[float, float]:
+def spring_rate(truss, B: int, dtype: type, steps: int, backend: str) -> tuple[float, float]:
     """Median spring updates per second and µs per step over REPEATS runs of `steps` steps."""
     rng = np.random.default_rng(0)
-    sim = Simulator(truss, rng.integers(0, truss.n_channels, (B, truss.n_beams)), dtype=dtype)
+    ch = rng.integers(0, truss.n_channels, (B, truss.n_beams))
+    sim = Simulator(truss, ch, dtype=dtype, backend=backend)
     sim.reset(settled_start(truss))
     sim.set_valves(rng.random((B, truss.n_channels)) < 0.5)
     sim.advance(20)
@@ -28,17 +39,91 @@ def spring_rate(truss, B: int, dtype: type, steps: int) -> tuple[float, float]:
     return truss.n_beams * B * steps / t, t / steps * 1e6
 
 
+_FIRST_STEP = """
+import time, numpy as np
+t0 = time.perf_counter()
+from sim.engine import Simulator
+from sim.truss import load_truss
+t = load_truss("examples/table.json")
+s = Simulator(t, np.zeros((1, t.n_beams), int), dtype=np.float32)
+s.advance(1)
+print(time.perf_counter() - t0)
+"""
+
+
+def start_up() -> list[dict]:
+    """Seconds from a new process's first import to its first table step, with an empty
+    numba cache (compiles) and then with the cache that run left (loads)."""
+    rows = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("first compile", "second process"):
+            t0 = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", _FIRST_STEP], cwd=ROOT, env=env,
+                                 capture_output=True, text=True, check=True)  # fmt: skip
+            wall = time.perf_counter() - t0
+            rows.append({
+                "name": f"compiled start-up, {label}",
+                "value": float(out.stdout.strip()),
+                "unit": "s to the first step",
+                "detail": f"import + load + one float32 step; {wall:.2f} s with the interpreter",
+            })  # fmt: skip
+    return rows
+
+
 def run() -> list[dict]:
     table = load_truss("examples/table.json")
     out = []
+    if not compiled.available():
+        raise RuntimeError("numba is not installed: the compiled backend cannot be measured")
+    cores = os.cpu_count() or 1
+    rates: dict[tuple, float] = {}
     for dtype in (np.float64, np.float32):
-        for B in (1, 8, 64, 256):
+        name = np.dtype(dtype).name
+        for B in SIZES:
             steps = max(50, 20000 // B)
-            rate, us = spring_rate(table, B, dtype, steps)
+            for backend, threads in (("numpy", 1), ("compiled", 1), ("compiled", cores)):
+                if backend == "compiled" and threads > 1 and B == 1:
+                    continue  # one design runs on one thread
+                compiled.set_threads(threads)
+                n = steps if backend == "numpy" else 4 * steps
+                rate, us = spring_rate(table, B, dtype, n, backend)
+                rates[(name, B, backend, threads)] = rate
+                label = backend if backend == "numpy" else f"compiled, {threads} thread"
+                label += "s" if threads > 1 else ""
+                out.append({
+                    "name": f"sim table B={B} {name} {label}",
+                    "value": rate / 1e6,
+                    "unit": "M spring updates/s",
+                    "detail": f"{us:.1f} µs per step, median of {REPEATS} x {n} steps",
+                })  # fmt: skip
+    compiled.set_threads(cores)
+    for name in ("float64", "float32"):
+        for B in SIZES:
             out.append({
-                "name": f"sim table B={B} {np.dtype(dtype).name}",
-                "value": rate / 1e6,
-                "unit": "M spring updates/s",
-                "detail": f"{us:.1f} µs per 1 ms step, median of {REPEATS} x {steps} steps",
+                "name": f"compiled / numpy, table B={B} {name}, 1 thread",
+                "value": rates[(name, B, "compiled", 1)] / rates[(name, B, "numpy", 1)],
+                "unit": "x",
+                "detail": "same run",
             })  # fmt: skip
-    return out
+    if cores > 1:
+        for B in SIZES[1:]:
+            out.append({
+                "name": f"compiled {cores} threads / 1 thread, table B={B} float64",
+                "value": rates[("float64", B, "compiled", cores)]
+                / rates[("float64", B, "compiled", 1)],
+                "unit": "x",
+                "detail": "same run",
+            })  # fmt: skip
+    out.append({
+        "name": "compiled float32 / float64, table B=64, 1 thread",
+        "value": rates[("float32", 64, "compiled", 1)] / rates[("float64", 64, "compiled", 1)],
+        "unit": "x",
+        "detail": "same run",
+    })  # fmt: skip
+    return out + start_up()
+
+
+if __name__ == "__main__":
+    for row in run():
+        print(row)

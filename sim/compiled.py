@@ -11,6 +11,7 @@ import os
 import sys
 from types import ModuleType
 
+MAX_DEGREE = 129  # beams per joint the kernel sums in numpy's order (= sim.kernel.MAX_DEGREE)
 _kernel: ModuleType | None = None
 _failure: str | None = None
 

@@ -203,11 +203,18 @@ class Simulator:
         # velocity, which `contact_forces` reads (views into the numpy step's buffers).
         self._dn = self._buf["vb"][0]
         self._dvt = self._buf["vt"]
+        degree = np.diff(self._he_bounds).max()
+        if self.backend == "compiled" and degree > compiled.MAX_DEGREE:
+            raise SimulationError(
+                f"a joint holds {degree} beams; the compiled backend sums at most "
+                f"{compiled.MAX_DEGREE} per joint in numpy's order: use backend='numpy'"
+            )
         if self.backend == "compiled":
             self._kernel_args = (
-                self._ends[:E].copy(),
-                self._ends[E:].copy(),
-                self._he_row,
+                # Unsigned indices: numba then reads them without a negative-index check.
+                self._ends[:E].astype(np.uintp),
+                self._ends[E:].astype(np.uintp),
+                np.argsort(self._he_row).astype(np.uintp),  # each half-edge's place by node
                 self._he_bounds,
                 self._k,
                 self._step_len,

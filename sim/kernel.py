@@ -5,7 +5,8 @@ Each design is independent of the others, so the kernel runs designs in parallel
 and, for each one, copies its state into small contiguous local arrays, steps them n times
 and writes them back. Inside a step it keeps the numpy step's operation order exactly (beam
 pass; node sums over the half-edges in their sorted order, the first term plus numpy's pairwise sum of
-the others, as `np.add.reduceat` along the half-edge axis computes them; libm's `hypot`; no fused multiply-add, no reassociation:
+the others, as `np.add.reduceat` along the half-edge axis computes them, for joints of up to
+MAX_DEGREE beams; libm's `hypot`; no fused multiply-add, no reassociation:
 `fastmath=False`), so both backends give bit-identical positions, velocities and rest
 lengths in float64 and in float32. Every constant reaches the kernel as a value of the
 state's dtype, so float32 arithmetic never widens to float64.
@@ -23,48 +24,40 @@ from numba import njit, prange
 
 # Order of the scalar constants in the `consts` argument (all of the state's dtype).
 C_DT, DAMP, GDT, NEG_INV_DT, DT, TINY, ONE, ZERO = range(8)
+MAX_DEGREE = 129  # beams per joint the kernel sums in numpy's order (numpy's pairwise block + 1)
 
 
 @njit(cache=True, nogil=True, fastmath=False)
-def _pairwise_sum(fv, he_row, lo, n, c):
-    """Sum of fv[he_row[lo + i], c] for i < n (n >= 1) in numpy's pairwise order
-    (`pairwise_sum` of numpy's add loops): below 8 terms one after another; up to 128 terms
-    eight running sums combined as a tree, then the remainder; beyond, two halves."""
-    if n < 8:
-        s = fv[he_row[lo], c]
-        for i in range(1, n):
-            s = s + fv[he_row[lo + i], c]
-        return s
-    if n <= 128:
-        r0 = fv[he_row[lo], c]
-        r1 = fv[he_row[lo + 1], c]
-        r2 = fv[he_row[lo + 2], c]
-        r3 = fv[he_row[lo + 3], c]
-        r4 = fv[he_row[lo + 4], c]
-        r5 = fv[he_row[lo + 5], c]
-        r6 = fv[he_row[lo + 6], c]
-        r7 = fv[he_row[lo + 7], c]
-        i = 8
-        while i < n - n % 8:
-            r0 = r0 + fv[he_row[lo + i], c]
-            r1 = r1 + fv[he_row[lo + i + 1], c]
-            r2 = r2 + fv[he_row[lo + i + 2], c]
-            r3 = r3 + fv[he_row[lo + i + 3], c]
-            r4 = r4 + fv[he_row[lo + i + 4], c]
-            r5 = r5 + fv[he_row[lo + i + 5], c]
-            r6 = r6 + fv[he_row[lo + i + 6], c]
-            r7 = r7 + fv[he_row[lo + i + 7], c]
-            i += 8
-        s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < n:
-            s = s + fv[he_row[lo + i], c]
-            i += 1
-        return s
-    half = n // 2
-    half -= half % 8
-    return _pairwise_sum(fv, he_row, lo, half, c) + _pairwise_sum(
-        fv, he_row, lo + half, n - half, c
-    )
+def _pairwise_sum(fs, lo, n, c):
+    """Sum of fs[lo + i, c] for i < n (8 <= n < MAX_DEGREE) in the order of numpy's
+    pairwise sum (`pairwise_sum` of its add loops) of 8 to 128 terms: eight running sums
+    combined as a tree, then the remainder one after another. (Below 8 terms numpy adds them
+    one after another; `_advance_design` does that inline.)"""
+    r0 = fs[lo, c]
+    r1 = fs[lo + 1, c]
+    r2 = fs[lo + 2, c]
+    r3 = fs[lo + 3, c]
+    r4 = fs[lo + 4, c]
+    r5 = fs[lo + 5, c]
+    r6 = fs[lo + 6, c]
+    r7 = fs[lo + 7, c]
+    i = lo + 8
+    end = lo + n - n % 8
+    while i < end:
+        r0 = r0 + fs[i, c]
+        r1 = r1 + fs[i + 1, c]
+        r2 = r2 + fs[i + 2, c]
+        r3 = r3 + fs[i + 3, c]
+        r4 = r4 + fs[i + 4, c]
+        r5 = r5 + fs[i + 5, c]
+        r6 = r6 + fs[i + 6, c]
+        r7 = r7 + fs[i + 7, c]
+        i += 8
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < lo + n:
+        s = s + fs[i, c]
+        i += 1
+    return s
 
 
 @njit(cache=True, nogil=True, fastmath=False)
@@ -84,7 +77,7 @@ def _advance_design(
     track_contacts,
     beam_i,
     beam_j,
-    he_row,
+    he_pos,
     he_start,
     k,
     step_len,
@@ -110,7 +103,7 @@ def _advance_design(
     rl = np.empty(E, dtype=x.dtype)
     tl = np.empty(E, dtype=x.dtype)
     pl = np.empty(E, dtype=x.dtype)
-    fv = np.empty((2 * E, 3), dtype=x.dtype)
+    fs = np.empty((2 * E, 3), dtype=x.dtype)  # end forces, in half-edge order
     force = np.empty((V, 3), dtype=x.dtype)
     dn = np.zeros(V, dtype=x.dtype)
     dvt = np.zeros((V, 2), dtype=x.dtype)
@@ -152,21 +145,41 @@ def _advance_design(
             f0 = d0 * q
             f1 = d1 * q
             f2 = d2 * q
-            fv[e, 0] = f0
-            fv[e, 1] = f1
-            fv[e, 2] = f2
-            fv[E + e, 0] = -f0
-            fv[E + e, 1] = -f1
-            fv[E + e, 2] = -f2
+            h = he_pos[e]
+            fs[h, 0] = f0
+            fs[h, 1] = f1
+            fs[h, 2] = f2
+            h = he_pos[E + e]
+            fs[h, 0] = -f0
+            fs[h, 1] = -f1
+            fs[h, 2] = -f2
         # Joints: force sums, drag, gravity, ground contact, friction, positions.
         for a in range(V):
             h0 = he_start[a]
             h1 = he_start[a + 1]
-            for c in range(3):
-                s = fv[he_row[h0], c]
-                if h1 - h0 > 1:
-                    s = s + _pairwise_sum(fv, he_row, h0 + 1, h1 - h0 - 1, c)
-                force[a, c] = s
+            n_rest = h1 - h0 - 1
+            if n_rest == 0:
+                f0 = fs[h0, 0]
+                f1 = fs[h0, 1]
+                f2 = fs[h0, 2]
+            elif n_rest < 8:  # the common case, all three components in one pass
+                s0 = fs[h0 + 1, 0]
+                s1 = fs[h0 + 1, 1]
+                s2 = fs[h0 + 1, 2]
+                for h in range(h0 + 2, h1):
+                    s0 = s0 + fs[h, 0]
+                    s1 = s1 + fs[h, 1]
+                    s2 = s2 + fs[h, 2]
+                f0 = fs[h0, 0] + s0
+                f1 = fs[h0, 1] + s1
+                f2 = fs[h0, 2] + s2
+            else:
+                f0 = fs[h0, 0] + _pairwise_sum(fs, h0 + 1, n_rest, 0)
+                f1 = fs[h0, 1] + _pairwise_sum(fs, h0 + 1, n_rest, 1)
+                f2 = fs[h0, 2] + _pairwise_sum(fs, h0 + 1, n_rest, 2)
+            force[a, 0] = f0
+            force[a, 1] = f1
+            force[a, 2] = f2
             if has_ext:
                 for c in range(3):
                     force[a, c] = force[a, c] + ext_force[a, c, b]
@@ -179,13 +192,16 @@ def _advance_design(
             lim = max(vz, lim)
             dn[a] = lim - vz
             vz = lim
-            speed = math.hypot(vx, vy) + tiny
-            ratio = dn[a] * mub
-            ratio = ratio / speed
-            ratio = one - ratio
-            ratio = max(ratio, zero)
-            nx = vx * ratio
-            ny = vy * ratio
+            nx = vx
+            ny = vy
+            if dn[a] != zero:  # else ratio = 1 - 0 / speed = 1: the same bits without hypot
+                speed = math.hypot(vx, vy) + tiny
+                ratio = dn[a] * mub
+                ratio = ratio / speed
+                ratio = one - ratio
+                ratio = max(ratio, zero)
+                nx = vx * ratio
+                ny = vy * ratio
             if track_contacts:
                 dvt[a, 0] = nx - vx
                 dvt[a, 1] = ny - vy
@@ -220,9 +236,10 @@ def advance_serial(n_steps, x, *args):
     len_prev (E, B); z_min (V, B). Outputs of the last step: dn_out (V, B) the normal
     impulse per unit mass, dvt_out (V, 2, B) the friction's change of tangential velocity
     (written only when `track_contacts`). ext_force (V, 3, B) float64 is added to the node
-    forces when `has_ext`, in float64 and rounded to the state's dtype. Per design: k, step_len, mu (B,); dtm (V, B) = dt / mass. `he_row` lists
-    the half-edges sorted by node (row e: +q d on beam e's first end, row E + e: -q d on its
-    second); node `a` sums rows he_start[a] .. he_start[a + 1] - 1. `consts` holds the
+    forces when `has_ext`, in float64 and rounded to the state's dtype. Per design: k, step_len, mu (B,); dtm (V, B) = dt / mass. Half-edges are
+    sorted by node: he_pos[e] is where beam e's force on its first end (+q d) goes,
+    he_pos[E + e] where its force on its second end (-q d) goes, and joint `a` sums places
+    he_start[a] .. he_start[a + 1] - 1. `consts` holds the
     scalars in the order of C_DT .. ZERO, in the state's dtype.
     """
     for b in range(x.shape[2]):
