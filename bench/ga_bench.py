@@ -1,12 +1,15 @@
-"""GA throughput on the table with the four tasks: designs evaluated per second and
-generations per minute at the default population, for 1 and 2 worker processes."""
+"""GA throughput on the table with the four tasks, both simulator backends in one run:
+designs evaluated per second at the default population for 1 and 2 worker processes (and,
+compiled, one process on every core's thread), and designs per second in the GA loop."""
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 
+from bench.backends import backend, plural
 from codesign.evaluate import EvalConfig, Evaluator
 from codesign.ga import GA, GAConfig
 from codesign.gene import GeneSpec, random_gene
@@ -37,8 +40,13 @@ def run() -> list[dict]:
     overhead = (time.perf_counter() - t0) / 3
     sim_s = sum(get_task(t).seconds for t in TASKS)
     out = []
-    for workers in (1, 2):
-        with Evaluator(truss, EvalConfig(TASKS), workers=workers) as ev:
+    rates: dict[tuple, float] = {}
+    cores = os.cpu_count() or 1
+    # (backend, worker processes, compiled threads per process)
+    setups = [("numpy", 1, None), ("numpy", 2, None), ("compiled", 1, 1), ("compiled", 1, cores),
+              ("compiled", 2, 1)]  # fmt: skip
+    for name, workers, threads in setups:
+        with backend(name, threads), Evaluator(truss, EvalConfig(TASKS), workers=workers) as ev:
             ev(genes[: 2 * workers], np.random.SeedSequence(0))  # start the pool, settle poses
             times = []
             for r in range(REPEATS):
@@ -46,38 +54,49 @@ def run() -> list[dict]:
                 ev(genes, np.random.SeedSequence(r))
                 times.append(time.perf_counter() - t0)
         t = float(np.median(times))
+        rates[(name, workers, threads)] = n_eval / t
+        setup = plural(workers, "worker")
+        setup += "" if threads is None else f" x {plural(threads, 'thread')}"
         out.append({
-            "name": f"ga table designs/s, {workers} worker{'s' if workers > 1 else ''}",
+            "name": f"ga table designs/s, {name}, {setup}",
             "value": n_eval / t,
             "unit": "designs/s",
             "detail": f"{n_eval} designs x {sim_s:g} s simulated (4 tasks, float32), "
-                      f"median of {REPEATS}",
+                      f"median of {REPEATS}; {60.0 / (t + overhead):.1f} generations/min "
+                      f"with the GA's {overhead * 1e3:.0f} ms",
         })  # fmt: skip
-        out.append({
-            "name": f"ga table generations/min, {workers} worker{'s' if workers > 1 else ''}",
-            "value": 60.0 / (t + overhead),
-            "unit": "generations/min",
-            "detail": f"population {POPULATION}, {n_eval} new designs per generation, "
-                      f"GA overhead {overhead * 1e3:.0f} ms",
-        })  # fmt: skip
+    best = max(rates[("compiled", 2, 1)], rates[("compiled", 1, cores)])
+    out.append({
+        "name": "ga table designs/s, compiled / numpy, 2 workers",
+        "value": rates[("compiled", 2, 1)] / rates[("numpy", 2, None)],
+        "unit": "x",
+        "detail": f"2 processes x 1 thread {rates[('compiled', 2, 1)]:.1f} vs 1 process x "
+                  f"{cores} threads {rates[('compiled', 1, cores)]:.1f} designs/s "
+                  f"(best {best:.1f})",
+    })  # fmt: skip
     # The GA loop itself: children whose mutation changed one task's sequence reuse the
     # other tasks' remembered objectives, so a generation simulates fewer rollouts.
-    with Evaluator(truss, EvalConfig(TASKS), workers=2) as ev:
-        ga = GA(truss, spec, GAConfig(population=POPULATION), 0, ev)
-        ga.step()
-        n0, r0, t0 = ga.evaluations, ga.rollouts, time.perf_counter()
-        for _ in range(LOOP_GENERATIONS):
+    loop = {}
+    for name in ("numpy", "compiled"):
+        with backend(name, 1), Evaluator(truss, EvalConfig(TASKS), workers=2) as ev:
+            ga = GA(truss, spec, GAConfig(population=POPULATION), 0, ev)
             ga.step()
-        t = time.perf_counter() - t0
-    n, r = ga.evaluations - n0, ga.rollouts - r0
-    out.append({
-        "name": "ga table designs/s in the GA loop, 2 workers",
-        "value": n / t,
-        "unit": "designs/s",
-        "detail": f"generations 2-{1 + LOOP_GENERATIONS} of a seed-0 run: {n} designs, "
-                  f"{r} task rollouts ({r / (4 * n):.0%} of 4 per design), "
-                  f"{60 * LOOP_GENERATIONS / t:.1f} generations/min",
-    })  # fmt: skip
+            n0, r0, t0 = ga.evaluations, ga.rollouts, time.perf_counter()
+            for _ in range(LOOP_GENERATIONS):
+                ga.step()
+            t = time.perf_counter() - t0
+        n, r = ga.evaluations - n0, ga.rollouts - r0
+        loop[name] = n / t
+        out.append({
+            "name": f"ga table designs/s in the GA loop, {name}, 2 workers",
+            "value": n / t,
+            "unit": "designs/s",
+            "detail": f"generations 2-{1 + LOOP_GENERATIONS} of a seed-0 run: {n} designs, "
+                      f"{r} task rollouts ({r / (4 * n):.0%} of 4 per design), "
+                      f"{60 * LOOP_GENERATIONS / t:.1f} generations/min",
+        })  # fmt: skip
+    out.append({"name": "ga table GA loop, compiled / numpy", "value": loop["compiled"] / loop["numpy"],
+                "unit": "x", "detail": "same population, seed and generations"})  # fmt: skip
     return out
 
 

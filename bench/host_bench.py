@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.backends import backend
 from host.link import DeviceLink
 from host.plant import Plant, default_channels
 from host.runner import StatusLine, run_policy
@@ -121,10 +122,17 @@ def run() -> list[dict]:
                 "value": _median_ms(lambda: twin.step(0b011, policy.control_period), REPEATS * 4),
                 "unit": "ms/step", "detail": f"B=1 simulator, {policy.control_period:g} s simulated"})  # fmt: skip
     table = load_truss(ROOT / "examples" / "table.json")
-    ttwin = Twin(table, default_channels(table))
-    out.append({"name": "host twin step (table, 3 s period)",
-                "value": _median_ms(lambda: ttwin.step(0b010101, table.step_seconds), REPEATS),
-                "unit": "ms/step", "detail": "B=1 simulator, 3 s simulated (the table's step)"})  # fmt: skip
+    twin_ms = {}
+    for name in ("numpy", "compiled"):
+        with backend(name):
+            ttwin = Twin(table, default_channels(table))
+            twin_ms[name] = _median_ms(
+                lambda t=ttwin: t.step(0b010101, table.step_seconds), REPEATS
+            )
+        out.append({"name": f"host twin step (table, 3 s period, {name})", "value": twin_ms[name],
+                    "unit": "ms/step", "detail": "B=1 simulator, 3 s simulated (the table's step)"})  # fmt: skip
+    out.append({"name": "host twin step compiled speed-up (table)",
+                "value": twin_ms["numpy"] / twin_ms["compiled"], "unit": "x", "detail": "same run"})  # fmt: skip
 
     proc, port = _start([*_truss_host(), "sil", "--truss", "examples/small.json", "--policy",
                          str(POLICY), "--speed", "1"])  # fmt: skip
@@ -159,10 +167,12 @@ def run() -> list[dict]:
 
     out.append(emulator_flat_out())
     for name in ("table", "small"):
-        rtf, us = plant_rtf(f"examples/{name}.json")
-        out.append({"name": f"SIL plant real-time factor ({name})", "value": rtf,
-                    "unit": "x real time", "detail": f"{us:.1f} µs per 1 ms step, B=1, "
-                    f"median of {REPEATS} x 5 s simulated"})  # fmt: skip
+        for be in ("numpy", "compiled"):
+            with backend(be):
+                rtf, us = plant_rtf(f"examples/{name}.json")
+            out.append({"name": f"SIL plant real-time factor ({name}, {be})", "value": rtf,
+                        "unit": "x real time", "detail": f"{us:.1f} µs per 1 ms step, B=1, "
+                        f"median of {REPEATS} x 5 s simulated"})  # fmt: skip
     return out
 
 

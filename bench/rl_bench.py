@@ -1,5 +1,6 @@
 """Environment throughput for PPO: env steps per second of one `TrussEnv` and of a batched
-`TrussVecEnv` (one control period = 3 s of simulated time per env step on the table)."""
+`TrussVecEnv` (one control period = 3 s of simulated time per env step on the table), on
+both simulator backends in one run."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import time
 
 import numpy as np
 
+from bench.backends import backend
 from codesign.env import EnvConfig, TrussEnv, TrussVecEnv
 from codesign.tasks import get_task
 from sim.truss import load_truss
@@ -32,27 +34,40 @@ def _rate(step, num_envs: int) -> float:
 
 
 def run() -> list[dict]:
-    """Env steps per second, single and vectorised, on the table's forward task."""
+    """Env steps per second, single and vectorised, on the table's forward task, on both
+    backends (the compiled one on every core's thread)."""
     truss = load_truss("examples/table.json")
     task = get_task("forward")
     rng = np.random.default_rng(0)
     rows = []
-    for dtype in ("float64", "float32"):
-        cfg = EnvConfig(dtype=dtype, randomize=True)
-        env = TrussEnv(truss, _channels(truss), task, cfg)
-        env.reset(seed=0)
-        rate = _rate(lambda env=env: env.step(int(rng.integers(64))), 1)
-        rows.append({"name": f"env steps/s, single TrussEnv ({dtype})", "value": rate,
-                     "unit": "steps/s", "detail": f"table, {cfg.control_period_s or 3.0:g} s "
-                     f"per step, median of {REPEATS}x{STEPS}"})  # fmt: skip
-    for n in (8, 32):
-        vec = TrussVecEnv(truss, _channels(truss), task, n, EnvConfig(dtype="float32",
-                          randomize=True))  # fmt: skip
-        vec.reset(seed=0)
-        rate = _rate(lambda vec=vec, n=n: vec.step(rng.integers(0, 64, n)), n)
-        rows.append({"name": f"env steps/s, TrussVecEnv N={n} (float32)", "value": rate,
-                     "unit": "steps/s", "detail": "one batched simulator call per period"})  # fmt: skip
-    single = rows[1]["value"]
-    rows.append({"name": "vectorised speed-up (N=32 vs single, float32)",
-                 "value": rows[-1]["value"] / single, "unit": "x", "detail": "same run"})  # fmt: skip
+    rates: dict[tuple, float] = {}
+    for name in ("numpy", "compiled"):
+        with backend(name):
+            for dtype in ("float64", "float32"):
+                cfg = EnvConfig(dtype=dtype, randomize=True)
+                env = TrussEnv(truss, _channels(truss), task, cfg)
+                env.reset(seed=0)
+                rate = _rate(lambda env=env: env.step(int(rng.integers(64))), 1)
+                rates[(name, "single", dtype)] = rate
+                rows.append({"name": f"env steps/s, single TrussEnv ({dtype}, {name})",
+                             "value": rate, "unit": "steps/s", "detail": f"table, "
+                             f"{cfg.control_period_s or 3.0:g} s per step, median of "
+                             f"{REPEATS}x{STEPS}"})  # fmt: skip
+            for n in (8, 32):
+                vec = TrussVecEnv(truss, _channels(truss), task, n, EnvConfig(dtype="float32",
+                                  randomize=True))  # fmt: skip
+                vec.reset(seed=0)
+                rate = _rate(lambda vec=vec, n=n: vec.step(rng.integers(0, 64, n)), n)
+                rates[(name, n, "float32")] = rate
+                rows.append({"name": f"env steps/s, TrussVecEnv N={n} (float32, {name})",
+                             "value": rate, "unit": "steps/s",
+                             "detail": "one batched simulator call per period"})  # fmt: skip
+    for key in (("single", "float64"), ("single", "float32"), (32, "float32")):
+        what = "single TrussEnv" if key[0] == "single" else f"TrussVecEnv N={key[0]}"
+        rows.append({"name": f"env steps/s compiled / numpy, {what} ({key[1]})",
+                     "value": rates[("compiled", *key)] / rates[("numpy", *key)], "unit": "x",
+                     "detail": "same run"})  # fmt: skip
+    rows.append({"name": "vectorised speed-up (N=32 vs single, float32, compiled)",
+                 "value": rates[("compiled", 32, "float32")] / rates[("compiled", "single", "float32")],
+                 "unit": "x", "detail": "same run"})  # fmt: skip
     return rows

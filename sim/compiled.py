@@ -7,7 +7,6 @@ truss files never pays for it.
 
 from __future__ import annotations
 
-import os
 import sys
 from types import ModuleType
 
@@ -55,9 +54,10 @@ def threads() -> int:
 
 
 def set_threads(n: int) -> None:
-    """Use at most n threads (at least 1, at most numba's NUMBA_NUM_THREADS) from now on.
-    A process pool's workers call this with 1 so that workers x threads <= cores."""
-    os.environ["NUMBA_NUM_THREADS"] = str(max(1, int(n)))  # for processes started later
+    """Use at most n threads (at least 1, at most numba's NUMBA_NUM_THREADS) from now on,
+    in the calling thread. A process pool's workers call this with cores // workers so that
+    workers x threads <= cores. (NUMBA_NUM_THREADS itself must not change once numba's
+    threads run: numba refuses to compile then.)"""
     if available():
         import numba
 
