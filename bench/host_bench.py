@@ -88,13 +88,13 @@ def plant_rtf(truss_path: str, seconds: float = 5.0) -> tuple[float, float]:
 
 
 def emulator_flat_out(seconds: float = 4.0) -> dict:
-    """The whole `truss-host sil` process at --speed 100 on the table: the speed it achieved
+    """The whole `truss-host sil` process at --speed 1000 on the table: the speed it achieved
     (plant, wire loop and all), from its exit line."""
     import re
     import signal
 
     proc = subprocess.Popen(
-        [*_truss_host(), "sil", "--truss", "examples/table.json", "--speed", "100"],
+        [*_truss_host(), "sil", "--truss", "examples/table.json", "--speed", "1000"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     time.sleep(seconds)
@@ -102,7 +102,7 @@ def emulator_flat_out(seconds: float = 4.0) -> dict:
     _, err = proc.communicate(timeout=10)
     m = re.search(r"at ([\d.]+)x real time", err)
     return {"name": "SIL emulator flat out (table)", "value": float(m.group(1)) if m else 0.0,
-            "unit": "x real time", "detail": f"truss-host sil --speed 100 for {seconds:g} s, "
+            "unit": "x real time", "detail": f"truss-host sil --speed 1000 for {seconds:g} s, "
             "speed achieved including startup"}  # fmt: skip
 
 
