@@ -66,10 +66,10 @@ from codesign.ppo import (
     save_torch,
 )
 from codesign.tasks import Task
-from export.design_files import ChannelMap, Sequence, load_channels, load_sequences
-from sim.jsonio import FileFormatError, read_json
+from export.design_files import ChannelMap, Sequence, load_design_channels, load_sequences
+from sim.jsonio import FileFormatError
 from sim.observation import encode_valves, observation_layout
-from sim.truss import Truss, load_truss
+from sim.truss import Truss
 
 POLICY_TORCH_FORMAT = "truss-policy-torch/1"
 EVAL_EPISODES = 50
@@ -98,33 +98,10 @@ class Design:
         return self.sequences[task]
 
 
-def find_truss(folder: Path, doc: dict[str, Any], truss_path: str | None) -> Truss:
-    """The truss a design folder was made for: --truss, DIR/truss.json, or the example truss
-    named in channels.json (examples/<name>.json), checked against the folder's truss hash."""
-    candidates = [Path(truss_path)] if truss_path else []
-    if not truss_path:
-        name = str(doc.get("truss_name", ""))
-        candidates += [folder / "truss.json", Path("examples") / f"{name}.json"]
-        candidates.append(Path(__file__).resolve().parents[1] / "examples" / f"{name}.json")
-    for path in candidates:
-        if path.is_file():
-            truss = load_truss(path)
-            if truss.hash == doc.get("truss_hash") or truss_path:
-                return truss
-    raise FileFormatError(
-        f"{folder / 'channels.json'}: cannot find its truss (hash {doc.get('truss_hash')}); "
-        "pass --truss PATH"
-    )
-
-
 def load_design(folder: str | Path, truss_path: str | None = None) -> Design:
     """Read DIR/channels.json and DIR/sequences.json (validated against their truss)."""
     folder = Path(folder)
-    doc = read_json(folder / "channels.json")
-    if not isinstance(doc, dict):
-        raise FileFormatError(f"{folder / 'channels.json'}: expected a JSON object")
-    truss = find_truss(folder, doc, truss_path)
-    cmap = load_channels(folder / "channels.json", truss)
+    truss, cmap, doc = load_design_channels(folder, truss_path)
     seqs = load_sequences(folder / "sequences.json", truss, cmap)
     return Design(folder, truss, cmap, doc, seqs)
 

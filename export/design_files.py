@@ -6,19 +6,22 @@ Both carry the hash of the truss they were made for; sequences also carry the ha
 channel map. Loaders refuse a file for another truss, an unknown version, a channel out of
 range, a channel whose beams are not one connected piece, a map that breaks the truss's
 mirror symmetry and a wrong beam count, with a message naming the file and the part.
-See docs/formats.md. Imports numpy and `sim` only.
+`load_design_channels` finds the truss of a design folder and reads its channel map, for
+every command that takes a design folder. See docs/formats.md. Imports numpy and `sim` only.
 """
 
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from sim.jsonio import FileFormatError, atomic_write_json, canonical_hash, check_format, read_json
 from sim.symmetry import channel_problems
-from sim.truss import Truss
+from sim.truss import Truss, load_truss
 
 CHANNELS_FORMAT = "truss-channels/1"
 SEQUENCES_FORMAT = "truss-sequences/1"
@@ -136,6 +139,38 @@ def save_channels(path: str | os.PathLike, truss: Truss, cmap: ChannelMap) -> No
 def load_channels(path: str | os.PathLike, truss: Truss) -> ChannelMap:
     """Read and validate `channels.json` for `truss`."""
     return channels_from_dict(read_json(path), truss, str(path))
+
+
+def find_truss(folder: Path, doc: dict[str, Any], truss_path: str | None) -> Truss:
+    """The truss a design folder was made for: --truss, DIR/truss.json, or the example truss
+    named in channels.json (examples/<name>.json), checked against the folder's truss hash."""
+    candidates = [Path(truss_path)] if truss_path else []
+    if not truss_path:
+        name = str(doc.get("truss_name", ""))
+        candidates += [folder / "truss.json", Path("examples") / f"{name}.json"]
+        candidates.append(Path(__file__).resolve().parents[1] / "examples" / f"{name}.json")
+    for path in candidates:
+        if path.is_file():
+            truss = load_truss(path)
+            if truss.hash == doc.get("truss_hash") or truss_path:
+                return truss
+    raise FileFormatError(
+        f"{folder / 'channels.json'}: cannot find its truss (hash {doc.get('truss_hash')}); "
+        "pass --truss PATH"
+    )
+
+
+def load_design_channels(
+    folder: str | os.PathLike, truss_path: str | None = None
+) -> tuple[Truss, ChannelMap, dict[str, Any]]:
+    """The truss of a design folder (`find_truss`), its validated DIR/channels.json and that
+    file's JSON document."""
+    folder = Path(folder)
+    doc = read_json(folder / "channels.json")
+    if not isinstance(doc, dict):
+        raise FileFormatError(f"{folder / 'channels.json'}: expected a JSON object")
+    truss = find_truss(folder, doc, truss_path)
+    return truss, load_channels(folder / "channels.json", truss), doc
 
 
 def sequences_doc(truss: Truss, cmap: ChannelMap, sequences: dict[str, Sequence]) -> dict:

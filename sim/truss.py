@@ -36,6 +36,15 @@ TRUSS_FORMAT = "truss/1"
 MAX_CHANNELS = 8  # one valve per channel on the board's D2..D9
 
 
+def valve_pins(channel: int) -> tuple[str, str]:
+    """The Uno pin and the AVR port pin that switch `channel`'s valve: channel c on D(2 + c),
+    which is PD2..PD7 for channels 0..5 and PB0, PB1 for 6, 7 (firmware/README.md, Wiring)."""
+    if not 0 <= channel < MAX_CHANNELS:
+        raise ValueError(f"channel {channel}: the board has valves 0..{MAX_CHANNELS - 1}")
+    avr = f"PD{2 + channel}" if channel < 6 else f"PB{channel - 6}"
+    return f"D{2 + channel}", avr
+
+
 class TrussFormatError(FileFormatError):
     """A truss file or truss dict is invalid."""
 
