@@ -1,4 +1,5 @@
-"""`truss-codesign`: check, simulate, evolve, train, evaluate and export trusses.
+"""`truss-codesign`: check, simulate, evolve, train, evaluate and export trusses, and write
+the build sheet of a design.
 
 Each command lives in its own module under `codesign/commands/`; this file only groups them
 and turns our errors into one line and a non-zero exit code.
@@ -38,7 +39,7 @@ def cli() -> None:
 
 
 def _register() -> None:
-    from codesign.commands import check, evaluate, evolve, export, simulate, train
+    from codesign.commands import build_sheet, check, evaluate, evolve, export, simulate, train
 
     cli.add_command(check.check)
     cli.add_command(simulate.simulate)
@@ -46,6 +47,7 @@ def _register() -> None:
     cli.add_command(train.train)
     cli.add_command(evaluate.evaluate)
     cli.add_command(export.export_cmd)
+    cli.add_command(build_sheet.build_sheet_cmd)
 
 
 def main() -> None:

@@ -1,6 +1,7 @@
 """The whole journey, as a user would type it: evolve -> train -> export -> SIL emulator ->
-`truss-host run`, then one table of measures. `make demo` runs it on the table with a budget of
-minutes; the end-to-end test runs it on the small truss with a budget of seconds.
+`truss-host run`, then one table of measures and the design's build sheet. `make demo` runs it
+on the table with a budget of minutes; the end-to-end test runs it on the small truss with a
+budget of seconds.
 
 Every stage is the real command line in a subprocess, so the pipeline proves the commands, the
 files between them and the host's independence from torch, not just the library calls.
@@ -144,7 +145,8 @@ class Emulator:
 def run_pipeline(
     truss_path: str, out: Path, budget: Budget, tasks: tuple[str, ...], seed: int = 0
 ) -> list[Row]:
-    """Evolve, train, export and run every task on the emulator; returns the table's rows."""
+    """Evolve, train, export and run every task on the emulator, then write the design's build
+    sheet; returns the table's rows."""
     out.mkdir(parents=True, exist_ok=True)
     design = out / "design"
     policies = out / "policies"
@@ -182,7 +184,15 @@ def run_pipeline(
             emu.stop()
         rows.append(Row(task, get_task(task).units, open_loop, policy_sim,
                         emulator_measure(truss_path, task, rrd, period), rrd))  # fmt: skip
+    stage("writing the build sheet of the design (joints, ports, air paths, wiring, parts)",
+          [tool("truss-codesign"), "build-sheet", str(design), "--truss", truss_path,
+           "--out", str(build_sheet_dir(out))])  # fmt: skip
     return rows
+
+
+def build_sheet_dir(out: Path) -> Path:
+    """Where `run_pipeline` writes the design's build sheet."""
+    return out / "build_sheet"
 
 
 def format_rows(rows: list[Row]) -> str:
@@ -208,6 +218,8 @@ def main() -> int:
     say(f"\nrecordings (open with `.venv/bin/rerun FILE`):\n  {out / 'design' / 'evolve.rrd'}")
     for r in rows:
         say(f"  {out / 'design' / f'train_{r.task}.rrd'}\n  {r.recording}")
+    sheet = build_sheet_dir(out) / "build_sheet.html"
+    say(f"\nbuild sheet (open in a browser; CSV files beside it):\n  {sheet}")
     say(f"\ndemo finished in {(time.perf_counter() - t0) / 60:.1f} min")
     return 0
 

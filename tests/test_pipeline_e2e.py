@@ -1,5 +1,5 @@
 """The whole journey at tiny budgets on the small truss: evolve -> train -> export -> SIL
-emulator -> truss-host run, and every artefact checked."""
+emulator -> truss-host run -> build sheet, and every artefact checked."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from codesign.pipeline import TINY, format_rows, run_pipeline
+from codesign.pipeline import TINY, build_sheet_dir, format_rows, run_pipeline
 from export.design_files import load_channels, load_sequences
 from sim.rrlog import summarize_rrd
 from sim.truss import load_truss
@@ -57,3 +57,7 @@ def test_pipeline_end_to_end_on_the_small_truss(tmp_path):
         assert summary[entity]["rows"] >= 2, entity
     assert abs(row.policy_emulator - row.policy_sim) < 0.05  # nominal plant = the simulator
     assert "forward" in format_rows(rows)
+    # It ends with the design's build sheet.
+    sheet = build_sheet_dir(tmp_path)
+    for name in ("build_sheet.html", "beams.csv", "joints.csv", "wiring.csv", "parts.csv"):
+        assert (sheet / name).is_file(), name
