@@ -13,7 +13,7 @@ label, and labels that would overlap are pushed apart.
 
 from __future__ import annotations
 
-from collections import defaultdict
+import math
 from html import escape
 
 import numpy as np
@@ -23,6 +23,7 @@ from codesign.build_sheet import BuildSheet, JointSheet, channel_color
 VIEW_WIDTH = 860  # px of each view; both views share the scale this width gives
 VIEW_MAX_HEIGHT = 900
 MARGIN = 36
+FOOTER = 30  # px strip under each drawing for the direction arrows and the scale bar
 FONT = 11  # px, beam numbers; joint numbers are bold at the same size
 SVG_NS = "http://www.w3.org/2000/svg"
 
@@ -31,6 +32,7 @@ body { font: 13px/1.35 system-ui, sans-serif; margin: 16px; color: #111; }
 h1 { font-size: 20px; margin: 0 0 4px; } h2 { font-size: 16px; margin: 18px 0 6px; }
 .meta { color: #444; margin-bottom: 10px; }
 .head { display: grid; grid-template-columns: auto minmax(0, 1fr); gap: 18px; }
+.side { min-width: 0; } .side table { width: 100%; }
 figure { margin: 0 0 10px; } figcaption { font-weight: 600; margin-bottom: 2px; }
 svg { background: #fcfcfc; border: 1px solid #ccc; }
 table { border-collapse: collapse; }
@@ -45,7 +47,8 @@ th { background: #eee; } td.l, th.l { text-align: left; } td.w { white-space: no
 .card h3 { font-size: 14px; margin: 0 0 3px; }
 .card table { font-size: 12px; width: 100%; }
 .card .pos { font-weight: normal; color: #444; }
-.cols { display: grid; grid-template-columns: repeat(auto-fill, minmax(420px, 1fr)); gap: 10px; }
+.cols { display: grid; grid-template-columns: repeat(auto-fill, minmax(400px, 1fr)); gap: 10px; }
+.cols table { font-size: 12px; }
 .note { color: #444; max-width: 60em; }
 svg text { font-family: system-ui, sans-serif; paint-order: stroke; stroke: #fff;
            stroke-width: 3px; stroke-linejoin: round; }
@@ -66,7 +69,7 @@ def _fmt(x: float, digits: int = 0) -> str:
 
 
 def _spread(
-    pos: np.ndarray, half: np.ndarray, fixed: np.ndarray, reach: float = 14.0, iters: int = 60
+    pos: np.ndarray, half: np.ndarray, fixed: np.ndarray, reach: float = 22.0, iters: int = 60
 ) -> np.ndarray:
     """Push overlapping label boxes (centres `pos` (N, 2), half sizes `half` (N, 2)) apart
     along the axis of least overlap; `fixed` labels (joints) stay, the others move at most
@@ -116,7 +119,7 @@ def _view(sheet: BuildSheet, kind: str, scale: float, lo: np.ndarray, size: np.n
 
     hi_v = lo[1] + size[1]
     width = int(np.ceil(2 * MARGIN + size[0] * scale))
-    height = int(np.ceil(2 * MARGIN + size[1] * scale))
+    height = int(np.ceil(2 * MARGIN + size[1] * scale + FOOTER))
     ch = np.asarray(sheet.channel_map.channels)
     pts = xy(t.nodes)
     out = [f'<svg xmlns="{SVG_NS}" class="view" data-view="{kind}" width="{width}" '
@@ -141,62 +144,60 @@ def _view(sheet: BuildSheet, kind: str, scale: float, lo: np.ndarray, size: np.n
                    f'y1="{a[1]:.1f}" x2="{b[0]:.1f}" y2="{b[1]:.1f}" '
                    f'stroke="{channel_color(int(ch[k]))}" stroke-width="{w}" '
                    'stroke-linecap="round"/>')  # fmt: skip
-    # Labels: joints first (fixed), then beams at their midpoints; one label per spot.
-    texts, centres, bold = [], [], []
+    # Labels: joint numbers stay where they are, beam numbers sit at their midpoints; one
+    # label per spot, moved apart where they would overlap.
+    labels: list[tuple[str, str]] = []  # (kind, text)
+    centres = []
     for spot, members in _by_spot(pts, range(t.n_nodes)).items():
-        texts.append("/".join(map(str, members)))
+        labels.append(("joint", "/".join(map(str, members))))
         centres.append(spot)
-        bold.append(True)
+    board = xy(sheet.board)[0]
     mids = (pts[t.beams[:, 0]] + pts[t.beams[:, 1]]) / 2
     for spot, members in _by_spot(mids, range(t.n_beams)).items():
-        texts.append("/".join(map(str, members)))
+        labels.append(("beam", "/".join(map(str, members))))
         centres.append(spot)
-        bold.append(False)
-    centres_a = np.array(centres, dtype=np.float64)
-    half = np.array(
-        [[_label_width(s, b) / 2, FONT * 0.62] for s, b in zip(texts, bold, strict=True)]
-    )
-    placed = _spread(centres_a, half, np.array(bold))
+    fixed = np.array([what != "beam" for what, _ in labels])
+    half = np.array([[_label_width(text, what != "beam") / 2, FONT * 0.62]
+                     for what, text in labels])  # fmt: skip
+    placed = _spread(np.array(centres, dtype=np.float64), half, fixed)
     bx, by = board
-    out.append(f'<rect x="{bx - 7:.1f}" y="{by - 7:.1f}" width="14" height="14" fill="#222"/>'
-               f'<text x="{bx + 10:.1f}" y="{by + 4:.1f}" font-size="{FONT}" '
-               'font-weight="700">board</text>')  # fmt: skip
-    for s, (x, y), b, (hw, hh) in zip(texts, placed, bold, half, strict=True):
-        if b:
+    out.append(f'<rect x="{bx - 12:.1f}" y="{by - 12:.1f}" width="24" height="24" fill="none" '
+               'stroke="#222" stroke-width="2.5"/>')  # fmt: skip
+    for (what, text), (x, y), (hw, hh) in zip(labels, placed, half, strict=True):
+        base = f'x="{x:.1f}" y="{y + FONT * 0.36:.1f}" font-size="{FONT}" text-anchor="middle"'
+        if what == "joint":
             out.append(f'<rect x="{x - hw:.1f}" y="{y - hh:.1f}" width="{2 * hw:.1f}" '
                        f'height="{2 * hh:.1f}" rx="3" fill="#fff" stroke="#222" stroke-width="1"/>'
-                       f'<text x="{x:.1f}" y="{y + FONT * 0.36:.1f}" font-size="{FONT}" '
-                       f'font-weight="700" text-anchor="middle" stroke-width="0">{s}</text>')  # fmt: skip
+                       f'<text {base} font-weight="700" stroke-width="0">{text}</text>')  # fmt: skip
         else:
-            out.append(f'<text x="{x:.1f}" y="{y + FONT * 0.36:.1f}" font-size="{FONT}" '
-                       f'text-anchor="middle" fill="#333">{s}</text>')  # fmt: skip
+            out.append(f'<text {base} fill="#333">{text}</text>')
     out.append(_axes(kind, width, height, scale))
     out.append("</svg>")
     return "".join(out)
 
 
-def _by_spot(pts: np.ndarray, items) -> dict[tuple[float, float], list[int]]:
-    """Items grouped by their point in the view, to 2 px."""
-    groups: dict[tuple[float, float], list[int]] = defaultdict(list)
-    keys: dict[tuple[int, int], tuple[float, float]] = {}
+def _by_spot(pts: np.ndarray, items, within: float = 3.0) -> dict[tuple[float, float], list[int]]:
+    """Items grouped by their point in the view: an item joins the first spot closer than
+    `within` px, else starts a spot of its own."""
+    groups: dict[tuple[float, float], list[int]] = {}
     for i in items:
-        key = (int(round(pts[i, 0] / 2)), int(round(pts[i, 1] / 2)))
-        spot = keys.setdefault(key, (float(pts[i, 0]), float(pts[i, 1])))
-        groups[spot].append(i)
+        p = (float(pts[i, 0]), float(pts[i, 1]))
+        spot = next((s for s in groups if math.dist(s, p) < within), p)
+        groups.setdefault(spot, []).append(i)
     return groups
 
 
 def _axes(kind: str, width: int, height: int, scale: float) -> str:
     """Direction arrows in the bottom-left corner and a 100 mm scale bar in the bottom-right
     one (paths, so that the view's only lines are beams)."""
-    x0, y0 = 14.0, height - 14.0
+    x0, y0 = 14.0, height - 10.0
     up = "left" if kind == "top" else "up"
     w = 0.1 * scale
     x1 = width - 14.0 - w
-    return (f'<path d="M{x0},{y0} h40 m-6,-4 l6,4 l-6,4 M{x0},{y0} v-40 m-4,6 l4,-6 l4,6" '
+    return (f'<path d="M{x0},{y0} h30 m-5,-4 l5,4 l-5,4 M{x0},{y0} v-22 m-4,5 l4,-5 l4,5" '
             'stroke="#555" stroke-width="1.3" fill="none"/>'
-            f'<text x="{x0 + 44}" y="{y0 + 4}" font-size="10" fill="#555">front</text>'
-            f'<text x="{x0 + 4}" y="{y0 - 44}" font-size="10" fill="#555">{up}</text>'
+            f'<text x="{x0 + 34}" y="{y0 + 4}" font-size="10" fill="#555">front</text>'
+            f'<text x="{x0 + 8}" y="{y0 - 14}" font-size="10" fill="#555">{up}</text>'
             f'<path d="M{x1:.1f},{y0 - 4} h{w:.1f} M{x1:.1f},{y0 - 9} v10 M{x1 + w:.1f},{y0 - 9} '
             'v10" stroke="#333" stroke-width="1.5" fill="none"/>'
             f'<text x="{x1 + w / 2:.1f}" y="{y0 - 12}" font-size="10" fill="#333" '
@@ -297,15 +298,15 @@ def _joint_card(sheet: BuildSheet, js: JointSheet) -> str:
 def _beam_tables(sheet: BuildSheet) -> str:
     t, cmap = sheet.truss, sheet.channel_map
     con = cmap.contraction
-    head = ('<tr><th>beam</th><th>joint:port</th><th>joint:port</th><th class="l">channel</th>'
+    head = ('<tr><th>beam</th><th>ends, joint:port</th><th class="l">channel</th>'
             "<th>built mm</th><th>extended mm</th>"
             + ("<th>setting</th>" if con is not None else "") + "</tr>")  # fmt: skip
     rows = []
     for k, (a, b) in enumerate(t.beams.tolist()):
         ext = t.build_lengths[k] if t.passive[k] else t.actuator.extended_length_m
         setting = "" if con is None else f"<td>{'' if t.passive[k] else int(con[k])}</td>"
-        rows.append(f'<tr data-beam="{k}"><td>{k}</td><td>{a}:{sheet.beam_ports[k, 0]}</td>'
-                    f"<td>{b}:{sheet.beam_ports[k, 1]}</td>"
+        rows.append(f'<tr data-beam="{k}"><td>{k}</td><td>{a}:{sheet.beam_ports[k, 0]} \u2013 '
+                    f"{b}:{sheet.beam_ports[k, 1]}</td>"
                     f'<td class="l">{_channel_cell(int(cmap.channels[k]))}</td>'
                     f"<td>{t.build_lengths[k] * 1000:.1f}</td><td>{ext * 1000:.1f}</td>"
                     f"{setting}</tr>")  # fmt: skip
@@ -339,11 +340,11 @@ Build geometry (every beam vented), millimetres; the valve board at ({bx:.0f}, {
 <figure><figcaption>Top view (from above, front to the right)</figcaption>{top}</figure>
 <figure><figcaption>Side view (from the right-hand side, front to the right)</figcaption>{side}
 </figure></div>
-<div>
+<div class="side">
 <h2 style="margin-top:0">Channels</h2><div>{legend}</div>
 <p class="note">Boxed numbers are joints, plain numbers beams; numbers joined by "/" fall on
 the same spot of the view. Dashed lines are the valve tubes from the board to each channel's
-inlet joint.</p>
+inlet joint, the black square the valve board.</p>
 <h2>Valve wiring</h2>{_wiring_table(sheet)}
 <p class="note">Channel c's valve is switched by Uno pin D(2+c) through a low-side MOSFET
 (firmware/README.md, Wiring). Its tube enters the channel at the inlet joint, the joint of
