@@ -15,7 +15,8 @@ From a truss and its channel map (`channels.json`) it derives
   joint is the channel's inlet;
 - the valve wiring: channel c's valve on the board pin `sim.truss.valve_pins(c)` (D2 for
   channel 0), its tube entering the channel at the inlet joint, the joint of that channel
-  nearest the board position (lowest joint number on a tie). The tube length is the straight
+  nearest the board position (distances to 0.1 mm, the lowest joint number on a tie, so that
+  float noise cannot choose between mirror images). The tube length is the straight
   distance from the board position to the inlet joint; a real route needs some slack;
 - the parts list: joints by (port count, channel count, tube inlets), active beams by build
   length (to 1 mm, and contraction setting when the design has one), passive beams by
@@ -33,12 +34,13 @@ from __future__ import annotations
 import csv
 import io
 import os
-from collections import Counter
+from collections import Counter, defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from codesign.tasks import body_nodes
 from export.design_files import ChannelMap, load_design_channels
 from sim.jsonio import atomic_write_bytes
 from sim.rrlog import CHANNEL_COLORS, PASSIVE_COLOR
@@ -144,8 +146,6 @@ def channel_color(channel: int) -> str:
 
 def default_board(truss: Truss) -> np.ndarray:
     """Where the valve board sits unless told: the centre of the body in build geometry."""
-    from codesign.tasks import body_nodes
-
     return truss.nodes[body_nodes(truss)].mean(axis=0)
 
 
@@ -189,12 +189,13 @@ def build_sheet(truss: Truss, cmap: ChannelMap, board: np.ndarray | None = None)
         inlet, tube = None, None
         if len(members):
             dist = np.linalg.norm(truss.nodes[members] - board, axis=1)
-            k = int(np.argmin(dist))  # first minimum: the lowest joint number on a tie
+            k = int(np.argmin(np.round(dist, 4)))  # to 0.1 mm; the lowest joint on a tie
             inlet, tube = int(members[k]), float(dist[k])
         valves.append(Valve(c, uno, avr, int((ch == c).sum()), inlet, tube))
-    inlet_of = {v.inlet_joint: [] for v in valves}
+    inlet_of: dict[int, set[int]] = defaultdict(set)
     for v in valves:
-        inlet_of[v.inlet_joint].append(v.channel)
+        if v.inlet_joint is not None:
+            inlet_of[v.inlet_joint].add(v.channel)
     joints = []
     beam_ports = np.zeros((truss.n_beams, 2), dtype=np.int64)
     for j in range(truss.n_nodes):
@@ -202,7 +203,7 @@ def build_sheet(truss: Truss, cmap: ChannelMap, board: np.ndarray | None = None)
         for p in ports:
             beam_ports[p.beam, 0 if truss.beams[p.beam, 0] == j else 1] = p.number
         paths = tuple(
-            AirPath(c, tuple(p.number for p in ports if p.channel == c), c in inlet_of.get(j, []))
+            AirPath(c, tuple(p.number for p in ports if p.channel == c), c in inlet_of[j])
             for c in sorted({p.channel for p in ports if p.channel >= 0})
         )
         groups = tuple(g for g, members in truss.groups.items() if j in members)
@@ -355,7 +356,7 @@ def parts_csv(sheet: BuildSheet) -> bytes:
 
 def sheet_files(sheet: BuildSheet, source: str = "") -> dict[str, bytes]:
     """The contents of every file of the build sheet, by name (FILES)."""
-    from codesign.build_sheet_html import render_html
+    from codesign.build_sheet_html import render_html  # it imports this module's types
 
     return {
         "build_sheet.html": render_html(sheet, source).encode(),

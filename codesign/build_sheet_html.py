@@ -2,8 +2,8 @@
 fetched), readable on screen and printable.
 
 The two views are orthographic projections of the build geometry at one common scale: the
-top view seen from above with the front to the right (left up), the side view seen from the
-truss's right-hand side with the front to the right (up up). Each view holds one SVG `line`
+top view seen from above, the front to the right and the truss's left up the page; the side
+view seen from the truss's right-hand side, the front to the right and up up the page. Each view holds one SVG `line`
 per beam (`data-beam`, `data-channel`), in its channel's colour, passive beams grey, drawn far
 to near; the valve tubes are dashed paths from the board to each inlet joint. Joint numbers
 sit in white boxes, beam numbers at the middle of their beam; numbers that fall on the same
@@ -21,7 +21,7 @@ import numpy as np
 from codesign.build_sheet import BuildSheet, JointSheet, channel_color
 
 VIEW_WIDTH = 860  # px of each view; both views share the scale this width gives
-VIEW_MAX_HEIGHT = 900
+VIEW_MAX_HEIGHT = 900  # px; a tall truss is drawn smaller so that each view fits a screen
 MARGIN = 36
 FOOTER = 30  # px strip under each drawing for the direction arrows and the scale bar
 FONT = 11  # px, beam numbers; joint numbers are bold at the same size

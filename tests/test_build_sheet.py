@@ -127,7 +127,7 @@ def _check_wiring(sheet: Path, board: list[float]) -> None:
         assert int(r["beams"]) == CHANNELS.count(c)
         members = sorted({j for k, e in enumerate(BEAMS) if CHANNELS[k] == c for j in e})
         dist = {j: math.dist(NODES[j], board) for j in members}
-        nearest = min(members, key=lambda j: (dist[j], j))
+        nearest = min(members, key=lambda j: (round(dist[j], 4), j))  # to 0.1 mm, then number
         assert int(r["inlet_joint"]) == nearest, c
         assert float(r["tube_mm"]) == pytest.approx(dist[nearest] * 1000, abs=0.051)
         assert str(c) in joints[nearest]["inlets"].split()
