@@ -26,6 +26,7 @@ and float32. Without numba the numpy step runs.
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -322,11 +323,17 @@ class Simulator:
 
     def _compiled_advance(self, n: int, parallel: bool | None = None) -> None:
         """All n steps in the compiled kernel: by default designs in parallel when numba has
-        more than one thread and there is more than one design."""
+        more than one thread, there is more than one design and this is the main thread
+        (numba's default threading layer must not be entered by two threads at once; other
+        threads, such as an emulator's, step their designs serially)."""
         if n <= 0:
             return
         if parallel is None:
-            parallel = self.B > 1 and compiled.threads() > 1
+            parallel = (
+                self.B > 1
+                and compiled.threads() > 1
+                and threading.current_thread() is threading.main_thread()
+            )
         # The push joins the force sum in float64, as numpy's `force += external_force` does
         # (exact for float32 pushes too: one float32 rounding of an exact float64 sum).
         ext = self.external_force

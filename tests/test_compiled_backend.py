@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -114,3 +115,27 @@ def test_without_numba_the_numpy_step_runs_and_one_line_says_so():
     assert out.stdout.strip() == "numpy"
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "numba cannot be imported" in lines[0], out.stderr
+
+
+def test_simulators_in_two_threads_at_once_give_the_main_thread_result():
+    """Batches stepped from two Python threads concurrently (an emulator's thread beside the
+    main loop) run serially there and equal a run in the main thread."""
+    rng = np.random.default_rng(4)
+    ch = rng.integers(0, SMALL.n_channels, (3, SMALL.n_beams))
+    valves = rng.random((3, SMALL.n_channels)) < 0.5
+
+    def run(out, i):
+        s = Simulator(SMALL, ch)
+        s.set_valves(valves)
+        s.advance(3000)
+        out[i] = s.positions
+
+    expect: dict = {}
+    run(expect, 0)
+    got: dict = {}
+    threads = [threading.Thread(target=run, args=(got, i)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert np.array_equal(got[0], expect[0]) and np.array_equal(got[1], expect[0])
