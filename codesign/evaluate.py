@@ -2,11 +2,13 @@
 
 `evaluate_batch` simulates a batch of designs (one Simulator per task, B = batch size, no
 Python loop over designs) from the settled standing pose and returns the task objectives.
-`Evaluator` splits a population into one contiguous chunk per worker and sends the chunks
-through a `concurrent.futures.Executor` (a local process pool by default; any Executor, e.g.
-a Dask client's, works). Each chunk gets its own `SeedSequence` child, spawned from the
-generation's seed, used only when physics variation is on; the rollouts themselves are
-deterministic, so the same seed and worker count always give the same objectives.
+`Evaluator` cuts a population into chunks of a fixed size (`chunk_size`, not the worker
+count); chunk i's `SeedSequence` is the generation's seed with i appended to its spawn key
+(`chunk_seeds`), used only when physics variation is on. A design's rollout does not depend
+on the other designs of its batch, so how the chunks are grouped into batches (all in one
+batch in this process, one contiguous group per worker of a local process pool, one Dask
+task per chunk in `codesign.cluster`) changes the work, not the objectives: the same seed
+gives the same objectives on any executor.
 """
 
 from __future__ import annotations
@@ -14,17 +16,19 @@ from __future__ import annotations
 import concurrent.futures as cf
 import os
 import signal
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from codesign.gene import Gene
 from codesign.symmetry import half_graph
-from codesign.tasks import get_task
+from codesign.tasks import Task, get_task
 from sim import compiled
 from sim.engine import Simulator, Trajectory, Variation, rollout, settled_start, warm_up
 from sim.truss import Truss
 
+DEFAULT_CHUNK_SIZE = 4  # designs per chunk (docs/cluster.md: why 4)
 SETTLE_SECONDS = 3.0  # designs with their own contraction settle this long before a task
 RECORD_EVERY_S = 0.25  # frame interval of GA rollouts: tasks read the largest tilt and drift,
 # so the GA sees the worst moments a replay (0.25 s frames) sees
@@ -76,23 +80,38 @@ def simulate_task(
     return rollout(sim, patterns, seconds, record_every_s=record_every_s)
 
 
-def _variation(cfg: EvalConfig, n: int, seed: np.random.SeedSequence | None) -> Variation | None:
-    if cfg.variation <= 0 or seed is None:
+def _variation(
+    cfg: EvalConfig, sizes: list[int], seeds: list[np.random.SeedSequence | None]
+) -> Variation | None:
+    """Friction and mass factors of a batch made of chunks of `sizes`, each chunk's drawn
+    from its own seed; None when variation is off."""
+    if cfg.variation <= 0 or any(s is None for s in seeds):
         return None
-    rng = np.random.default_rng(seed)
     lo, hi = 1.0 - cfg.variation, 1.0 + cfg.variation
-    return Variation(friction=rng.uniform(lo, hi, n), mass=rng.uniform(lo, hi, n))
+    fr, ma = [], []
+    for n, seed in zip(sizes, seeds, strict=True):
+        rng = np.random.default_rng(seed)
+        fr.append(rng.uniform(lo, hi, n))
+        ma.append(rng.uniform(lo, hi, n))
+    return Variation(friction=np.concatenate(fr), mass=np.concatenate(ma))
 
 
-def evaluate_batch(
-    truss: Truss, genes: list[Gene], cfg: EvalConfig, seed: np.random.SeedSequence | None = None
+def evaluate_chunks(
+    truss: Truss,
+    genes: list[Gene],
+    cfg: EvalConfig,
+    sizes: list[int],
+    seeds: list[np.random.SeedSequence | None],
+    task_defs: Mapping[str, Task] | None = None,
 ) -> np.ndarray:
-    """Objectives (B, K) of a batch of genes on the K tasks of `cfg` (maximised)."""
+    """Objectives (B, K) of consecutive chunks of genes (`sizes`, summing to B) simulated
+    as one batch, each chunk's physics variation drawn from its own seed. Tasks are looked
+    up in `task_defs` first, then among the registered ones."""
     channels, con = design_arrays(truss, genes)
-    var = _variation(cfg, len(genes), seed)
+    var = _variation(cfg, sizes, seeds)
     out = np.zeros((len(genes), len(cfg.tasks)))
     for k, name in enumerate(cfg.tasks):
-        task = get_task(name)
+        task = task_defs[name] if task_defs and name in task_defs else get_task(name)
         patterns = np.stack([g.sequences[k] for g in genes])
         traj = simulate_task(
             truss, channels, patterns, task.seconds, con, var,
@@ -102,8 +121,30 @@ def evaluate_batch(
     return out
 
 
-def _chunks(n: int, workers: int) -> list[tuple[int, int]]:
-    bounds = np.linspace(0, n, min(workers, n) + 1).round().astype(int)
+def evaluate_batch(
+    truss: Truss, genes: list[Gene], cfg: EvalConfig, seed: np.random.SeedSequence | None = None
+) -> np.ndarray:
+    """Objectives (B, K) of a batch of genes on the K tasks of `cfg` (maximised)."""
+    return evaluate_chunks(truss, genes, cfg, [len(genes)], [seed])
+
+
+def chunk_bounds(n: int, size: int) -> list[tuple[int, int]]:
+    """(start, stop) of consecutive chunks of `size` designs covering n (the last shorter)."""
+    size = max(1, int(size))
+    return [(a, min(a + size, n)) for a in range(0, n, size)]
+
+
+def chunk_seeds(seed: np.random.SeedSequence, n: int) -> list[np.random.SeedSequence]:
+    """The seeds of chunks 0..n-1: `seed` with the chunk index appended to its spawn key
+    (what `seed.spawn(n)` gives a fresh seed, without spawn's counter: the same seed object
+    gives the same chunk seeds every time)."""
+    return [np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, i),
+                                   pool_size=seed.pool_size) for i in range(n)]  # fmt: skip
+
+
+def _groups(n_chunks: int, workers: int) -> list[tuple[int, int]]:
+    """Chunk index ranges, one contiguous range per worker (fewer when chunks are few)."""
+    bounds = np.linspace(0, n_chunks, min(workers, n_chunks) + 1).round().astype(int)
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
 
 
@@ -115,7 +156,9 @@ def _init_worker(threads: int) -> None:
 
 
 class Evaluator:
-    """Evaluates populations through an Executor, one chunk per worker."""
+    """Evaluates populations in chunks of `chunk_size` designs: all in one batch in this
+    process (one worker), or one contiguous group of chunks per worker of an Executor (a
+    local process pool of `workers` by default)."""
 
     def __init__(
         self,
@@ -123,9 +166,13 @@ class Evaluator:
         cfg: EvalConfig,
         workers: int = 1,
         executor: cf.Executor | None = None,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
     ) -> None:
+        if int(chunk_size) < 1:
+            raise ValueError(f"chunk size {chunk_size}: at least 1")
         self.truss = truss
         self.cfg = cfg
+        self.chunk_size = int(chunk_size)
         self.workers = max(1, int(workers))
         self._own = executor is None and self.workers > 1
         self.executor = executor
@@ -143,21 +190,37 @@ class Evaluator:
         seed: np.random.SeedSequence,
         tasks: tuple[str, ...] | None = None,
     ) -> np.ndarray:
-        """Objectives (N, K) of `genes`; `seed` is spawned into one child per chunk. With
-        `tasks`, only those tasks are simulated (the genes' sequences must match them)."""
+        """Objectives (N, K) of `genes`; chunk i is seeded by `chunk_seeds(seed, ...)[i]`.
+        With `tasks`, only those tasks are simulated (the genes' sequences must match them)."""
         cfg = self.cfg if tasks is None else replace(self.cfg, tasks=tuple(tasks))
         if not genes:
             return np.zeros((0, len(cfg.tasks)))
-        parts = _chunks(len(genes), self.workers)
-        kids = seed.spawn(len(parts))
+        parts = chunk_bounds(len(genes), self.chunk_size)
+        seeds = chunk_seeds(seed, len(parts))
+        return np.concatenate(self._run(genes, cfg, parts, seeds), axis=0)
+
+    def _run(
+        self,
+        genes: list[Gene],
+        cfg: EvalConfig,
+        parts: list[tuple[int, int]],
+        seeds: list[np.random.SeedSequence],
+    ) -> list[np.ndarray]:
+        """Objectives of the chunks `parts` (with their seeds), in order."""
+        sizes = [b - a for a, b in parts]
         if self.executor is None:
-            res = [evaluate_batch(self.truss, genes[a:b], cfg, s)
-                   for (a, b), s in zip(parts, kids, strict=True)]  # fmt: skip
-        else:
-            futs = [self.executor.submit(evaluate_batch, self.truss, genes[a:b], cfg, s)
-                    for (a, b), s in zip(parts, kids, strict=True)]  # fmt: skip
-            res = [f.result() for f in futs]
-        return np.concatenate(res, axis=0)
+            return [evaluate_chunks(self.truss, genes, cfg, sizes, seeds)]
+        futs = []
+        for i, j in _groups(len(parts), self.workers):
+            a, b = parts[i][0], parts[j - 1][1]
+            futs.append(self.executor.submit(evaluate_chunks, self.truss, genes[a:b], cfg,
+                                             sizes[i:j], seeds[i:j]))  # fmt: skip
+        try:
+            return [f.result() for f in futs]
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
 
     def close(self) -> None:
         """Shut down the process pool if this evaluator made it."""

@@ -52,8 +52,9 @@ and the pick lowered 0.019 m (README).
 generation), for baselines: same bookkeeping, no evolution.
 
 Seeds: the GA's own Generator (saved in the checkpoint) draws genes, tournaments and
-mutations; evaluation seeds are `SeedSequence(seed, spawn_key=(1, generation))`, spawned per
-chunk by the Evaluator, so a resumed run continues exactly as an uninterrupted one would.
+mutations; evaluation seeds are `SeedSequence(seed, spawn_key=(1, generation))`, extended per
+fixed-size chunk by the Evaluator (`evaluate.chunk_seeds`), so a resumed run continues exactly
+as an uninterrupted one would, on any executor.
 """
 
 from __future__ import annotations
