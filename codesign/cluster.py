@@ -28,6 +28,7 @@ from __future__ import annotations
 import importlib.metadata
 import importlib.util
 import logging
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -43,6 +44,7 @@ from sim.truss import Truss, truss_from_dict, truss_to_dict
 PACKAGE = "truss-toolkit"
 LOCAL_HOST = "127.0.0.1"  # a local:N cluster listens on loopback only
 LOCAL_DASHBOARD = f"{LOCAL_HOST}:8787"
+POLL_S = 0.25  # how often a waiting evaluation checks that the scheduler is still there
 
 
 class ClusterError(OSError):
@@ -123,11 +125,14 @@ class Cluster:
         self.client = None
         if self.scheduler.address is None:
             board = dashboard and importlib.util.find_spec("bokeh") is not None
-            self.local = distributed.LocalCluster(
-                n_workers=self.scheduler.local_workers, processes=True, threads_per_worker=1,
-                host=LOCAL_HOST, dashboard_address=LOCAL_DASHBOARD if board else None,
-                silence_logs=logging.ERROR,
-            )  # fmt: skip
+            with warnings.catch_warnings():  # 8787 taken: Dask takes another port, describe() says
+                warnings.simplefilter("ignore", UserWarning)
+                self.local = distributed.LocalCluster(
+                    n_workers=self.scheduler.local_workers, processes=True,
+                    threads_per_worker=1, host=LOCAL_HOST,
+                    dashboard_address=LOCAL_DASHBOARD if board else None,
+                    silence_logs=logging.ERROR,
+                )  # fmt: skip
             self.address = self.local.scheduler_address
         else:
             self.address = self.scheduler.address
@@ -154,6 +159,8 @@ class Cluster:
     @property
     def dashboard(self) -> str | None:
         """The dashboard's address, when the scheduler serves one."""
+        if self.local is not None and importlib.util.find_spec("bokeh") is None:
+            return None  # Dask serves no dashboard pages without bokeh
         try:
             info = self.client.scheduler_info(n_workers=0)
         except Exception:
@@ -273,11 +280,21 @@ class DaskEvaluator(Evaluator):
         parts: list[tuple[int, int]],
         seeds: list[np.random.SeedSequence],
     ) -> list[np.ndarray]:
+        from distributed import wait
+
         futs = []
         try:
+            self._connected()
             for (a, b), s in zip(parts, seeds, strict=True):
                 futs.append(self.client.submit(evaluate_chunk, self._ctx, genes[a:b], cfg.tasks,
                                                s, pure=False))  # fmt: skip
+            while True:  # wait, noticing a lost scheduler at once (Dask would keep trying)
+                try:
+                    with self.client.as_current():
+                        wait(futs, timeout=POLL_S)
+                    break
+                except TimeoutError:
+                    self._connected()
             return self.client.gather(futs)
         except BaseException as e:  # Ctrl-C or a failure: the cluster drops this evaluation
             lost = self.client.status != "running" or "connection-lost" in str(e)
@@ -288,6 +305,10 @@ class DaskEvaluator(Evaluator):
                     f"lost the Dask scheduler {self.address} mid-evaluation"
                 ) from None
             raise
+
+    def _connected(self) -> None:
+        if self.client.status != "running":
+            raise ClusterLost(f"lost the Dask scheduler {self.address} mid-evaluation")
 
     def close(self) -> None:
         """Release the scattered context (the client stays open: it belongs to the caller)."""

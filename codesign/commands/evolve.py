@@ -3,6 +3,12 @@
 Writes into --out: checkpoint.json (every generation, atomically), history.jsonl (one line
 per generation), and at the end (or on Ctrl-C, from the last finished generation)
 channels.json, sequences.json, pareto.json and evolve.rrd.
+
+Evaluation runs on a local process pool of --workers, or with --scheduler on a Dask cluster
+(`codesign.cluster`); the chunks and their seeds are the same, so is the run. When the
+cluster's scheduler is lost the run stops like Ctrl-C (the last generation's checkpoint and
+its pick are written, no refinement) and exits with an error; --resume continues it, on the
+cluster or without it.
 """
 
 from __future__ import annotations
@@ -15,7 +21,8 @@ from pathlib import Path
 import click
 import numpy as np
 
-from codesign.evaluate import EvalConfig, Evaluator, replay
+from codesign.cluster import ClusterLost, open_evaluator, parse_scheduler
+from codesign.evaluate import DEFAULT_CHUNK_SIZE, EvalConfig, Evaluator, replay
 from codesign.ga import GA, GAConfig, front_of, pick, pick_order
 from codesign.gene import Gene, GeneSpec, neighbour_layouts
 from codesign.refine import refine_layout, refine_sequences, screen_held
@@ -266,6 +273,14 @@ def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _stopped_by(lost: ClusterLost, generation: int, out: Path) -> ClusterLost:
+    """The error ending a run whose Dask scheduler was lost: where the run can go on."""
+    if not generation:
+        return ClusterLost(f"{lost}; no generation finished, nothing to resume")
+    return ClusterLost(f"{lost}; the checkpoint of generation {generation} in {out} is "
+                       "intact: --resume continues (with or without --scheduler)")  # fmt: skip
+
+
 def _line(h: dict, total: int, dt: float) -> str:
     best = "  ".join(f"{t} {v:.3g}" for t, v in h["best_ever"].items() if v is not None)
     phase = "" if h.get("phase", "multi-task") == "multi-task" else f" [{h['phase']}]"
@@ -332,7 +347,22 @@ def _line(h: dict, total: int, dt: float) -> str:
     help="Also evolve each beam's contraction setting.",
 )
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--workers", type=int, default=2, show_default=True, help="Evaluation processes.")
+@click.option(
+    "--workers", type=int, default=2, show_default=True, help="Evaluation processes (local pool)."
+)
+@click.option(
+    "--scheduler",
+    default=None,
+    help="Evaluate on a Dask cluster instead: tcp://HOST:PORT of a running `dask scheduler`, "
+    "or local:N to start N worker processes here (pip install '.[cluster]').",
+)
+@click.option(
+    "--chunk-size",
+    type=int,
+    default=DEFAULT_CHUNK_SIZE,
+    show_default=True,
+    help="Designs per evaluation chunk (one Dask task each).",
+)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
 @click.option("--resume", is_flag=True, help="Continue the run saved in --out.")
 @click.option(
@@ -379,7 +409,8 @@ def _line(h: dict, total: int, dt: float) -> str:
 @click.option("--no-rrd", is_flag=True, help="Skip evolve.rrd.")
 def evolve(truss_path, tasks, population, generations, specialist_generations, specialist_extra,
            loop_generations,
-           n_steps, contraction, seed, workers, out_dir, resume, rule, max_minutes,
+           n_steps, contraction, seed, workers, scheduler, chunk_size, out_dir, resume, rule,
+           max_minutes,
            feasible_first, random_search, refine_rounds, refine_candidates, layout_moves,
            no_rrd) -> None:  # fmt: skip
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
@@ -392,6 +423,10 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, s
     if specialist_generations < 0 or specialist_extra < 0:
         raise click.BadParameter("must be >= 0", param_hint="--specialists / --specialist-extra")
     pick(np.zeros((1, len(names))), names, rule)  # reject a bad rule before hours of work
+    if scheduler is not None:
+        parse_scheduler(scheduler)  # a bad address is an error line before any work
+    if chunk_size < 1:
+        raise click.BadParameter("at least 1", param_hint="--chunk-size")
     out = Path(out_dir)
     ckpt = out / "checkpoint.json"
     if ckpt.exists() and not resume:
@@ -404,7 +439,9 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, s
     out.mkdir(parents=True, exist_ok=True)
     hist = out / "history.jsonl"
     signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as cleanly as Ctrl-C
-    with Evaluator(truss, EvalConfig(names), workers=workers) as ev:
+    lost: ClusterLost | None = None
+    with open_evaluator(truss, EvalConfig(names), workers, scheduler, chunk_size,
+                        echo=click.echo) as ev:  # fmt: skip
         ga = GA(truss, spec, cfg, seed, ev)
         if resume:
             if not ckpt.exists():
@@ -431,28 +468,34 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, s
                 atomic_write_json(ckpt, ga.state(), indent=None)
                 last = time.monotonic() - g0
                 click.echo(_line(h, ga.total_generations, last))
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, ClusterLost) as e:
             stopped = "Ctrl-C"
+            if isinstance(e, ClusterLost):
+                lost, stopped = e, "the lost Dask scheduler"
             if ckpt.exists():  # drop the half-done generation
                 ga.load_state(read_json(ckpt))
             else:
                 ga.archive = ga.archive.take(np.zeros(0, dtype=np.int64))
         if not len(ga.archive):
+            if lost is not None:
+                raise _stopped_by(lost, ga.generation, out)
             click.echo("stopped before the first generation finished; nothing to write", err=True)
             raise SystemExit(130)
         if stopped:
             click.echo(f"stopped by {stopped} after generation {ga.generation}; "
                        "--resume continues", err=True)  # fmt: skip
         chosen, log = None, None
-        if stopped != "Ctrl-C" and refine_rounds > 0:
+        if not stopped.startswith(("Ctrl-C", "the lost")) and refine_rounds > 0:
             snapshot = (list(ga.archive.genes), ga.archive.F.copy(), ga.evaluations)
             try:
                 deadline = t0 + max_minutes * 60 if max_minutes > 0 else float("inf")
                 chosen, log = _refine(
                     ga, ev, rule, refine_rounds, refine_candidates, deadline, layout_moves
                 )
-            except KeyboardInterrupt:
+            except (KeyboardInterrupt, ClusterLost) as e:
                 stopped = "Ctrl-C"
+                if isinstance(e, ClusterLost):
+                    lost = e
                 ga.archive.genes, ga.archive.F, ga.evaluations = snapshot
                 click.echo("refinement interrupted; writing the GA's pick", err=True)
     measures = write_results(out, truss, ga, rule, not no_rrd, chosen, log)
@@ -463,6 +506,8 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, s
         click.echo(f"  {t:10s} " + format_measures(t, m))
     click.echo(f"wrote {out}/channels.json, sequences.json, pareto.json, history.jsonl"
                + ("" if no_rrd else ", evolve.rrd"))  # fmt: skip
+    if lost is not None:
+        raise _stopped_by(lost, ga.generation, out)
     if stopped == "Ctrl-C":
         raise SystemExit(130)
 
