@@ -158,14 +158,10 @@ class Cluster:
 
     @property
     def dashboard(self) -> str | None:
-        """The dashboard's address, when the scheduler serves one."""
-        if self.local is not None and importlib.util.find_spec("bokeh") is None:
-            return None  # Dask serves no dashboard pages without bokeh
-        try:
-            info = self.client.scheduler_info(n_workers=0)
-        except Exception:
-            return None
-        return self.client.dashboard_link if "dashboard" in info.get("services", {}) else None
+        """The dashboard's address of a local cluster (None without bokeh)."""
+        if self.local is None or importlib.util.find_spec("bokeh") is None:
+            return None  # a remote scheduler's is its own business; no pages without bokeh
+        return self.client.dashboard_link
 
     def describe(self) -> str:
         """One line: where evaluation runs."""
@@ -178,6 +174,9 @@ class Cluster:
     def close(self) -> None:
         """Close the client and the local cluster (if this made one)."""
         if self.client is not None:
+            if self.client.status != "running":  # lost: Dask logs its reconnection's end
+                for name in ("distributed.client", "distributed.utils"):
+                    logging.getLogger(name).setLevel(logging.CRITICAL)
             try:
                 self.client.close(timeout=5)
             except Exception:  # a lost scheduler: nothing left to close cleanly

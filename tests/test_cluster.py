@@ -126,7 +126,7 @@ def test_evolve_on_a_cluster_repeats_the_local_pool(tmp_path: Path, reference, l
     assert _outputs(tmp_path / "pool2") == reference
     r = _run_evolve(tmp_path / "dask", "--scheduler", lc.scheduler_address)
     assert r.exit_code == 0, r.output
-    assert f"evaluating on the Dask scheduler {lc.scheduler_address} (2 workers" in r.output
+    assert f"evaluating on the Dask scheduler {lc.scheduler_address} (2 workers)" in r.output
     assert _outputs(tmp_path / "dask") == reference
 
 
