@@ -16,9 +16,10 @@ the run, naming the worker, when either differs from this process's; a worker th
 later makes the same check on its first chunk.
 
 Faults: the scheduler reschedules the chunks of a worker that dies (no result changes: a
-chunk's result depends only on its genes and seed); when the connection to the scheduler is
-lost the evaluation raises `ClusterLost`; Ctrl-C (KeyboardInterrupt) cancels the outstanding
-futures before it propagates.
+chunk's result depends only on its genes and seed); when the last worker holding the
+scattered context died, the evaluation scatters it again and resubmits its chunks. When the
+connection to the scheduler is lost the evaluation raises `ClusterLost`; Ctrl-C
+(KeyboardInterrupt) cancels the outstanding futures before it propagates.
 
 dask is imported only when a cluster is asked for (`pip install '.[cluster]'`).
 """
@@ -45,6 +46,7 @@ PACKAGE = "truss-toolkit"
 LOCAL_HOST = "127.0.0.1"  # a local:N cluster listens on loopback only
 LOCAL_DASHBOARD = f"{LOCAL_HOST}:8787"
 POLL_S = 0.25  # how often a waiting evaluation checks that the scheduler is still there
+RESCATTERS = 3  # times an evaluation scatters the run's context again when it was lost
 
 
 class ClusterError(OSError):
@@ -257,6 +259,10 @@ def evaluate_chunk(
     return evaluate_chunks(ctx.truss, genes, cfg, [len(genes)], [seed], ctx.tasks)
 
 
+class _ContextLost(Exception):
+    """The scattered context died with the last worker holding it."""
+
+
 class DaskEvaluator(Evaluator):
     """An Evaluator whose chunks are Dask tasks on `client`'s cluster, one task per chunk."""
 
@@ -268,11 +274,28 @@ class DaskEvaluator(Evaluator):
         self.address = client.scheduler.address
         self._ctx = None
         check_workers(client, truss)
-        ctx = _Context(truss, truss.hash, cfg, {t: get_task(t) for t in cfg.tasks},
-                       project_version())  # fmt: skip
-        self._ctx = client.scatter(ctx, broadcast=True, hash=False)
+        self._context = _Context(truss, truss.hash, cfg, {t: get_task(t) for t in cfg.tasks},
+                                 project_version())  # fmt: skip
+        self._ctx = client.scatter(self._context, broadcast=True, hash=False)
 
     def _run(
+        self,
+        genes: list[Gene],
+        cfg: EvalConfig,
+        parts: list[tuple[int, int]],
+        seeds: list[np.random.SeedSequence],
+    ) -> list[np.ndarray]:
+        for attempt in range(RESCATTERS + 1):
+            try:
+                return self._submit(genes, cfg, parts, seeds)
+            except _ContextLost:  # every worker holding it died: scatter it again
+                if attempt == RESCATTERS:
+                    raise ClusterError("the workers holding the run's truss kept dying "
+                                       f"({attempt + 1} in one evaluation)") from None  # fmt: skip
+                self._ctx = self.client.scatter(self._context, broadcast=True, hash=False)
+        raise AssertionError("unreachable")
+
+    def _submit(
         self,
         genes: list[Gene],
         cfg: EvalConfig,
@@ -303,6 +326,8 @@ class DaskEvaluator(Evaluator):
                 raise ClusterLost(
                     f"lost the Dask scheduler {self.address} mid-evaluation"
                 ) from None
+            if not lost and isinstance(e, Exception) and self._ctx.status != "finished":
+                raise _ContextLost from None
             raise
 
     def _connected(self) -> None:

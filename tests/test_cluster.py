@@ -30,7 +30,7 @@ from codesign.cluster import (  # noqa: E402
 )
 from codesign.commands import evolve as evolve_cmd  # noqa: E402
 from codesign.evaluate import EvalConfig, Evaluator  # noqa: E402
-from codesign.gene import GeneSpec, random_gene  # noqa: E402
+from codesign.gene import Gene, GeneSpec, random_gene  # noqa: E402
 from codesign.symmetry import half_graph  # noqa: E402
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task  # noqa: E402
 from sim.truss import load_truss  # noqa: E402
@@ -112,8 +112,17 @@ def test_objectives_depend_on_the_chunk_size_not_on_the_executor(local_cluster) 
     for workers in (2, 3):
         with Evaluator(SMALL, cfg, workers=workers, chunk_size=3) as ev:
             assert np.array_equal(ev(genes, seed), here), workers
-    with DaskEvaluator(SMALL, cfg, client, chunk_size=3) as ev:
-        assert np.array_equal(ev(genes, seed), here)
+    scatters = []
+    real = client.scatter
+    client.scatter = lambda data, **kw: scatters.append(kw) or real(data, **kw)
+    try:
+        with DaskEvaluator(SMALL, cfg, client, chunk_size=3) as ev:
+            assert np.array_equal(ev(genes, seed), here)
+            turn = [Gene(g.half, g.sequences[1:2], g.contraction) for g in genes[:6]]
+            assert np.array_equal(ev(turn, seed, TASK_NAMES[1:2]), here[:6, 1:2])
+    finally:
+        del client.scatter
+    assert len(scatters) == 1 and scatters[0]["broadcast"]  # once per run, to every worker
     with Evaluator(SMALL, cfg, chunk_size=5) as ev:
         assert not np.array_equal(ev(genes, seed), here)
 
@@ -197,6 +206,27 @@ def test_a_killed_worker_costs_its_chunks_a_retry_not_the_run(
     assert _outputs(tmp_path / "dask") == reference
 
 
+@pytest.mark.slow
+def test_the_last_worker_holding_the_run_dying_costs_a_rescatter() -> None:
+    genes, cfg = _genes(40, ("_cl_long",)), EvalConfig(("_cl_long",))
+    seed = np.random.SeedSequence(2)
+    with Evaluator(SMALL, cfg, chunk_size=1) as ev:
+        want = ev(genes, seed)
+    with distributed.LocalCluster(
+        n_workers=1, processes=True, threads_per_worker=1, host="127.0.0.1",
+        dashboard_address=None, silence_logs=50,
+    ) as lc, distributed.Client(lc, set_as_default=False) as client:  # fmt: skip
+        (pid,) = client.run(os.getpid).values()
+        with DaskEvaluator(SMALL, cfg, client, chunk_size=1) as ev:
+            ev(genes[:1], seed)  # compiled and settled
+            t = _when_busy(lc.scheduler, lambda addr: os.kill(pid, signal.SIGKILL))
+            got = ev(genes, seed)
+            t.join(5)
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+    assert np.array_equal(got, want)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -252,7 +282,7 @@ def test_a_lost_scheduler_stops_cleanly_and_resume_completes_without_it(
 def test_ctrl_c_cancels_the_clusters_futures(local_cluster) -> None:
     lc, client = local_cluster
     client.wait_for_workers(2, timeout=60)
-    genes, cfg = _genes(24, ("_cl_long",)), EvalConfig(("_cl_long",))
+    genes, cfg = _genes(48, ("_cl_long",)), EvalConfig(("_cl_long",))
     with DaskEvaluator(SMALL, cfg, client, chunk_size=1) as ev:
         ev(genes[:2], np.random.SeedSequence(0))  # workers have compiled and settled
         before = set(lc.scheduler.tasks)  # the scattered context
