@@ -4,11 +4,9 @@ A `Task` turns a `Trajectory` (positions (T, B, V, 3) of B designs) into physica
 (metres, degrees) and one maximised objective per design. Every task shares one set of body
 measures (`body_measures`) so reports and the RL reward read the same numbers:
 
-- heading: yaw of the body group from a 2-D best-fit (Kabsch) rotation of its joints' (x, y)
-  against the start pose, unwrapped over the recorded frames (left turns positive), at the
-  end and its largest magnitude over the frames (`max_abs_heading_deg`);
-- forward/lateral: displacement of the body's centroid along/across the truss's front, where
-  the front is the file's `front` turned by the start pose's yaw against the build geometry;
+- heading and forward/lateral travel of the body group, as `sim.motion` defines them (the
+  host prints the same numbers): the heading at the end and its largest magnitude over the
+  frames (`max_abs_heading_deg`), the body centroid's displacement along/across the front;
 - tilt: angle of the tabletop's best-fit 3-D rotation from the start pose applied to the
   vertical (the standing table's tabletop is level, so this is its tilt to the horizontal),
   at the end and its largest value over the frames (`max_tilt_deg`);
@@ -32,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sim.engine import Trajectory, settled_start
+from sim.motion import body_nodes, headings_deg, travel_m
 from sim.truss import Truss
 
 CONTACT_M = 1e-3  # a non-leg joint lower than this touched the ground
@@ -49,11 +48,6 @@ def _group_or_all(truss: Truss, names: tuple[str, ...], min_nodes: int) -> np.nd
     return np.arange(truss.n_nodes)
 
 
-def body_nodes(truss: Truss) -> np.ndarray:
-    """Joints whose pose is the truss's pose: the `body` group (all joints if absent)."""
-    return _group_or_all(truss, ("body",), 2)
-
-
 def top_nodes(truss: Truss) -> np.ndarray:
     """Joints of the tabletop (or `top`, or `body`) for height and tilt."""
     return _group_or_all(truss, TOP_GROUPS, 3)
@@ -65,15 +59,6 @@ def non_leg_nodes(truss: Truss) -> np.ndarray:
     if len(legs) == 0:
         return np.zeros(0, dtype=np.int64)
     return np.setdiff1d(np.arange(truss.n_nodes), legs)
-
-
-def yaw_deg(ref_xy: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Best-fit planar rotation (degrees, counter-clockwise) taking ref (..., N, 2) to xy."""
-    a = ref_xy - ref_xy.mean(axis=-2, keepdims=True)
-    b = xy - xy.mean(axis=-2, keepdims=True)
-    cross = (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]).sum(axis=-1)
-    dot = (a * b).sum(axis=(-1, -2))
-    return np.degrees(np.arctan2(cross, dot))
 
 
 def best_fit_rotation(ref: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -101,19 +86,9 @@ def body_measures(truss: Truss, traj: Trajectory, hold_s: float = 0.0) -> Measur
     start, end = pos[0], pos[-1]
     body, top = body_nodes(truss), top_nodes(truss)
 
-    # Heading per frame against the start, unwrapped so a long turn is not folded back.
-    per_frame = yaw_deg(start[None, :, body, :2], pos[:, :, body, :2])  # (T, B)
-    headings = np.degrees(np.unwrap(np.radians(per_frame), axis=0))
+    headings = headings_deg(truss, pos)  # (T, B)
     heading = headings[-1]
-
-    build_yaw = yaw_deg(truss.nodes[body, :2], start[:, body, :2])  # (B,)
-    th = np.radians(build_yaw)
-    fx, fy = truss.front[0], truss.front[1]
-    front = np.stack([fx * np.cos(th) - fy * np.sin(th), fx * np.sin(th) + fy * np.cos(th)], -1)
-    left = np.stack([-front[:, 1], front[:, 0]], -1)
-    disp = end[:, body, :2].mean(axis=1) - start[:, body, :2].mean(axis=1)
-    forward = (disp * front).sum(-1)
-    lateral = (disp * left).sum(-1)
+    forward, lateral = travel_m(truss, start, end)
 
     h0 = start[:, top, 2].mean(axis=1)
     h1 = end[:, top, 2].mean(axis=1)
@@ -217,6 +192,20 @@ def get_task(name: str) -> Task:
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r} (known: {', '.join(sorted(TASKS))})")
     return TASKS[name]
+
+
+def fell(task: str, objective: np.ndarray | float) -> np.ndarray:
+    """Whether objective values of `task` are its fall penalty: a design that fell (or put a
+    non-leg joint down) scores exactly `-fall_penalty`, which is no measure of the task. A
+    task the registry does not know (a test's own objective) never falls."""
+    t = TASKS.get(task)
+    obj = np.asarray(objective, dtype=np.float64)
+    return np.zeros(obj.shape, dtype=bool) if t is None else obj == -t.fall_penalty
+
+
+def show_objective(task: str, value: float, spec: str = ".3g") -> str:
+    """An objective as text: `fell` for the fall penalty, else the number."""
+    return "fell" if bool(fell(task, value)) else format(float(value), spec)
 
 
 HEADING_SLACK_DEG = 5.0  # heading drift allowed for free while walking forward

@@ -323,9 +323,10 @@ def summarize(result) -> None:
     med = result.timing_medians()
     parts = ", ".join(f"{k} {v:.2f} ms" for k, v in med.items())
     click.echo(f"done: {len(result.steps)} steps; median {parts}")
-    for who, moved in (("twin", result.twin_travel), ("plant", result.plant_travel)):
-        if moved is not None:
-            click.echo(f"{who}: moved {moved[0]:+.4f} m forward, {moved[1]:+.4f} m left")
+    for who, m in (("twin", result.twin_motion), ("plant", result.plant_motion)):
+        if m is not None:  # the body's travel and heading, as the tasks measure them
+            click.echo(f"{who}: moved {m['forward_m']:+.4f} m forward, {m['left_m']:+.4f} m left, "
+                       f"turned {m['heading_deg']:+.1f} deg")  # fmt: skip
     st = result.final_status
     if st is not None:
         click.echo(

@@ -23,6 +23,7 @@ from host.link import DeviceFaulted, DeviceLink
 from host.plant import valves_to_mask
 from host.rrlog import RunRecorder
 from host.twin import PlantLink, PlantObserver, Twin
+from sim.motion import motion
 
 
 @dataclass
@@ -36,20 +37,14 @@ class StepRecord:
     timing_ms: dict[str, float]
 
 
-def travel(truss: Any, start: np.ndarray, end: np.ndarray) -> tuple[float, float]:
-    """Displacement of the joints' centroid (forward along the truss's front, left), m."""
-    d = (np.asarray(end) - np.asarray(start)).mean(axis=0)
-    front = np.asarray(truss.front, dtype=np.float64)
-    left = np.array([-front[1], front[0], 0.0])
-    return float(d @ front), float(d @ left)
-
-
 @dataclass
 class RunResult:
     steps: list[StepRecord] = field(default_factory=list)
     final_status: Any = None
-    twin_travel: tuple[float, float] | None = None  # (forward, left) m since the start
-    plant_travel: tuple[float, float] | None = None
+    # Travel and heading since the start (`sim.motion.motion`: forward_m, left_m, heading_deg,
+    # max_abs_heading_deg), as the tasks measure them, over the poses of every step.
+    twin_motion: dict[str, float] | None = None
+    plant_motion: dict[str, float] | None = None
 
     def timing_medians(self) -> dict[str, float]:
         """Median milliseconds per step of each part of the loop."""
@@ -140,6 +135,8 @@ class Loop:
         self.status = status or StatusLine()
         self.result = RunResult()
         self.plant_start = None if plant is None else plant.state()["positions"]
+        self.twin_frames = [twin.start[0]]  # one pose per step, for travel and heading
+        self.plant_frames = [] if plant is None else [self.plant_start]
         self._counters = link_counters(link)
         self._warned_late = False
         self.t0 = time.monotonic()
@@ -180,6 +177,9 @@ class Loop:
         t = time.perf_counter()
         self.twin.step(acked, self.period_s)
         timing["twin"] = (time.perf_counter() - t) * 1000.0
+        self.twin_frames.append(self.twin.state()[0])
+        if plant_state is not None:
+            self.plant_frames.append(np.asarray(plant_state["positions"]))
         loop_ms = (time.perf_counter() - started) * 1000.0
         timing["loop"] = loop_ms
         self.result.steps.append(StepRecord(k, commanded, acked, loop_ms, dict(timing)))
@@ -230,9 +230,10 @@ class Loop:
         truss = self.twin.truss
         pose = self.twin.state()[0]
         plant = None if self.plant is None else self.plant.state()
-        self.result.twin_travel = travel(truss, self.twin.start[0], pose)
+        self.result.twin_motion = motion(truss, np.stack(self.twin_frames))
         if plant is not None:
-            self.result.plant_travel = travel(truss, self.plant_start, plant["positions"])
+            frames = np.stack([*self.plant_frames, plant["positions"]])
+            self.result.plant_motion = motion(truss, frames)
         if self.recorder is not None:
             k, wall = len(self.result.steps), time.monotonic() - self.t0
             last = self.result.steps[-1].acked if self.result.steps else 0

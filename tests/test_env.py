@@ -15,9 +15,10 @@ from codesign.env import (
     TrussVecEnv,
     place,
 )
-from codesign.tasks import get_task, yaw_deg
+from codesign.tasks import get_task
 from codesign.vecenv import derive_env_seeds
 from sim.engine import Simulator, rollout, settled_start
+from sim.motion import yaw_deg
 from sim.observation import (
     ObservationError,
     build_observation,

@@ -15,9 +15,9 @@ from codesign.tasks import (
     get_task,
     register_task,
     top_nodes,
-    yaw_deg,
 )
 from sim.engine import Simulator, Trajectory, rollout, settled_start
+from sim.motion import yaw_deg
 from sim.truss import load_truss
 
 TABLE = load_truss("examples/table.json")
