@@ -37,6 +37,7 @@ class Budget:
     sil_speed: float  # emulator speed, x real time
     workers: int = 2
     extra_evolve: tuple[str, ...] = field(default=())
+    extra_train: tuple[str, ...] = field(default=())
 
 
 DEMO = Budget(
@@ -119,9 +120,10 @@ def simulator_measures(design_dir: Path, task_name: str) -> tuple[float, float, 
 class Emulator:
     """`truss-host sil` in the background: its pty (first stdout line) and plant socket."""
 
-    def __init__(self, truss_path: str, channels: Path, speed: float, sock: Path) -> None:
-        args = [tool("truss-host"), "sil", "--truss", truss_path, "--channels", str(channels),
-                "--speed", str(speed), "--link", str(sock)]  # fmt: skip
+    def __init__(self, channels: Path, speed: float, sock: Path) -> None:
+        # No --truss: the emulator finds the truss beside channels.json, as every command does.
+        args = [tool("truss-host"), "sil", "--channels", str(channels), "--speed", str(speed),
+                "--link", str(sock)]  # fmt: skip
         say(f"    $ {' '.join(args)} &")
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
         line = self.proc.stdout.readline().strip()
@@ -160,8 +162,14 @@ def run_pipeline(
     for task in tasks:
         upd = [] if budget.updates is None else ["--updates", str(budget.updates)]
         start = "its rollout expert" if not get_task(task).pose else "the GA's sequence"
-        stage(f"training a closed-loop policy for {task} (PPO, warm-started from {start})",
-              [tool("truss-codesign"), "train", str(design), "--task", task, "--seed", str(seed), *upd])  # fmt: skip
+        how = (
+            "from scratch"
+            if "--no-warm-start" in budget.extra_train
+            else f"warm-started from {start}"
+        )
+        stage(f"training a closed-loop policy for {task} (PPO, {how})",
+              [tool("truss-codesign"), "train", str(design), "--task", task, "--seed", str(seed), *upd,
+               *budget.extra_train])  # fmt: skip
     stage("exporting every policy to ONNX (and the sequences for playback)",
           [tool("truss-codesign"), "export", str(design), "--all", "--out", str(policies)])  # fmt: skip
     rows = []
@@ -172,7 +180,7 @@ def run_pipeline(
         sock = out / f"plant_{task}.sock"
         if sock.exists():
             sock.unlink()
-        emu = Emulator(truss_path, design / "channels.json", budget.sil_speed, sock)
+        emu = Emulator(design / "channels.json", budget.sil_speed, sock)
         rrd = out / f"run_{task}.rrd"
         try:
             stage(f"truss-host run {task}",

@@ -65,11 +65,11 @@ from codesign.ppo import (
     plan_agent,
     save_torch,
 )
-from codesign.tasks import Task
-from export.design_files import ChannelMap, Sequence, load_channels, load_sequences
+from codesign.tasks import Task, fell
+from export.design_files import ChannelMap, Sequence, find_truss, load_channels, load_sequences
 from sim.jsonio import FileFormatError, read_json
 from sim.observation import encode_valves, observation_layout
-from sim.truss import Truss, load_truss
+from sim.truss import Truss
 
 POLICY_TORCH_FORMAT = "truss-policy-torch/1"
 EVAL_EPISODES = 50
@@ -98,32 +98,12 @@ class Design:
         return self.sequences[task]
 
 
-def find_truss(folder: Path, doc: dict[str, Any], truss_path: str | None) -> Truss:
-    """The truss a design folder was made for: --truss, DIR/truss.json, or the example truss
-    named in channels.json (examples/<name>.json), checked against the folder's truss hash."""
-    candidates = [Path(truss_path)] if truss_path else []
-    if not truss_path:
-        name = str(doc.get("truss_name", ""))
-        candidates += [folder / "truss.json", Path("examples") / f"{name}.json"]
-        candidates.append(Path(__file__).resolve().parents[1] / "examples" / f"{name}.json")
-    for path in candidates:
-        if path.is_file():
-            truss = load_truss(path)
-            if truss.hash == doc.get("truss_hash") or truss_path:
-                return truss
-    raise FileFormatError(
-        f"{folder / 'channels.json'}: cannot find its truss (hash {doc.get('truss_hash')}); "
-        "pass --truss PATH"
-    )
-
-
 def load_design(folder: str | Path, truss_path: str | None = None) -> Design:
-    """Read DIR/channels.json and DIR/sequences.json (validated against their truss)."""
+    """Read DIR/channels.json and DIR/sequences.json, validated against their truss: DIR's
+    truss.json unless `truss_path` overrides it (`export.design_files.find_truss`)."""
     folder = Path(folder)
+    truss = find_truss(folder / "channels.json", truss_path)
     doc = read_json(folder / "channels.json")
-    if not isinstance(doc, dict):
-        raise FileFormatError(f"{folder / 'channels.json'}: expected a JSON object")
-    truss = find_truss(folder, doc, truss_path)
     cmap = load_channels(folder / "channels.json", truss)
     seqs = load_sequences(folder / "sequences.json", truss, cmap)
     return Design(folder, truss, cmap, doc, seqs)
@@ -533,7 +513,11 @@ def format_table(task: Task, results: dict[str, dict[str, np.ndarray]], episodes
         cells = []
         for c in cols:
             v = np.asarray(results[c][key], dtype=np.float64)
-            cells.append(f"{v[0]:.4g}" if "nominal" in c else f"{v.mean():.4g} +- {v.std():.3g}")
+            if "nominal" in c:
+                fall = key == "objective" and bool(fell(task.name, v[0]))
+                cells.append("fell" if fall else f"{v[0]:.4g}")  # a fall's penalty is no score
+            else:
+                cells.append(f"{v.mean():.4g} +- {v.std():.3g}")
         lines.append(f"{key + ' (' + unit + ')':<26}" + "".join(f"{x:>22}" for x in cells))
     fallen = [int(np.asarray(results[c]["fallen"]).sum()) for c in cols]
     lines.append(f"{'fallen (count)':<26}" + "".join(f"{x:>22}" for x in fallen))

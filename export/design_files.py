@@ -6,6 +6,10 @@ Both carry the hash of the truss they were made for; sequences also carry the ha
 channel map. Loaders refuse a file for another truss, an unknown version, a channel out of
 range, a channel whose beams are not one connected piece, a map that breaks the truss's
 mirror symmetry and a wrong beam count, with a message naming the file and the part.
+
+A design folder is self-contained: `truss.json` beside `channels.json` is the exact truss
+its files were made for (`save_design_truss`), and `find_truss` is the one lookup every
+command (`truss-codesign train/evaluate/export`, `truss-host sil/play`) uses to find it.
 See docs/formats.md. Imports numpy and `sim` only.
 """
 
@@ -13,15 +17,24 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from sim.jsonio import FileFormatError, atomic_write_json, canonical_hash, check_format, read_json
 from sim.symmetry import channel_problems
-from sim.truss import Truss
+from sim.truss import Truss, load_truss, save_truss
 
 CHANNELS_FORMAT = "truss-channels/1"
 SEQUENCES_FORMAT = "truss-sequences/1"
+DESIGN_TRUSS = "truss.json"  # the truss of a design folder, beside its channels.json
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def channels_hash(channels: np.ndarray, contraction: np.ndarray | None) -> str:
+    """Hash of what a channel map defines physically: every beam's channel and contraction."""
+    con = None if contraction is None else np.asarray(contraction).tolist()
+    return canonical_hash({"channels": np.asarray(channels).tolist(), "contraction": con})
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,9 +48,8 @@ class ChannelMap:
 
     @property
     def hash(self) -> str:
-        """Hash of what the map defines physically (channels and contraction)."""
-        con = None if self.contraction is None else self.contraction.tolist()
-        return canonical_hash({"channels": self.channels.tolist(), "contraction": con})
+        """Hash of what the map defines physically (`channels_hash`)."""
+        return channels_hash(self.channels, self.contraction)
 
 
 @dataclass(frozen=True, eq=False)
@@ -207,3 +219,49 @@ def load_sequences(
 ) -> dict[str, Sequence]:
     """Read and validate `sequences.json` for `truss` and `channel_map`."""
     return sequences_from_dict(read_json(path), truss, channel_map, str(path))
+
+
+def save_design_truss(folder: str | os.PathLike, truss: Truss) -> Path:
+    """Write FOLDER/truss.json, the exact truss the folder's design files are made for
+    (atomically), and read it back to check that it has the truss's hash. Returns its path."""
+    path = Path(folder) / DESIGN_TRUSS
+    save_truss(truss, path)
+    again = load_truss(path)
+    if again.hash != truss.hash:
+        raise FileFormatError(f"{path}: reads back with hash {again.hash}, not {truss.hash}")
+    return path
+
+
+def find_truss(
+    channels_path: str | os.PathLike, truss_path: str | os.PathLike | None = None
+) -> Truss:
+    """The truss a design folder's `channels.json` was made for: `truss_path` when given (an
+    override; the loaders then refuse it if its hash differs), else truss.json beside
+    channels.json, else the example named in channels.json (examples/<name>.json, from the
+    working directory or this project's), each checked against the hash channels.json
+    carries. The one lookup of every command that reads a design folder."""
+    if truss_path:
+        return load_truss(truss_path)
+    doc = read_json(channels_path)
+    if not isinstance(doc, dict):
+        raise FileFormatError(f"{channels_path}: expected a JSON object")
+    want = doc.get("truss_hash")
+    beside = Path(channels_path).parent / DESIGN_TRUSS
+    if beside.is_file():
+        truss = load_truss(beside)
+        if truss.hash != want:
+            raise FileFormatError(
+                f"{beside}: another truss (hash {truss.hash}) than {channels_path} was made "
+                f"for (hash {want}); put that truss there, or pass --truss PATH"
+            )
+        return truss
+    name = str(doc.get("truss_name", ""))
+    for path in (Path("examples") / f"{name}.json", EXAMPLES / f"{name}.json"):
+        if name and path.is_file():
+            truss = load_truss(path)
+            if truss.hash == want:
+                return truss
+    raise FileFormatError(
+        f"{channels_path}: cannot find its truss (hash {want}): no {DESIGN_TRUSS} beside it "
+        "(`truss-codesign evolve` writes one); put the truss there, or pass --truss PATH"
+    )

@@ -69,7 +69,12 @@ def cli() -> None:
 
 
 @cli.command()
-@click.option("--truss", "truss_path", required=True, type=click.Path(dir_okay=False))
+@click.option(
+    "--truss",
+    "truss_path",
+    type=click.Path(dir_okay=False),
+    help="truss of the plant (default: the truss of --channels' design folder, else the policy's)",
+)
 @click.option(
     "--channels",
     "channels_path",
@@ -109,7 +114,7 @@ def cli() -> None:
 @click.option("--stiffness-scale", default=1.0, show_default=True, help="beam stiffness x nominal")
 @click.option("--actuator-scale", default=1.0, show_default=True, help="actuator speed x nominal")
 def sil(
-    truss_path: str,
+    truss_path: str | None,
     channels_path: str | None,
     policy_path: str | None,
     speed: float,
@@ -131,7 +136,8 @@ def sil(
     actuator_scale: float,
 ) -> None:
     """SIL emulator: prints its pty path, then PINS/RESET/RXEND report lines."""
-    from host.designs import plant_design
+    from export.design_files import find_truss
+    from host.designs import load_policy_file, plant_design
     from host.plant import Plant
     from host.sil import Emulator, Faults
     from sim.engine import Variation
@@ -147,7 +153,14 @@ def sil(
     for name, x in scales.items():
         if not x > 0:
             raise UserError(f"--{name}-scale {x}: give a positive multiplier")
-    truss = load_truss(truss_path)
+    if truss_path:
+        truss = load_truss(truss_path)
+    elif channels_path:
+        truss = find_truss(channels_path)
+    elif policy_path:
+        truss = load_policy_file(policy_path).truss
+    else:
+        raise UserError("give --truss, or --channels or --policy of a design (its truss is found)")
     channels, contraction = plant_design(truss, channels_path, policy_path)
     faults = Faults(drop, corrupt, delay, delay_ms, silent_after, silent_for, reset_after, seed)
     emu = Emulator(
@@ -229,17 +242,31 @@ def describe(link: DeviceLink) -> str:
     )
 
 
-def loop_speed(speed: float | None, plant: PlantLink | None) -> float:
-    """--speed, else the emulator's (from its plant link), else 1 (a real board)."""
+def loop_speed(speed: float | None, emulator: dict | None, port: str) -> float:
+    """The emulator's speed (from its `info`), else --speed, else 1 (a real board). A --speed
+    that differs from the emulator's is refused: the loop would hold every valve state for
+    the wrong time and the run would mean nothing."""
     if speed is not None and not speed > 0:
         raise UserError(f"--speed {speed}: give a positive factor")
-    emulated = float(plant.state().get("speed", 1.0)) if plant is not None else None
-    if speed is None:
-        return emulated or 1.0
-    if emulated is not None and abs(emulated - speed) > 1e-9:
-        click.echo(f"note: the emulator runs at {emulated:g}x, the loop at --speed {speed:g}",
-                   err=True)  # fmt: skip
-    return speed
+    if emulator is None:
+        return speed or 1.0
+    emulated = float(emulator["speed"])
+    if speed is not None and abs(emulated - speed) > 1e-9 * emulated:
+        raise UserError(f"--speed {speed:g}, but the emulator on {port} runs at {emulated:g}x "
+                        "real time; leave --speed out (the loop takes the emulator's)")  # fmt: skip
+    return emulated
+
+
+def emulator_for(port: str, plant: PlantLink | None, truss: Truss, channels_hash: str,
+                 source: str) -> dict | None:  # fmt: skip
+    """The SIL emulator on `port` (None for a real board), refused when its plant is another
+    truss or channel map than `source` was made for (`host.designs.check_plant`)."""
+    from host.designs import check_plant
+    from host.twin import emulator_info
+
+    info = emulator_info(port, plant)
+    check_plant(info, truss, channels_hash, source, port)
+    return info
 
 
 def recorder_for(
@@ -270,7 +297,7 @@ def recorder_for(
 @click.option(
     "--speed",
     type=float,
-    help="control periods / this, to match the emulator's --speed [from --link, else 1]",
+    help="control periods / this; must match the emulator's speed [the emulator's, else 1]",
 )
 @control_options
 def run(
@@ -300,7 +327,9 @@ def run(
         raise UserError(f"--steps {steps}: give at least 1")
     policy = load_policy_file(policy_path)
     plant = PlantLink(link_path) if link_path else None
-    speed = loop_speed(speed, plant)
+    emulator = emulator_for(port, plant, policy.truss, policy.channel_map.hash,
+                            f"the policy {policy_path}")  # fmt: skip
+    speed = loop_speed(speed, emulator, port)
     recorder = recorder_for(policy.truss, policy.channels, rrd, spawn)
     try:
         with vent_on_exit(open_link(port, reconnect, policy.n_channels, clear, deadman_ms)) as link:
@@ -370,7 +399,7 @@ def sibling(path: str, given: str | None, name: str, option: str) -> str:
 @click.option(
     "--speed",
     type=float,
-    help="control periods / this, to match the emulator's --speed [from --link, else 1]",
+    help="control periods / this; must match the emulator's speed [the emulator's, else 1]",
 )
 @control_options
 def play(
@@ -389,8 +418,7 @@ def play(
     speed: float | None,
 ) -> None:
     """Open loop: play a task's valve sequence from sequences.json."""
-    from export.design_files import load_channels, load_sequences
-    from host.designs import find_truss
+    from export.design_files import find_truss, load_channels, load_sequences
     from host.link import vent_on_exit
     from host.runner import play_sequence
     from host.twin import PlantLink, Twin
@@ -409,7 +437,8 @@ def play(
     if n_loops < 1:
         raise UserError(f"--loops {loops}: give at least 1")
     plant = PlantLink(link_path) if link_path else None
-    speed = loop_speed(speed, plant)
+    emulator = emulator_for(port, plant, truss, cmap.hash, f"the design {channels_file}")
+    speed = loop_speed(speed, emulator, port)
     recorder = recorder_for(truss, cmap.channels, rrd, spawn)
     try:
         with vent_on_exit(open_link(port, reconnect, truss.n_channels, clear, deadman_ms)) as link:

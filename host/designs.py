@@ -3,7 +3,6 @@ loaders (which validate them against the truss)."""
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -45,25 +44,27 @@ def plant_design(
     return default_channels(truss), None
 
 
-def find_truss(channels_path: str, truss_path: str | None = None) -> Truss:
-    """The truss a design folder was made for: `truss_path`, else truss.json beside
-    channels.json, else the example truss named in channels.json (examples/<name>.json),
-    checked against the hash channels.json carries (the same search as truss-codesign)."""
-    from sim.jsonio import FileFormatError, read_json
-    from sim.truss import load_truss
+class PlantMismatchError(ValueError):
+    """The emulator's plant is another truss, channel map or speed than the run needs."""
 
-    if truss_path:
-        return load_truss(truss_path)
-    doc = read_json(channels_path)
-    name = str(doc.get("truss_name", "")) if isinstance(doc, dict) else ""
-    here = Path(channels_path).parent
-    root = Path(__file__).resolve().parents[1]
-    for path in (here / "truss.json", Path("examples") / f"{name}.json",
-                 root / "examples" / f"{name}.json"):  # fmt: skip
-        if path.is_file():
-            truss = load_truss(path)
-            if truss.hash == doc.get("truss_hash"):
-                return truss
-    raise FileFormatError(
-        f"{channels_path}: cannot find its truss (hash {doc.get('truss_hash')}); give --truss"
-    )
+
+def check_plant(
+    info: dict | None, truss: Truss, channels_hash: str, source: str, port: str
+) -> None:
+    """Refuse to drive an emulator whose plant (`info`, its side channel's `info` reply; None
+    for a real board) is another truss or channel map than `source` (the policy or the
+    design files) was made for: the run would mean nothing, and say nothing about it."""
+    if info is None:
+        return
+    if info.get("truss_hash") != truss.hash:
+        raise PlantMismatchError(
+            f"{source} is for truss {truss.name!r} (hash {truss.hash}), but the emulator on "
+            f"{port} simulates truss {info.get('truss_name')!r} (hash {info.get('truss_hash')}); "
+            "start `truss-host sil` with this design's truss and channels"
+        )
+    if info.get("channels_hash") != channels_hash:
+        raise PlantMismatchError(
+            f"{source} drives channel map {channels_hash}, but the emulator on {port} is built "
+            f"with channel map {info.get('channels_hash')}; start `truss-host sil` with "
+            "--policy or --channels of this design"
+        )

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from export.design_files import channels_hash
 from sim.engine import Simulator, Variation, settled_start
 from sim.truss import Truss
 
@@ -59,8 +60,21 @@ class Plant:
     ) -> None:
         self.truss = truss
         self.channels = np.asarray(channels, dtype=np.int64)
+        self.contraction = None if contraction is None else np.asarray(contraction)
         self.sim = settled_simulator(truss, self.channels, contraction, variation)
         self.mask = 0
+
+    def identity(self) -> dict:
+        """What the plant is: its truss (hash, name) and channel map (`channels_hash`, as
+        `ChannelMap.hash` of the map the plant was built with), so the host can refuse a
+        policy or design made for another."""
+        return {
+            "truss_hash": self.truss.hash,
+            "truss_name": self.truss.name,
+            "channels_hash": channels_hash(np.where(self.truss.passive, -1, self.channels),
+                                           self.contraction),
+            "n_channels": self.truss.n_channels,
+        }  # fmt: skip
 
     def set_mask(self, mask: int) -> None:
         """Apply a valve mask from now on; bits above the truss's channels drive nothing."""

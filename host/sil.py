@@ -18,10 +18,21 @@ harness binary; the emulator relays the harness's report lines and moves the pla
 PINS reports. Fault injection (drop, corrupt or delay bytes, go silent, reset) works in both
 modes: in firmware mode the emulator then puts its own pty in front of the harness's.
 
-Side channel (`link_path`): a Unix stream socket. A client writes the line `state` and gets
-one JSON line back: `{"format": "truss-sil-state/1", "speed", "sim_time_s", "mask",
-"positions", "velocities", "rest_lengths"}` of the plant, so `truss-host run --observer plant` can observe
-the true truss. Any other line is answered with `{"error": "..."}`.
+Side channel: a Unix stream socket at `port_socket(port)`, which every emulator opens for
+its port, and at `link_path` when given (`--link`). A client writes a line and gets one JSON
+line back:
+
+    info    {"format": "truss-sil-info/1", "port", "speed", "truss_hash", "truss_name",
+             "channels_hash", "n_channels"}: what the plant is and how fast it runs, so that
+             `truss-host run`/`play` refuse a policy or design of another truss or channel
+             map and pace their loop at the emulator's speed, knowing only the port
+    state   {"format": "truss-sil-state/1", "speed", "sim_time_s", "mask", "positions",
+             "velocities", "rest_lengths", and the info's truss and channel hashes}: the
+             plant's true state, so `truss-host run --observer plant` can observe the truss
+
+Any other line is answered with `{"error": "..."}`. Why a socket beside the pty rather than
+a field of the device's HELLO: the board's protocol describes a valve board, which knows
+nothing of trusses or speeds; only the emulator does, so only the emulator says it.
 
 Signals: SIGTERM, SIGINT and SIGHUP vent every valve and stop; SIGUSR1 resets the device (as
 the reset button would); SIGUSR2 makes it go silent now (for `silent_for_s`, else for good).
@@ -39,6 +50,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import termios
 import time
 import tty
@@ -53,6 +65,7 @@ from host.plant import Plant
 from host.sil_core import RESET_EXTERNAL, RESET_POWER_ON, RESET_WATCHDOG, DeviceCore
 
 STATE_FORMAT = "truss-sil-state/1"
+INFO_FORMAT = "truss-sil-info/1"
 WATCHDOG_S = 0.25  # the firmware's wdt_enable(WDTO_250MS): a stalled loop resets after this
 TX_QUEUE = 8192  # bytes the device holds for a host that does not read (as the harness does)
 PLANT_LAG_S = 0.005  # the plant is brought up to the wall clock at least this often
@@ -60,6 +73,13 @@ PLANT_BUDGET_S = 0.002  # compute per loop pass for the plant, so the wire is se
 MAX_LAG_S = 0.2  # simulated seconds (at least 50 ms of wall time) the plant may lag
 CAUSE_NAMES = {1: "power_on", 2: "external", 3: "brown_out", 4: "watchdog"}
 DEFAULT_HARNESS = Path(__file__).resolve().parent.parent / "build" / "firmware" / "truss-fw-sim"
+
+
+def port_socket(port: str) -> Path:
+    """The side-channel socket of the emulator serving `port` (symlinks resolved, so a host
+    that opens the port through a link finds it too)."""
+    name = os.path.realpath(port).strip("/").replace("/", "-")
+    return Path(tempfile.gettempdir()) / f"truss-sil-{name}.sock"
 
 
 class EmulatorError(RuntimeError):
@@ -334,15 +354,17 @@ class Emulator:
             self.device = PythonDevice(self.reports, board_channels, board)
             self.master, self.slave, self.port = open_pty()
         self.link_path = link_path
-        self.server: socket.socket | None = None
+        self.socket_paths = [str(port_socket(self.port))] + ([link_path] if link_path else [])
+        self.servers: list[socket.socket] = []
         self.clients: dict[int, tuple[socket.socket, bytearray]] = {}
-        if link_path:
+        for path in self.socket_paths:
             with contextlib.suppress(FileNotFoundError):
-                os.unlink(link_path)
-            self.server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            self.server.bind(link_path)
-            self.server.listen(4)
-            self.server.setblocking(False)
+                os.unlink(path)
+            server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            server.bind(path)
+            server.listen(4)
+            server.setblocking(False)
+            self.servers.append(server)
 
     # --------------------------------------------------------------- helpers
     def sim_target(self, now: float) -> float:
@@ -404,13 +426,27 @@ class Emulator:
         if len(self.pending_tx) > TX_QUEUE:
             del self.pending_tx[: len(self.pending_tx) - TX_QUEUE]
 
+    def info(self) -> dict:
+        """The side channel's `info` reply: what the plant is and how fast it runs."""
+        return {"format": INFO_FORMAT, "port": self.port, "speed": self.speed,
+                **self.plant.identity()}  # fmt: skip
+
+    def _reply(self, request: bytes) -> dict:
+        if request == b"state":
+            ident = self.plant.identity()
+            return {"format": STATE_FORMAT, "speed": self.speed, "truss_hash": ident["truss_hash"],
+                    "channels_hash": ident["channels_hash"], **self.plant.state()}  # fmt: skip
+        if request == b"info":
+            return self.info()
+        return {"error": f"unknown request {request[:40]!r}; send 'state' or 'info'"}
+
     def _serve_link(self, readable: list) -> None:
-        assert self.server is not None
-        if self.server in readable:
-            with contextlib.suppress(BlockingIOError):
-                conn, _ = self.server.accept()
-                conn.setblocking(False)
-                self.clients[conn.fileno()] = (conn, bytearray())
+        for server in self.servers:
+            if server in readable:
+                with contextlib.suppress(BlockingIOError):
+                    conn, _ = server.accept()
+                    conn.setblocking(False)
+                    self.clients[conn.fileno()] = (conn, bytearray())
         for fd, (conn, buf) in list(self.clients.items()):
             if conn not in readable:
                 continue
@@ -428,10 +464,7 @@ class Emulator:
             while b"\n" in buf:
                 line, _, rest = bytes(buf).partition(b"\n")
                 buf[:] = rest
-                if line.strip() == b"state":
-                    reply = {"format": STATE_FORMAT, "speed": self.speed, **self.plant.state()}
-                else:
-                    reply = {"error": f"unknown request {line.strip()[:40]!r}; send 'state'"}
+                reply = self._reply(line.strip())
                 with contextlib.suppress(OSError):
                     conn.setblocking(True)
                     conn.sendall((json.dumps(reply) + "\n").encode())
@@ -492,9 +525,8 @@ class Emulator:
                 fds.append(fw.out_fd)
                 if fw.fd is not None:
                     fds.append(fw.fd)
-            if self.server is not None:
-                fds.append(self.server)
-                fds.extend(c for c, _ in self.clients.values())
+            fds.extend(self.servers)
+            fds.extend(c for c, _ in self.clients.values())
             try:
                 readable, _, _ = select.select(fds, [], [], timeout)
             except InterruptedError:
@@ -538,8 +570,7 @@ class Emulator:
             if outgoing and not self._silent(now):
                 self.pending_tx += outgoing
             self._write_host()
-            if self.server is not None:
-                self._serve_link(readable)
+            self._serve_link(readable)
             self._sync_plant(now)
         return 0
 
@@ -567,11 +598,11 @@ class Emulator:
         for conn, _ in self.clients.values():
             conn.close()
         self.clients.clear()
-        if self.server is not None:
-            self.server.close()
-            self.server = None
+        for server, path in zip(self.servers, self.socket_paths, strict=True):
+            server.close()
             with contextlib.suppress(OSError):
-                os.unlink(self.link_path or "")
+                os.unlink(path)
+        self.servers, self.socket_paths = [], []
         for fd in (self.master, self.slave):
             if fd is not None:
                 with contextlib.suppress(OSError):

@@ -81,10 +81,10 @@ class PlantLink:
             ) from None
         self._buf = b""
 
-    def state(self) -> dict:
-        """The plant's state: sim_time_s, mask, positions (V, 3), velocities (V, 3) arrays."""
+    def request(self, word: str) -> dict:
+        """One request line (`state`, `info`) and its JSON reply."""
         try:
-            self.sock.sendall(b"state\n")
+            self.sock.sendall(word.encode() + b"\n")
             while b"\n" not in self._buf:
                 chunk = self.sock.recv(65536)
                 if not chunk:
@@ -96,12 +96,43 @@ class PlantLink:
         doc = json.loads(line)
         if "error" in doc:
             raise PlantLinkError(f"plant link {self.path}: {doc['error']}")
+        return doc
+
+    def info(self) -> dict:
+        """What the plant is and how fast it runs: speed, truss_hash, truss_name,
+        channels_hash, n_channels (`host.sil`)."""
+        return self.request("info")
+
+    def state(self) -> dict:
+        """The plant's state: sim_time_s, mask, positions (V, 3), velocities (V, 3) arrays."""
+        doc = self.request("state")
         doc["positions"] = np.asarray(doc["positions"], dtype=np.float64)
         doc["velocities"] = np.asarray(doc["velocities"], dtype=np.float64)
         return doc
 
     def close(self) -> None:
         self.sock.close()
+
+
+def emulator_info(port: str, plant: PlantLink | None = None) -> dict | None:
+    """What the SIL emulator on `port` simulates (its `info` reply), through `plant` when
+    given, else through the socket every emulator opens for its port; None when no emulator
+    answers there (a real board, or an emulator that is gone)."""
+    if plant is not None:
+        return plant.info()
+    from host.sil import port_socket
+
+    path = port_socket(port)
+    if not path.exists():
+        return None
+    try:
+        link = PlantLink(str(path))
+    except PlantLinkError:  # a socket left behind by an emulator that was killed
+        return None
+    try:
+        return link.info()
+    finally:
+        link.close()
 
 
 class PlantObserver:

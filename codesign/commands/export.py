@@ -1,10 +1,9 @@
 """`truss-codesign export DIR --task NAME --out NAME.onnx` (or `--all`): trained policies as
-self-contained `truss-policy/1` ONNX files, plus the open-loop sequences and channel map
-beside them for hardware playback."""
+self-contained `truss-policy/1` ONNX files, plus the open-loop sequences, channel map and
+truss.json beside them, so the folder is a design the host plays back and finds the truss of."""
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import click
@@ -17,11 +16,15 @@ import click
 @click.option("--all", "all_tasks", is_flag=True, help="Every task with a DIR/policy_<task>.pt.")
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
 def export_cmd(design_dir, task_name, out, all_tasks, truss_path) -> None:
-    """Export trained policies of DIR to ONNX; copy channels.json and sequences.json along."""
+    """Export trained policies of DIR to ONNX; copy channels.json, sequences.json and the truss
+    (truss.json) along."""
     from codesign.cli import UserError
     from codesign.training import load_design, load_policy_file
+    from export.design_files import DESIGN_TRUSS, save_design_truss
     from export.onnx_export import export_policy
     from export.policy import load_policy
+    from sim.jsonio import atomic_write_bytes
+    from sim.truss import load_truss
 
     folder = Path(design_dir)
     if all_tasks == (task_name is not None):
@@ -44,8 +47,12 @@ def export_cmd(design_dir, task_name, out, all_tasks, truss_path) -> None:
         policy = load_policy(path)
         click.echo(f"wrote {path} ({policy.n_channels} channels, obs {policy.observation_size}, "
                    f"period {policy.control_period:g} s)")  # fmt: skip
-    for name in ("channels.json", "sequences.json"):
-        for dest_dir in {p.parent.resolve() for p in targets.values()}:
-            if dest_dir != folder.resolve():
-                shutil.copyfile(folder / name, dest_dir / name)
+    for dest_dir in sorted({p.parent.resolve() for p in targets.values()}):
+        if dest_dir != folder.resolve():
+            for name in ("channels.json", "sequences.json"):
+                atomic_write_bytes(dest_dir / name, (folder / name).read_bytes())
                 click.echo(f"wrote {dest_dir / name} (open-loop playback)")
+        beside = dest_dir / DESIGN_TRUSS
+        if not (beside.is_file() and load_truss(beside).hash == design.truss.hash):
+            save_design_truss(dest_dir, design.truss)
+            click.echo(f"wrote {beside} (the truss, for the design files beside it)")
