@@ -24,9 +24,12 @@ def run_cli(group: click.Group) -> None:
     except click.exceptions.Abort:
         click.echo("aborted", err=True)
         sys.exit(130)
-    except click.ClickException as e:
+    except click.UsageError as e:
         e.show()
         sys.exit(e.exit_code)
+    except click.ClickException as e:
+        click.echo(f"error: {e.format_message()}", err=True)
+        sys.exit(1)
     except (FileFormatError, ValueError, OSError) as e:
         click.echo(f"error: {e}", err=True)
         sys.exit(1)

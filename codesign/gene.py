@@ -42,8 +42,9 @@ from codesign.symmetry import HalfGraph
 from sim.symmetry import channel_pieces
 
 
-class GrowthError(RuntimeError):
-    """Channel growing could not assign every beam (the truss leaves no buildable layout)."""
+class GrowthError(ValueError):
+    """Channel growing could not assign every beam: the truss file leaves no buildable
+    layout (a user's mistake, which `truss-codesign check` names, not a program error)."""
 
 
 @dataclass(frozen=True)
@@ -100,18 +101,38 @@ class Gene:
 
 
 def grow_channels(hg: HalfGraph, rng: np.random.Generator, max_tries: int = 100) -> np.ndarray:
-    """Random buildable half-graph assignment (H,) by channel growing."""
+    """Random buildable half-graph assignment (H,) by channel growing. Raises GrowthError
+    naming the beams no channel can take: active self-mirrored beams when the truss has no
+    self-mirrored channel, or those no channel grew to in `max_tries` tries."""
+    lone = hg.reps[hg.self_orbit]
+    if len(lone) and not len(hg.self_channels):
+        raise GrowthError(
+            f"beams {_some(lone)} are active and their own mirror (in or across the mirror "
+            "plane), so only a self-mirrored channel can hold them, and channels.self_mirrored "
+            "is empty: add a self-mirrored channel, or make those beams passive"
+        )
+    stuck = np.zeros(0, dtype=np.int64)
     for _ in range(max_tries):
         half = _grow_once(hg, rng)
-        if half is not None:
+        if (half >= 0).all():
             return half
+        stuck = np.union1d(stuck, hg.reps[half < 0])
     raise GrowthError(
-        f"channel growing failed {max_tries} times on truss {hg.truss.name!r}: self-mirrored "
-        "beams cannot be reached by a self-mirrored channel"
+        f"channel growing failed {max_tries} times: no channel reached beams {_some(stuck)} (a "
+        "channel grows only through joints of the active beams it holds, and a self-mirrored "
+        "beam takes only a self-mirrored channel): join them to more active beams, add a "
+        "self-mirrored channel, or make them passive"
     )
 
 
-def _grow_once(hg: HalfGraph, rng: np.random.Generator) -> np.ndarray | None:
+def _some(beams: np.ndarray, n: int = 8) -> str:
+    """Beam indices as text, the first n of them."""
+    b = [int(x) for x in beams]
+    return ", ".join(map(str, b[:n])) + (f" (and {len(b) - n} more)" if len(b) > n else "")
+
+
+def _grow_once(hg: HalfGraph, rng: np.random.Generator) -> np.ndarray:
+    """One try of channel growing: the assignment (H,), -1 where the growth got stuck."""
     H = hg.n_orbits
     half = np.full(H, -1, dtype=np.int64)
     full = np.full(hg.truss.n_beams, -1, dtype=np.int64)
@@ -146,7 +167,7 @@ def _grow_once(hg: HalfGraph, rng: np.random.Generator) -> np.ndarray | None:
             if len(chans):
                 options.append((o, chans))
         if not options:
-            return None
+            return half
         o, chans = options[rng.integers(len(options))]
         assign(o, int(chans[rng.integers(len(chans))]))
     return half

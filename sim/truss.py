@@ -16,7 +16,8 @@ A truss file is JSON:
      "symmetry": {"plane_normal": [0, 1, 0], "plane_offset_m": 0.0, "tolerance_m": 0.0002},
      "physics": {...}}                          optional overrides of sim.physics.Physics
 
-Groups whose name starts with `leg` are the legs: only their joints may touch the ground.
+Groups whose name starts with `leg` (lower case; `Leg_0` is refused as a likely typo) are the
+legs: only their joints may touch the ground.
 `symmetry` may be null for an asymmetric truss. `load_truss` validates everything and raises
 TrussFormatError naming the file and the broken part (`beams[12]: node 77 does not exist`).
 """
@@ -312,6 +313,9 @@ def truss_from_dict(d: Any, where: str = "truss") -> Truss:
                for n, x in enumerate(_list(members, f"{where}: groups.{g}"))]  # fmt: skip
         if not ids:
             _fail(where, f"groups.{g}: empty group")
+        if g[:3].lower() == "leg" and not g.startswith("leg"):
+            _fail(where, f"groups.{g}: legs are the groups whose name starts with 'leg' in lower "
+                         f"case; as written this is no leg (name it {'leg' + g[3:]!r})")  # fmt: skip
         groups[g] = tuple(ids)
 
     front = np.array([_num(c, f"{where}: front") for c in _list(d.get("front", [1, 0, 0]),

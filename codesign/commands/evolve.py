@@ -1,8 +1,9 @@
 """`truss-codesign evolve TRUSS`: co-design channels and per-task valve sequences with the GA.
 
-Writes into --out: checkpoint.json (every generation, atomically), history.jsonl (one line
-per generation), and at the end (or on Ctrl-C, from the last finished generation)
-channels.json, sequences.json, pareto.json and evolve.rrd.
+Writes into --out: truss.json (the exact truss, so that later commands find it there),
+checkpoint.json (every generation, atomically), history.jsonl (one line per generation), and
+at the end (or on Ctrl-C, from the last finished generation) channels.json, sequences.json,
+pareto.json and evolve.rrd.
 """
 
 from __future__ import annotations
@@ -20,8 +21,14 @@ from codesign.ga import GA, GAConfig, front_of, pick, pick_order
 from codesign.gene import Gene, GeneSpec, neighbour_layouts
 from codesign.refine import refine_layout, refine_sequences, screen_held
 from codesign.symmetry import half_graph
-from codesign.tasks import get_task
-from export.design_files import Sequence, channel_map, save_channels, save_sequences
+from codesign.tasks import fell, get_task, show_objective
+from export.design_files import (
+    Sequence,
+    channel_map,
+    save_channels,
+    save_design_truss,
+    save_sequences,
+)
 from sim.jsonio import atomic_write_json, read_json
 from sim.truss import Truss, load_truss
 
@@ -213,23 +220,25 @@ def _refine(
         ga.evaluations += used
         ga.best_ever = np.maximum(ga.best_ever, F)
         records.extend({"candidate": n + 1, **r} for r in log)
-        pairs = "  ".join(f"{t} {a:.3g}->{b:.3g}" for t, a, b in zip(tasks, before, F, strict=True))
+        pairs = "  ".join(f"{t} {show_objective(t, a)}->{show_objective(t, b)}"
+                          for t, a, b in zip(tasks, before, F, strict=True))  # fmt: skip
         click.echo(f"{label} ({len(log)} rounds, {used} evaluations): {pairs}")
 
     screened = []  # triage: which candidates (and other front members) hold the postures
     for n, i in enumerate(order):
         if n >= n_cand and (not postures or time.monotonic() > screen_end):
             break
-        refine(i, n, share_end, f"held states of candidate {n + 1}", how=screen_held,
-               floor=floor, order=postures)  # fmt: skip
+        if postures:  # without a posture task there is no held state to screen
+            refine(i, n, share_end, f"held states of candidate {n + 1}", how=screen_held,
+                   floor=floor, order=postures)  # fmt: skip
         screened.append(i)
     holds = [n for n, i in enumerate(screened) if (ga.archive.F[i, pose] >= floor[pose]).all()]
-    if holds:
+    if postures and holds:  # (without a posture task every candidate "holds")
         names = ", ".join(str(n + 1) for n in holds)
         click.echo(f"candidate{'s' * (len(holds) > 1)} {names} of {len(screened)} reach"
                    f"{'es' * (len(holds) == 1)} every posture floor with a held state: "
                    f"only {'they are' if len(holds) > 1 else 'it is'} refined further")  # fmt: skip
-    else:
+    elif postures:
         holds = list(range(min(n_cand, len(screened))))
         click.echo("no candidate reaches every posture floor with a held state: "
                    f"the first {len(holds)} are refined")  # fmt: skip
@@ -262,12 +271,32 @@ def _refine(
     return chosen, records
 
 
+def all_fell(h: dict) -> bool:
+    """Whether every design of a generation (its history record `h`) fell in every task it
+    was scored on: its best objective is each task's fall penalty."""
+    objectives = h["objectives"]
+    return bool(objectives) and all(bool(fell(t, o["best"])) for t, o in objectives.items())
+
+
+def fall_warning(truss: Truss, path: str, generation: int) -> str:
+    """The warning when a whole generation fell, with the settle test's verdict on the truss
+    (a truss that collapses standing makes every design fall)."""
+    from codesign.checks import settle_test
+
+    st = settle_test(truss)
+    verdict = st.problem() or f"it passes ({st.summary()})"
+    return (f"warning: every design of generation {generation} fell in every task; the settle "
+            f"test of {path}: {verdict}; `truss-codesign check {path}` says what is wrong "
+            "with the truss")  # fmt: skip
+
+
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
 def _line(h: dict, total: int, dt: float) -> str:
-    best = "  ".join(f"{t} {v:.3g}" for t, v in h["best_ever"].items() if v is not None)
+    best = "  ".join(f"{t} {show_objective(t, v)}" for t, v in h["best_ever"].items()
+                     if v is not None)  # fmt: skip
     phase = "" if h.get("phase", "multi-task") == "multi-task" else f" [{h['phase']}]"
     return (f"gen {h['generation']:4d}/{total}{phase}  evals {h['evaluations']:6d} "
             f"(rollouts {h.get('rollouts', 0)})  best: {best}  "
@@ -383,7 +412,14 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, s
            feasible_first, random_search, refine_rounds, refine_candidates, layout_moves,
            no_rrd) -> None:  # fmt: skip
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
+    from codesign.checks import layout_problems
+    from codesign.cli import UserError
+
     truss = load_truss(truss_path)
+    problems = layout_problems(truss)  # what would stop the GA, before any work
+    if problems:
+        raise UserError(f"{truss_path}: {problems[0]} (`truss-codesign check {truss_path}` "
+                        "lists every problem)")  # fmt: skip
     names = tuple(t.strip() for t in tasks.split(",") if t.strip())
     for t in names:
         get_task(t)
@@ -415,9 +451,11 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, s
             click.echo(f"resuming at generation {ga.generation} ({ga.evaluations} evaluations)")
         else:
             hist.write_text("")
+        save_design_truss(out, truss)  # the folder is self-contained: later commands find it
         t0 = time.monotonic()
         last = 0.0
         stopped = ""
+        warned = False
         try:
             while ga.generation < ga.total_generations:
                 elapsed = time.monotonic() - t0
@@ -431,6 +469,9 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, s
                 atomic_write_json(ckpt, ga.state(), indent=None)
                 last = time.monotonic() - g0
                 click.echo(_line(h, ga.total_generations, last))
+                if not warned and all_fell(h):
+                    warned = True
+                    click.echo(fall_warning(truss, truss_path, h["generation"]), err=True)
         except KeyboardInterrupt:
             stopped = "Ctrl-C"
             if ckpt.exists():  # drop the half-done generation
@@ -461,8 +502,12 @@ def evolve(truss_path, tasks, population, generations, specialist_generations, s
                f"{time.monotonic() - t0:.0f} s; chosen design ({rule}) replayed:")  # fmt: skip
     for t, m in measures.items():
         click.echo(f"  {t:10s} " + format_measures(t, m))
-    click.echo(f"wrote {out}/channels.json, sequences.json, pareto.json, history.jsonl"
-               + ("" if no_rrd else ", evolve.rrd"))  # fmt: skip
+    click.echo(f"wrote {out}/truss.json, channels.json, sequences.json, pareto.json, "
+               "history.jsonl" + ("" if no_rrd else ", evolve.rrd"))  # fmt: skip
+    down = [t for t, m in measures.items() if m.get("fallen")]
+    if down:
+        click.echo(f"warning: the chosen design fell in {', '.join(down)}: it does not do "
+                   f"{'that task' if len(down) == 1 else 'those tasks'}", err=True)  # fmt: skip
     if stopped == "Ctrl-C":
         raise SystemExit(130)
 
@@ -473,5 +518,7 @@ def format_measures(task: str, m: dict[str, float]) -> str:
             "max_tilt_deg", "drop_m", "held_drop_m", "drop_frac", "clearance_m"]  # fmt: skip
     extra = [k for k in m if k.endswith("_error_deg") or k == "forward_m_per_min"]
     parts = [f"{k}={m[k]:.3f}" for k in keys + extra if k in m]
+    if "objective" in m and fell(task, m["objective"]):
+        parts[0] = "objective=fell"  # the fall penalty is no score
     parts.append("FALLEN" if m.get("fallen") else "standing")
     return " ".join(parts)

@@ -5,8 +5,10 @@ from __future__ import annotations
 import click
 import numpy as np
 
+from codesign.checks import settle_test
 from sim.engine import Simulator, rollout, settled_start
 from sim.jsonio import atomic_write_bytes
+from sim.motion import motion
 from sim.truss import Truss, load_truss
 
 
@@ -113,7 +115,7 @@ def simulate(
     else:
         channels = default_channels(truss)
     if sequences_path:
-        from codesign.tasks import get_task
+        from codesign.tasks import get_task, show_objective
         from export.design_files import load_sequences
 
         seqs = load_sequences(sequences_path, truss, cmap)
@@ -152,16 +154,22 @@ def simulate(
         log_trajectory(rec, truss, traj, channels)
         rec.flush()
     c0, c1 = pos[0].mean(axis=0), pos[-1].mean(axis=0)
+    mv = motion(truss, pos)  # the body's travel and heading, as the tasks and the host read them
     click.echo(f"simulated {traj.times[-1]:.1f} s of {truss.name} ({sim.dt * 1e3:g} ms steps): "
-               f"centroid moved {np.linalg.norm((c1 - c0)[:2]):.3f} m, "
-               f"height {c0[2]:.3f} -> {c1[2]:.3f} m")  # fmt: skip
+               f"moved {mv['forward_m']:+.3f} m forward, {mv['left_m']:+.3f} m left, turned "
+               f"{mv['heading_deg']:+.1f} deg, height {c0[2]:.3f} -> {c1[2]:.3f} m")  # fmt: skip
+    collapse = settle_test(truss).problem()
+    if collapse:  # the run starts from the settled pose: say when that pose is a collapse
+        click.echo(f"warning: {truss_path}: settle: {collapse}", err=True)
     if task:
         from codesign.commands.evolve import format_measures
 
         t = get_task(task)
         m = {k: float(v[0]) for k, v in t.measure(truss, traj).items()}
         m["objective"] = float(t.objective(truss, traj)[0])
-        click.echo(f"task {task} ({t.description}): objective {m['objective']:.4g} {t.units}")
+        obj = show_objective(task, m["objective"], ".4g")
+        units = "" if obj == "fell" else f" {t.units}"
+        click.echo(f"task {task} ({t.description}): objective {obj}{units}")
         click.echo("  " + format_measures(task, m))
     for path in (out, rrd):
         if path:
