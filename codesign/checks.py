@@ -34,11 +34,11 @@ from sim.engine import settled_start
 from sim.symmetry import SymmetryError, beam_mirror, node_mirror
 from sim.truss import Truss
 
-SAG_LIMIT_FRAC = 0.05
+SAG_LIMIT_FRAC = 0.10
 """Largest sag while settling, as a fraction of the truss's build height, that is not a
-collapse. The table sags 0.3 % of its 0.52 m, the small truss 0.03 %, the quadruped example
-0.5 %: stiff beams (1e4 N/m) hold a sound truss within millimetres, so 5 % (25 mm on the
-table) is a truss folding, not beams stretching."""
+collapse. Stiff beams (1e4 N/m) hold a sound truss within millimetres: the table sags 1.0 %
+of its 0.55 m, the quadruped example 0.4 % of its 0.28 m, the small truss 0.1 %; a truss
+that folds under its own weight sags tens of percent. 10 % is ten times the table's sag."""
 RANK_TOL = 1e-9  # singular values below this fraction of the largest are zero
 MOVING_FRAC = 0.05  # a joint moves in a mechanism when its share is this fraction of the most
 SHOW = 8  # joints named in one line at most
@@ -63,12 +63,14 @@ class Settle:
         """The collapse in one line, or None when the truss stands."""
         sag = (f"sag {self.sag_m:.3f} m at joint {self.sag_joint} = {100 * self.sag_frac:.1f} % "
                f"of the {self.height_m:.3f} m height (limit {100 * SAG_LIMIT_FRAC:g} %)")  # fmt: skip
-        if self.grounded_non_leg:
-            return (f"joints {joints(self.grounded_non_leg)} are in no leg group but rest on the "
-                    f"ground after settling (every design would start fallen; upside down, or "
-                    f"a missing leg group?); {sag}")  # fmt: skip
+        down = (f"joints {joints(self.grounded_non_leg)}, in no leg group, rest on the ground "
+                "after settling, so every design would start fallen")  # fmt: skip
         if self.sag_frac > SAG_LIMIT_FRAC:
-            return f"the truss collapses under its own weight: {sag}"
+            return "the truss collapses under its own weight: " + (
+                f"{sag}; {down}" if self.grounded_non_leg else sag
+            )
+        if self.grounded_non_leg:
+            return f"{down} (upside down, or a leg missing from the leg groups?); {sag}"
         return None
 
     def summary(self) -> str:
