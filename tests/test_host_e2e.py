@@ -304,7 +304,7 @@ def test_device_reset_mid_run_is_noticed(sil_factory):
 
 
 def test_too_few_device_channels_is_refused(sil_factory):
-    sil = sil_factory("--truss", str(SMALL), "--board-channels", "2")
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--board-channels", "2")
     r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "1")
     assert r.returncode == 1
     assert r.stderr.strip().splitlines()[-1].startswith("error: ")
@@ -503,3 +503,84 @@ def test_table_forward_policy_walks_the_emulated_table_forward(sil_factory, tmp_
     assert float(moved["twin"]) > 0.05 and float(moved["plant"]) > 0.05, r.stdout
     summary = summarize_rrd(rrd)
     assert summary["/plant/joints"]["rows"] == summary["/twin/joints"]["rows"] > 0
+
+
+TABLE_POLICY = ROOT / "examples" / "table_policies" / "forward.onnx"
+
+
+@pytest.mark.parametrize("with_link", [False, True], ids=["port alone", "with --link"])
+def test_a_policy_of_another_truss_is_refused_before_any_valve_moves(sil_factory, tmp_path,
+                                                                      with_link):  # fmt: skip
+    sock = str(tmp_path / "plant.sock")
+    sil = sil_factory("--policy", str(POLICY), "--speed", SPEED, "--link", sock)  # truss found
+    link = ["--link", sock] if with_link else []
+    r = host("run", "--port", sil.port, "--policy", str(TABLE_POLICY), "--steps", "2", *link)
+    assert r.returncode == 1, r.stdout
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    assert "is for truss 'table'" in lines[0] and "simulates truss 'small'" in lines[0]
+    assert sil.masks() == []  # refused before it took the device
+
+
+def test_an_emulator_of_another_channel_map_is_refused(sil_factory, tmp_path):
+    sil = sil_factory("--truss", str(SMALL))  # round-robin channels, not the policy's
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "2")
+    assert r.returncode == 1
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("error: ") and "channel map" in line, line
+    seq = _small_design_files(tmp_path)
+    r = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "forward")
+    assert r.returncode == 1
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("error: ") and "channel map" in line, line
+
+
+def test_run_learns_the_emulators_speed_and_refuses_another(sil_factory, tmp_path):
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED)
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "2")  # no --link
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith(f"run: forward policy, 2 steps of 1 s at {SPEED}x")
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "2", "--speed", "1")
+    assert r.returncode == 1
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("error: --speed 1") and f"runs at {SPEED}x" in line, line
+    seq = _small_design_files(tmp_path)
+    r = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "forward",
+             "--speed", "2")  # fmt: skip
+    assert r.returncode == 1 and f"runs at {SPEED}x" in r.stderr
+
+
+def test_printed_travel_and_heading_are_the_tasks_measures(sil_factory, tmp_path):
+    """`run` prints the twin's and the plant's travel as the forward and turn tasks measure
+    the poses it recorded (sim.motion for both), not a centroid of its own."""
+    from codesign.tasks import get_task
+    from sim.engine import Trajectory
+    from sim.rrlog import read_points
+    from sim.truss import load_truss
+
+    sock = str(tmp_path / "plant.sock")
+    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
+                      "--link", sock)  # fmt: skip
+    rrd = tmp_path / "run.rrd"
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "6", "--link", sock,
+             "--rrd", str(rrd))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    printed = {who: (float(f), float(lft), float(h)) for who, f, lft, h in re.findall(
+        r"^(twin|plant): moved ([-+.\d]+) m forward, ([-+.\d]+) m left, turned ([-+.\d]+) deg",
+        r.stdout, re.M)}  # fmt: skip
+    assert set(printed) == {"twin", "plant"}, r.stdout
+    truss = load_truss(SMALL)
+    for who in ("twin", "plant"):
+        _, frames = read_points(rrd, f"{who}/joints", "step")
+        traj = Trajectory(times=np.arange(len(frames), dtype=float), positions=frames[:, None],
+                          valves=np.zeros((len(frames), 1, 3), bool),
+                          z_min=frames[:, :, 2].min(axis=0)[None])  # fmt: skip
+        m = get_task("forward").measure(truss, traj)
+        fwd, left, heading = printed[who]
+        # Frames are float32; the plant's first recorded frame is read just after the first
+        # mask reached it, its printed travel counts from just before.
+        tol = 2e-4 if who == "twin" else 1e-3
+        assert fwd == pytest.approx(m["forward_m"][0], abs=tol), who
+        assert left == pytest.approx(m["lateral_m"][0], abs=tol), who
+        assert heading == pytest.approx(m["heading_deg"][0], abs=0.1 if who == "twin" else 0.5)
+    assert printed["twin"][0] != 0.0

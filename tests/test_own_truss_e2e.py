@@ -1,0 +1,69 @@
+"""A user's own truss end to end, as README "Your own truss" says: the quadruped example, copied
+outside examples/ under another name (so no lookup can fall back on examples/), goes through
+check, simulate, a short evolve, train, export and `truss-host run` on the emulator, with no
+--truss anywhere."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from codesign.pipeline import Budget, run_pipeline
+from export.design_files import load_channels
+from export.policy import load_policy
+from sim.truss import load_truss
+
+ROOT = Path(__file__).resolve().parents[1]
+QUICK = Budget(
+    population=16,
+    generations=6,
+    evolve_minutes=0.0,  # bounded by generations alone, so the run is the same on any machine
+    updates=1,
+    sil_speed=5.0,
+    workers=1,
+    extra_evolve=("--refine", "0"),
+    extra_train=("--no-warm-start",),
+)
+
+
+def _codesign(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "codesign.cli", *args], cwd=cwd,
+                          capture_output=True, text=True)  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_own_walker_goes_through_every_command_without_truss_option(tmp_path):
+    doc = json.loads((ROOT / "examples" / "quadruped.json").read_text())
+    doc["name"] = "my_walker"  # examples/my_walker.json does not exist
+    mine = tmp_path / "my_walker.json"
+    mine.write_text(json.dumps(doc))
+    truss = load_truss(mine)
+
+    r = _codesign("check", str(mine), cwd=tmp_path)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert f"my_walker: valid {truss.n_nodes} nodes" in r.stdout
+    assert "rigid" in r.stdout
+
+    r = _codesign("simulate", str(mine), "--valves", "15,0", "--seconds", "6", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert re.search(r"moved [-+.\d]+ m forward, [-+.\d]+ m left, turned [-+.\d]+ deg", r.stdout)
+
+    rows = run_pipeline(str(mine), tmp_path / "run", QUICK, ("forward",))
+    design = tmp_path / "run" / "design"
+    policies = tmp_path / "run" / "policies"
+    # The design folder and the exported one each hold the exact truss.
+    for folder in (design, policies):
+        assert load_truss(folder / "truss.json").hash == truss.hash
+        load_channels(folder / "channels.json", truss)
+    assert load_policy(policies / "forward.onnx").truss.hash == truss.hash
+    # The short evolve walks a little, and the emulator's plant does what the simulator did.
+    replay = json.loads((design / "pareto.json").read_text())["chosen_replay"]["forward"]
+    assert replay["forward_m"] > 0.01 and not replay["fallen"], replay
+    (row,) = rows
+    assert abs(row.policy_emulator - row.policy_sim) < 0.05, row
