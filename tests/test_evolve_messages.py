@@ -54,6 +54,13 @@ def test_resuming_a_run_of_another_truss_is_one_error_line(tmp_path):
     (line,) = r.stderr.strip().splitlines()
     assert line == "error: checkpoint: made for another truss"
     assert load_truss(out / "truss.json").hash == load_truss("examples/small.json").hash
+    # A truss.json that is not the folder's truss is named as such by every later command.
+    (out / "truss.json").write_text(Path("examples/quadruped.json").read_text())
+    r = subprocess.run([sys.executable, "-m", "codesign.cli", "train", str(out), "--task",
+                        "forward"], capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 1
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith(f"error: {out / 'truss.json'}: another truss (hash "), line
 
 
 def test_a_generation_that_all_fell_is_a_warning_and_a_fall_prints_as_fell(tmp_path):

@@ -450,6 +450,10 @@ def test_bad_files_are_one_error_line(tmp_path):
     assert r.returncode == 1
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ")
+    r = host("sil")  # no truss, and no design or policy to find one from
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: give --truss"), r.stderr
 
 
 def test_host_imports_without_torch_or_codesign():
