@@ -115,7 +115,7 @@ def train(
     from codesign.cli import UserError
     from codesign.env import TrussVecEnv
     from codesign.ppo import Trainer
-    from codesign.tasks import get_task
+    from codesign.tasks import get_task, show_objective
     from codesign.training import (
         Validator,
         default_ppo_config,
@@ -236,12 +236,17 @@ def train(
     rrd = folder / f"train_{task.name}.rrd"
     _write_rrd(rrd, design, record["curve"], record["validation"], rollouts)
     m_pol, m_ol = rollouts["policy"][0], rollouts["open_loop"][0]
+
+    def score(value: float) -> str:  # a fall's penalty is no score
+        text = show_objective(task.name, float(value), ".4g")
+        return text if text == "fell" else f"{text} {task.units}"
+
     click.echo(
         f"trained {task.name} for {trainer.update} updates ({trainer.global_step} env steps) in "
         f"{record['seconds']:.0f} s; kept {_which(best)} (validation: "
-        f"nominal {best['nominal']:.4g}, perturbed mean {best['perturbed']:.4g} {task.units}); "
-        f"nominal objective: policy {float(m_pol['objective'][0]):.4g} {task.units}, "
-        f"open-loop {float(m_ol['objective'][0]):.4g} {task.units}"
+        f"nominal {score(best['nominal'])}, perturbed mean {best['perturbed']:.4g} {task.units}); "
+        f"nominal objective: policy {score(m_pol['objective'][0])}, "
+        f"open-loop {score(m_ol['objective'][0])}"
     )
     for path in (policy_path, rrd):
         click.echo(f"wrote {path}")
