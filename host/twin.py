@@ -115,24 +115,33 @@ class PlantLink:
 
 
 def emulator_info(port: str, plant: PlantLink | None = None) -> dict | None:
-    """What the SIL emulator on `port` simulates (its `info` reply), through `plant` when
-    given, else through the socket every emulator opens for its port; None when no emulator
-    answers there (a real board, or an emulator that is gone)."""
-    if plant is not None:
-        return plant.info()
+    """What the SIL emulator on `port` simulates (its `info` reply), from the socket every
+    emulator opens for its port, else from `plant` (its --link); None when no emulator
+    answers (a real board, or an emulator that is gone). Refuses a `plant` link of another
+    emulator than the one on `port`: the run would observe one truss and drive another."""
     from host.sil import port_socket
 
+    info = None
     path = port_socket(port)
-    if not path.exists():
-        return None
-    try:
-        link = PlantLink(str(path))
-    except PlantLinkError:  # a socket left behind by an emulator that was killed
-        return None
-    try:
-        return link.info()
-    finally:
-        link.close()
+    if path.exists():
+        try:
+            link = PlantLink(str(path))
+        except PlantLinkError:  # a socket left behind by an emulator that was killed
+            link = None
+        if link is not None:
+            try:
+                info = link.info()
+            finally:
+                link.close()
+    if plant is None:
+        return info
+    theirs = plant.info()
+    if info is not None and theirs.get("port") != info.get("port"):
+        raise PlantLinkError(
+            f"{plant.path} is the plant link of the emulator on {theirs.get('port')}, not of "
+            f"the one on {port}"
+        )
+    return info or theirs
 
 
 class PlantObserver:

@@ -526,6 +526,19 @@ def test_a_policy_of_another_truss_is_refused_before_any_valve_moves(sil_factory
     assert sil.masks() == []  # refused before it took the device
 
 
+def test_a_plant_link_of_another_emulator_is_refused(sil_factory, tmp_path):
+    sock = str(tmp_path / "plant.sock")
+    driven = sil_factory("--policy", str(POLICY), "--speed", SPEED)
+    sil_factory("--policy", str(POLICY), "--speed", SPEED, "--link", sock)
+    r = host("run", "--port", driven.port, "--policy", str(POLICY), "--steps", "1",
+             "--link", sock)  # fmt: skip
+    assert r.returncode == 1
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith(f"error: {sock} is the plant link of the emulator on ") and (
+        f"not of the one on {driven.port}" in line
+    ), line
+
+
 def test_an_emulator_of_another_channel_map_is_refused(sil_factory, tmp_path):
     sil = sil_factory("--truss", str(SMALL))  # round-robin channels, not the policy's
     r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "2")
