@@ -164,10 +164,10 @@ def _refine(
     """Refine `n_cand` candidates: the front's best design on each task, then the rule's
     first picks (each refined design replaces its original; together they get
     `CANDIDATE_SHARE` of the time left before `deadline`, monotonic seconds, inf = none).
-    Triage first: every candidate tries every held valve state on the posture tasks
-    (`screen_held`: the posture fewest front members reach first, the next only when a
-    held state reached its floor), then so do the other front members, nearest that
-    scarcest posture first, for `SCREEN_SHARE` of the candidates' time. Those that then
+    Triage first (when a posture task is asked): every candidate tries every held valve
+    state on the posture tasks (`screen_held`: the posture fewest front members reach first,
+    the next only when a held state reached its floor), then so do the other front members,
+    nearest that scarcest posture first, for `SCREEN_SHARE` of the candidates' time. Those that then
     reach every posture floor (the candidates when none does) go on: `RESTARTS` random
     sequences per task, then hill climbing, each with an equal share of the time. Why: on
     the table a layout that cannot hold the tabletop 20 % lower never gets there by
