@@ -65,7 +65,7 @@ from codesign.ppo import (
     plan_agent,
     save_torch,
 )
-from codesign.tasks import Task
+from codesign.tasks import Task, fell
 from export.design_files import ChannelMap, Sequence, load_design_channels, load_sequences
 from sim.jsonio import FileFormatError
 from sim.observation import encode_valves, observation_layout
@@ -99,7 +99,8 @@ class Design:
 
 
 def load_design(folder: str | Path, truss_path: str | None = None) -> Design:
-    """Read DIR/channels.json and DIR/sequences.json (validated against their truss)."""
+    """Read DIR/channels.json and DIR/sequences.json, validated against their truss: DIR's
+    truss.json unless `truss_path` overrides it (`export.design_files.find_truss`)."""
     folder = Path(folder)
     truss, cmap, doc = load_design_channels(folder, truss_path)
     seqs = load_sequences(folder / "sequences.json", truss, cmap)
@@ -510,7 +511,11 @@ def format_table(task: Task, results: dict[str, dict[str, np.ndarray]], episodes
         cells = []
         for c in cols:
             v = np.asarray(results[c][key], dtype=np.float64)
-            cells.append(f"{v[0]:.4g}" if "nominal" in c else f"{v.mean():.4g} +- {v.std():.3g}")
+            if "nominal" in c:
+                fall = key == "objective" and bool(fell(task.name, v[0]))
+                cells.append("fell" if fall else f"{v[0]:.4g}")  # a fall's penalty is no score
+            else:
+                cells.append(f"{v.mean():.4g} +- {v.std():.3g}")
         lines.append(f"{key + ' (' + unit + ')':<26}" + "".join(f"{x:>22}" for x in cells))
     fallen = [int(np.asarray(results[c]["fallen"]).sum()) for c in cols]
     lines.append(f"{'fallen (count)':<26}" + "".join(f"{x:>22}" for x in fallen))

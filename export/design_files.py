@@ -6,8 +6,12 @@ Both carry the hash of the truss they were made for; sequences also carry the ha
 channel map. Loaders refuse a file for another truss, an unknown version, a channel out of
 range, a channel whose beams are not one connected piece, a map that breaks the truss's
 mirror symmetry and a wrong beam count, with a message naming the file and the part.
-`load_design_channels` finds the truss of a design folder and reads its channel map, for
-every command that takes a design folder. See docs/formats.md. Imports numpy and `sim` only.
+
+A design folder is self-contained: `truss.json` beside `channels.json` is the exact truss
+its files were made for (`save_design_truss`), and `find_truss` is the one lookup every
+command (`truss-codesign train/evaluate/export/build-sheet`, `truss-host sil/play`) uses
+to find it; `load_design_channels` reads a folder's truss and channel map with it.
+See docs/formats.md. Imports numpy and `sim` only.
 """
 
 from __future__ import annotations
@@ -15,16 +19,23 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from sim.jsonio import FileFormatError, atomic_write_json, canonical_hash, check_format, read_json
 from sim.symmetry import channel_problems
-from sim.truss import Truss, load_truss
+from sim.truss import Truss, load_truss, save_truss
 
 CHANNELS_FORMAT = "truss-channels/1"
 SEQUENCES_FORMAT = "truss-sequences/1"
+DESIGN_TRUSS = "truss.json"  # the truss of a design folder, beside its channels.json
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def channels_hash(channels: np.ndarray, contraction: np.ndarray | None) -> str:
+    """Hash of what a channel map defines physically: every beam's channel and contraction."""
+    con = None if contraction is None else np.asarray(contraction).tolist()
+    return canonical_hash({"channels": np.asarray(channels).tolist(), "contraction": con})
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,9 +49,8 @@ class ChannelMap:
 
     @property
     def hash(self) -> str:
-        """Hash of what the map defines physically (channels and contraction)."""
-        con = None if self.contraction is None else self.contraction.tolist()
-        return canonical_hash({"channels": self.channels.tolist(), "contraction": con})
+        """Hash of what the map defines physically (`channels_hash`)."""
+        return channels_hash(self.channels, self.contraction)
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,38 +151,6 @@ def load_channels(path: str | os.PathLike, truss: Truss) -> ChannelMap:
     return channels_from_dict(read_json(path), truss, str(path))
 
 
-def find_truss(folder: Path, doc: dict[str, Any], truss_path: str | None) -> Truss:
-    """The truss a design folder was made for: --truss, DIR/truss.json, or the example truss
-    named in channels.json (examples/<name>.json), checked against the folder's truss hash."""
-    candidates = [Path(truss_path)] if truss_path else []
-    if not truss_path:
-        name = str(doc.get("truss_name", ""))
-        candidates += [folder / "truss.json", Path("examples") / f"{name}.json"]
-        candidates.append(Path(__file__).resolve().parents[1] / "examples" / f"{name}.json")
-    for path in candidates:
-        if path.is_file():
-            truss = load_truss(path)
-            if truss.hash == doc.get("truss_hash") or truss_path:
-                return truss
-    raise FileFormatError(
-        f"{folder / 'channels.json'}: cannot find its truss (hash {doc.get('truss_hash')}); "
-        "pass --truss PATH"
-    )
-
-
-def load_design_channels(
-    folder: str | os.PathLike, truss_path: str | None = None
-) -> tuple[Truss, ChannelMap, dict[str, Any]]:
-    """The truss of a design folder (`find_truss`), its validated DIR/channels.json and that
-    file's JSON document."""
-    folder = Path(folder)
-    doc = read_json(folder / "channels.json")
-    if not isinstance(doc, dict):
-        raise FileFormatError(f"{folder / 'channels.json'}: expected a JSON object")
-    truss = find_truss(folder, doc, truss_path)
-    return truss, load_channels(folder / "channels.json", truss), doc
-
-
 def sequences_doc(truss: Truss, cmap: ChannelMap, sequences: dict[str, Sequence]) -> dict:
     """The JSON document of per-task sequences."""
     steps = {s.step_seconds for s in sequences.values()}
@@ -242,3 +220,59 @@ def load_sequences(
 ) -> dict[str, Sequence]:
     """Read and validate `sequences.json` for `truss` and `channel_map`."""
     return sequences_from_dict(read_json(path), truss, channel_map, str(path))
+
+
+def save_design_truss(folder: str | os.PathLike, truss: Truss) -> Path:
+    """Write FOLDER/truss.json, the exact truss the folder's design files are made for
+    (atomically), and read it back to check that it has the truss's hash. Returns its path."""
+    path = Path(folder) / DESIGN_TRUSS
+    save_truss(truss, path)
+    again = load_truss(path)
+    if again.hash != truss.hash:
+        raise FileFormatError(f"{path}: reads back with hash {again.hash}, not {truss.hash}")
+    return path
+
+
+def find_truss(
+    channels_path: str | os.PathLike, truss_path: str | os.PathLike | None = None
+) -> Truss:
+    """The truss a design folder's `channels.json` was made for: `truss_path` when given (an
+    override; the loaders then refuse it if its hash differs), else truss.json beside
+    channels.json, else the example named in channels.json (examples/<name>.json, from the
+    working directory or this project's), each checked against the hash channels.json
+    carries. The one lookup of every command that reads a design folder."""
+    if truss_path:
+        return load_truss(truss_path)
+    doc = read_json(channels_path)
+    if not isinstance(doc, dict):
+        raise FileFormatError(f"{channels_path}: expected a JSON object")
+    want = doc.get("truss_hash")
+    beside = Path(channels_path).parent / DESIGN_TRUSS
+    if beside.is_file():
+        truss = load_truss(beside)
+        if truss.hash != want:
+            raise FileFormatError(
+                f"{beside}: another truss (hash {truss.hash}) than {channels_path} was made "
+                f"for (hash {want}); put that truss there, or pass --truss PATH"
+            )
+        return truss
+    name = str(doc.get("truss_name", ""))
+    for path in (Path("examples") / f"{name}.json", EXAMPLES / f"{name}.json"):
+        if name and path.is_file():
+            truss = load_truss(path)
+            if truss.hash == want:
+                return truss
+    raise FileFormatError(
+        f"{channels_path}: cannot find its truss (hash {want}): no {DESIGN_TRUSS} beside it "
+        "(`truss-codesign evolve` writes one); put the truss there, or pass --truss PATH"
+    )
+
+
+def load_design_channels(
+    folder: str | os.PathLike, truss_path: str | os.PathLike | None = None
+) -> tuple[Truss, ChannelMap, dict]:
+    """The truss of a design folder (`find_truss`), its validated DIR/channels.json and that
+    file's JSON document."""
+    path = Path(folder) / "channels.json"
+    truss = find_truss(path, truss_path)
+    return truss, load_channels(path, truss), read_json(path)

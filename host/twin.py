@@ -81,10 +81,10 @@ class PlantLink:
             ) from None
         self._buf = b""
 
-    def state(self) -> dict:
-        """The plant's state: sim_time_s, mask, positions (V, 3), velocities (V, 3) arrays."""
+    def request(self, word: str) -> dict:
+        """One request line (`state`, `info`) and its JSON reply."""
         try:
-            self.sock.sendall(b"state\n")
+            self.sock.sendall(word.encode() + b"\n")
             while b"\n" not in self._buf:
                 chunk = self.sock.recv(65536)
                 if not chunk:
@@ -96,12 +96,52 @@ class PlantLink:
         doc = json.loads(line)
         if "error" in doc:
             raise PlantLinkError(f"plant link {self.path}: {doc['error']}")
+        return doc
+
+    def info(self) -> dict:
+        """What the plant is and how fast it runs: speed, truss_hash, truss_name,
+        channels_hash, n_channels (`host.sil`)."""
+        return self.request("info")
+
+    def state(self) -> dict:
+        """The plant's state: sim_time_s, mask, positions (V, 3), velocities (V, 3) arrays."""
+        doc = self.request("state")
         doc["positions"] = np.asarray(doc["positions"], dtype=np.float64)
         doc["velocities"] = np.asarray(doc["velocities"], dtype=np.float64)
         return doc
 
     def close(self) -> None:
         self.sock.close()
+
+
+def emulator_info(port: str, plant: PlantLink | None = None) -> dict | None:
+    """What the SIL emulator on `port` simulates (its `info` reply), from the socket every
+    emulator opens for its port, else from `plant` (its --link); None when no emulator
+    answers (a real board, or an emulator that is gone). Refuses a `plant` link of another
+    emulator than the one on `port`: the run would observe one truss and drive another."""
+    from host.sil import port_socket
+
+    info = None
+    path = port_socket(port)
+    if path.exists():
+        try:
+            link = PlantLink(str(path))
+        except PlantLinkError:  # a socket left behind by an emulator that was killed
+            link = None
+        if link is not None:
+            try:
+                info = link.info()
+            finally:
+                link.close()
+    if plant is None:
+        return info
+    theirs = plant.info()
+    if info is not None and theirs.get("port") != info.get("port"):
+        raise PlantLinkError(
+            f"{plant.path} is the plant link of the emulator on {theirs.get('port')}, not of "
+            f"the one on {port}"
+        )
+    return info or theirs
 
 
 class PlantObserver:
