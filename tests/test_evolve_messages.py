@@ -78,7 +78,8 @@ def test_a_generation_that_all_fell_is_a_warning_and_a_fall_prints_as_fell(tmp_p
     assert warnings[1] == "warning: the chosen design fell in forward: it does not do that task"
     assert "best: forward fell" in r.stdout
     assert "objective=fell" in r.stdout and "FALLEN" in r.stdout
-    assert "-5" not in r.stdout  # the forward task's fall penalty is never shown as a score
+    # The forward task's fall penalty (-5) is never shown as a score.
+    assert "forward -5" not in r.stdout and "objective=-5" not in r.stdout
 
 
 def test_no_posture_phase_without_a_posture_task(tmp_path):

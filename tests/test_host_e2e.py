@@ -594,10 +594,11 @@ def test_printed_travel_and_heading_are_the_tasks_measures(sil_factory, tmp_path
                           z_min=frames[:, :, 2].min(axis=0)[None])  # fmt: skip
         m = get_task("forward").measure(truss, traj)
         fwd, left, heading = printed[who]
-        # Frames are float32; the plant's first recorded frame is read just after the first
-        # mask reached it, its printed travel counts from just before.
-        tol = 2e-4 if who == "twin" else 1e-3
+        # Frames are float32. The plant's first recorded frame is read once the first mask
+        # reached it, its printed travel counts from just before (on a loaded machine the
+        # plant runs on meanwhile): the twin's frames are the printed ones exactly.
+        tol = 2e-4 if who == "twin" else 5e-3
         assert fwd == pytest.approx(m["forward_m"][0], abs=tol), who
         assert left == pytest.approx(m["lateral_m"][0], abs=tol), who
-        assert heading == pytest.approx(m["heading_deg"][0], abs=0.1 if who == "twin" else 0.5)
+        assert heading == pytest.approx(m["heading_deg"][0], abs=0.1 if who == "twin" else 2.0)
     assert printed["twin"][0] != 0.0

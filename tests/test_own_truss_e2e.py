@@ -16,6 +16,8 @@ import pytest
 from codesign.pipeline import Budget, run_pipeline
 from export.design_files import load_channels
 from export.policy import load_policy
+from sim.motion import motion
+from sim.rrlog import read_points
 from sim.truss import load_truss
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,8 +64,14 @@ def test_own_walker_goes_through_every_command_without_truss_option(tmp_path):
         assert load_truss(folder / "truss.json").hash == truss.hash
         load_channels(folder / "channels.json", truss)
     assert load_policy(policies / "forward.onnx").truss.hash == truss.hash
-    # The short evolve walks a little, and the emulator's plant does what the simulator did.
+    # The short evolve walks a little, and on the emulator the plant moves as the twin does
+    # (a policy of one update from scratch: its objective swings with a degree of heading, so
+    # the travel is compared, not the objective).
     replay = json.loads((design / "pareto.json").read_text())["chosen_replay"]["forward"]
     assert replay["forward_m"] > 0.01 and not replay["fallen"], replay
     (row,) = rows
-    assert abs(row.policy_emulator - row.policy_sim) < 0.05, row
+    moved = {who: motion(truss, read_points(row.recording, f"{who}/joints", "step")[1])
+             for who in ("twin", "plant")}  # fmt: skip
+    assert abs(moved["twin"]["forward_m"]) > 0.0  # the policy moved the truss at all
+    assert abs(moved["plant"]["forward_m"] - moved["twin"]["forward_m"]) < 0.02, moved
+    assert abs(moved["plant"]["heading_deg"] - moved["twin"]["heading_deg"]) < 3.0, moved
