@@ -1,6 +1,8 @@
 # Valve-board firmware: AVR build, simavr harness, host-side C tests and fuzzing.
 #   make all             ELF + HEX + harness under build/firmware/, prints avr-size
-#   make test            all + cmocka tests + bounded fuzz run + flash/RAM budget check
+#   make test            generated-header check + all + cmocka tests + bounded fuzz run +
+#                        flash/RAM budget check
+#   make generate        core/protocol.h from host/protocol.json (all does it when stale)
 #   make flash PORT=...  avrdude to an Arduino Uno
 SHELL := /bin/bash
 ROOT := $(abspath ..)
@@ -13,7 +15,9 @@ RAM_BUDGET := 1024
 PYTHON ?= $(shell test -x $(ROOT)/.venv/bin/python && echo $(ROOT)/.venv/bin/python || echo python3)
 
 CORE_SRC := core/cobs.c core/crc16.c core/frame.c core/device.c
-CORE_HDR := $(wildcard core/*.h)
+CORE_HDR := $(sort $(wildcard core/*.h) core/protocol.h)
+DESCRIPTION := $(ROOT)/host/protocol.json
+GENERATOR := protocol/gen_header.py $(ROOT)/host/protocol.py
 WARN := -Wall -Wextra -Werror
 
 AVR_CC := avr-gcc
@@ -28,12 +32,33 @@ UNIT := $(OUT)/test_core
 FUZZ := $(OUT)/fuzz_parser
 VECTORS_H := $(OUT)/vectors.h
 
-.PHONY: all test size size-check unit fuzz flash clean
+.PHONY: all test generate check-generated size size-check unit fuzz flash clean
 
 all: $(ELF) $(HEX) $(HARNESS) size
 
 $(OUT):
 	mkdir -p $@
+
+# The protocol header is generated from the description and committed (so that the firmware
+# builds without Python too); the build regenerates it whenever the description changes.
+core/protocol.h: $(DESCRIPTION) $(GENERATOR)
+	$(PYTHON) protocol/gen_header.py $(DESCRIPTION) $@
+
+generate:
+	$(PYTHON) protocol/gen_header.py $(DESCRIPTION) core/protocol.h
+
+# Fails when the committed header is not what the description gives (run before any build
+# step could regenerate it).
+check-generated:
+	@tmp=$$(mktemp) && trap 'rm -f "$$tmp"' EXIT && \
+	$(PYTHON) protocol/gen_header.py $(DESCRIPTION) "$$tmp" && \
+	if ! cmp -s core/protocol.h "$$tmp"; then \
+		diff -u core/protocol.h "$$tmp" | head -40; \
+		echo "FAIL: firmware/core/protocol.h is stale: it is not what host/protocol.json gives."; \
+		echo "      Regenerate it with: make -C firmware generate   (then commit it)"; \
+		exit 1; \
+	fi; \
+	echo "firmware/core/protocol.h is current with host/protocol.json"
 
 $(ELF): $(CORE_SRC) $(CORE_HDR) avr/main.c avr/crc16_avr.c | $(OUT)
 	$(AVR_CC) $(AVR_CFLAGS) $(AVR_LDFLAGS) -o $@ avr/main.c avr/crc16_avr.c $(CORE_SRC)
@@ -79,7 +104,8 @@ fuzz: $(FUZZ)
 		tee $(OUT)/fuzz.log | grep -E "^(#[0-9]+.*DONE|stat::number_of_executed_units|==[0-9]+==ERROR|SUMMARY)" ; \
 		exit $${PIPESTATUS[0]}
 
-test: all unit fuzz size-check
+test: check-generated
+	$(MAKE) all unit fuzz size-check
 
 flash: $(HEX)
 	avrdude -p m328p -c arduino -P $(PORT) -b $(FLASH_BAUD) -D -U flash:w:$(HEX):i

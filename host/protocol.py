@@ -1,49 +1,268 @@
 """Codec of the truss valve-board protocol (spec: firmware/PROTOCOL.md). Pure, no I/O.
 
 A frame is ``version, seq, type, payload, CRC-16/CCITT-FALSE (big-endian)``, COBS-encoded
-and closed by one 0x00 byte. Every message is declared once in ``MESSAGES``; the canonical
-text of those declarations is hashed (FNV-1a 32) and the firmware reports the same hash in
-HELLO, so a host and a device built from different definitions refuse to talk.
+and closed by one 0x00 byte. Every message, error code, fault bit and shared constant is
+declared once, in ``host/protocol.json``: this module builds its message classes from that
+file, and firmware/protocol/gen_header.py writes the firmware's C header from the same file.
+The canonical text of the message declarations is hashed (FNV-1a 32) and the firmware reports
+the same hash in HELLO, so a host and a device built from different definitions refuse to talk.
 """
 
 from __future__ import annotations
 
 import binascii
+import json
+import re
 import struct
 from dataclasses import dataclass, fields
-from typing import ClassVar
+from pathlib import Path
+from typing import Any, ClassVar
 
-PROTOCOL_VERSION = 1
-HEADER_LEN = 3
+DESCRIPTION_PATH = Path(__file__).with_name("protocol.json")
+DESCRIPTION_FORMAT = "truss-protocol-description/1"
+HEADER_LEN = 3  # version, seq, type
 CRC_LEN = 2
 MIN_RAW = HEADER_LEN + CRC_LEN
-MAX_RAW = 62
-MAX_ENCODED = MAX_RAW + 1
-MAX_WIRE = MAX_ENCODED + 1  # with the delimiter: 64 bytes
-MAX_PAYLOAD = MAX_RAW - MIN_RAW
 DELIMITER = b"\x00"
 
-CHANNELS = 8
-DEADMAN_DEFAULT_MS = 500
-DEADMAN_MIN_MS = 50
-DEADMAN_MAX_MS = 2000
-WDT_TEST_MAGIC = 0xDEAD
+# Payload field types: struct code and size in bytes (little-endian on the wire).
+FIELD_TYPES = {"u8": ("B", 1), "u16": ("H", 2), "u32": ("I", 4)}
 
-FAULT_DEADMAN = 0x01
-FAULT_ESTOP = 0x02
-FAULT_WATCHDOG = 0x04
-FAULT_NAMES = {FAULT_DEADMAN: "deadman", FAULT_ESTOP: "estop", FAULT_WATCHDOG: "watchdog"}
 
-RESET_CAUSES = {0: "unknown", 1: "power_on", 2: "external", 3: "brown_out", 4: "watchdog"}
+class DescriptionError(ValueError):
+    """The protocol description (host/protocol.json) is malformed; the message says where."""
 
-ERROR_CODES = {
-    1: "bad_version",
-    2: "unknown_type",
-    3: "bad_length",
-    4: "out_of_range",
-    5: "fault_latched",
-    6: "bad_magic",
-}
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """One payload field: name, type (u8/u16/u32), byte offset in the payload, default."""
+
+    name: str
+    type: str
+    offset: int
+    default: int = 0
+
+    @property
+    def size(self) -> int:
+        return FIELD_TYPES[self.type][1]
+
+    @property
+    def code(self) -> str:
+        return FIELD_TYPES[self.type][0]
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """One message as the description declares it, with its field offsets worked out."""
+
+    name: str
+    type: int
+    direction: str  # "h2d" (host to device) or "d2h"
+    fields: tuple[FieldSpec, ...]
+    reply: str | None = None  # the reply's message name, for commands
+
+    @property
+    def length(self) -> int:
+        """The payload length in bytes (every message has a fixed length)."""
+        return sum(f.size for f in self.fields)
+
+    @property
+    def c_name(self) -> str:
+        """The firmware's name: SetValves -> SET_VALVES."""
+        return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", self.name).upper()
+
+
+@dataclass(frozen=True)
+class Description:
+    """The whole protocol description: messages in wire-definition order, named numbers."""
+
+    protocol_version: int
+    max_wire: int
+    messages: tuple[MessageSpec, ...]
+    error_codes: dict[str, int]
+    faults: dict[str, int]
+    reset_causes: dict[str, int]
+    boards: dict[str, int]
+    constants: dict[str, int]
+    source: str = "<description>"
+
+    def message(self, name: str) -> MessageSpec:
+        for m in self.messages:
+            if m.name == name:
+                return m
+        raise DescriptionError(f"{self.source}: no message named {name!r}")
+
+    def value(self, table: str, name: str) -> int:
+        """A named number, e.g. value("error_codes", "bad_length"); a clear error if absent."""
+        values = getattr(self, table)
+        if name not in values:
+            raise DescriptionError(f"{self.source}: {table} has no entry {name!r}")
+        return values[name]
+
+
+def _number(value: Any, where: str) -> int:
+    """An int, or a string such as "0x1F" (JSON has no hexadecimal numbers)."""
+    if isinstance(value, bool) or not isinstance(value, (int, str)):
+        raise DescriptionError(f"{where}: {value!r} is not a number")
+    if isinstance(value, str):
+        try:
+            return int(value, 0)
+        except ValueError:
+            raise DescriptionError(f"{where}: {value!r} is not a number") from None
+    return value
+
+
+def _table(doc: dict, key: str, source: str, bits: bool = False) -> dict[str, int]:
+    raw = doc.get(key)
+    if not isinstance(raw, dict) or not raw:
+        raise DescriptionError(f"{source}: {key!r} must be a non-empty object of name: number")
+    out: dict[str, int] = {}
+    for name, value in raw.items():
+        v = _number(value, f"{source}: {key}.{name}")
+        if not re.fullmatch(r"[a-z][a-z0-9_]*", name):
+            raise DescriptionError(f"{source}: {key}.{name}: names are lower_snake_case")
+        if not 0 <= v <= 0xFFFF or (bits and (v == 0 or v & (v - 1))):
+            kind = "a single bit" if bits else "0..65535"
+            raise DescriptionError(f"{source}: {key}.{name} = {v} is not {kind}")
+        if v in out.values():
+            raise DescriptionError(f"{source}: {key}.{name} = {v} is used twice")
+        out[name] = v
+    return out
+
+
+def parse_description(doc: Any, source: str = "<description>") -> Description:
+    """Checks a decoded description and works out offsets; DescriptionError names the fault."""
+    if not isinstance(doc, dict) or doc.get("format") != DESCRIPTION_FORMAT:
+        raise DescriptionError(f"{source}: not a {DESCRIPTION_FORMAT!r} document")
+    version = _number(doc.get("protocol_version"), f"{source}: protocol_version")
+    max_wire = _number(doc.get("max_wire"), f"{source}: max_wire")
+    if not 1 <= version <= 255:
+        raise DescriptionError(f"{source}: protocol_version {version} is outside 1..255")
+    # COBS adds exactly one byte to a block of at most 254: the frame limits follow from that.
+    if not MIN_RAW + 2 <= max_wire <= 256:
+        raise DescriptionError(f"{source}: max_wire {max_wire} is outside {MIN_RAW + 2}..256")
+    max_payload = max_wire - 2 - MIN_RAW
+    constants = {
+        name: _number(v, f"{source}: constants.{name}")
+        for name, v in (doc.get("constants") or {}).items()
+    }
+    named = {"protocol_version": version, **constants}
+    messages: list[MessageSpec] = []
+    if not isinstance(doc.get("messages"), list) or not doc["messages"]:
+        raise DescriptionError(f"{source}: 'messages' must be a non-empty list")
+    for i, m in enumerate(doc["messages"]):
+        where = f"{source}: messages[{i}]"
+        if not isinstance(m, dict):
+            raise DescriptionError(f"{where} is not an object")
+        name = m.get("name")
+        if not isinstance(name, str) or not re.fullmatch(r"[A-Z][A-Za-z0-9]*", name):
+            raise DescriptionError(f"{where}: name {name!r} is not CamelCase")
+        where = f"{source}: message {name}"
+        type_ = _number(m.get("type"), f"{where}: type")
+        direction = m.get("direction")
+        if direction not in ("h2d", "d2h"):
+            raise DescriptionError(f"{where}: direction {direction!r} is not 'h2d' or 'd2h'")
+        lo, hi = (0x01, 0x7F) if direction == "h2d" else (0x80, 0xFF)
+        if not lo <= type_ <= hi:
+            raise DescriptionError(
+                f"{where}: type 0x{type_:02X} of a {direction} message is outside "
+                f"0x{lo:02X}..0x{hi:02X}"
+            )
+        if any(o.name == name or o.type == type_ for o in messages):
+            raise DescriptionError(f"{where}: name or type 0x{type_:02X} is used twice")
+        specs: list[FieldSpec] = []
+        offset = 0
+        for j, f in enumerate(m.get("fields", [])):
+            fname, ftype = (f.get("name"), f.get("type")) if isinstance(f, dict) else (None, None)
+            if not isinstance(fname, str) or not re.fullmatch(r"[a-z][a-z0-9_]*", fname):
+                raise DescriptionError(f"{where}: field {j} has no lower_snake_case name")
+            if ftype not in FIELD_TYPES:
+                raise DescriptionError(
+                    f"{where}.{fname}: type {ftype!r} is not one of {', '.join(FIELD_TYPES)}"
+                )
+            if any(s.name == fname for s in specs):
+                raise DescriptionError(f"{where}.{fname}: field name used twice")
+            default = f.get("default", 0)
+            if isinstance(default, str) and default in named:
+                default = named[default]
+            default = _number(default, f"{where}.{fname}: default")
+            specs.append(FieldSpec(fname, ftype, offset, default))
+            offset += FIELD_TYPES[ftype][1]
+        if offset > max_payload:
+            raise DescriptionError(
+                f"{where}: payload of {offset} bytes exceeds the {max_payload}-byte maximum"
+            )
+        reply = m.get("reply")
+        if reply is not None and direction != "h2d":
+            raise DescriptionError(f"{where}: only a command (h2d) has a reply")
+        messages.append(MessageSpec(name, type_, direction, tuple(specs), reply))
+    for m in messages:
+        if m.reply is not None and not any(
+            r.name == m.reply and r.direction == "d2h" for r in messages
+        ):
+            raise DescriptionError(
+                f"{source}: message {m.name}: reply {m.reply!r} is no d2h message"
+            )
+    return Description(
+        protocol_version=version,
+        max_wire=max_wire,
+        messages=tuple(messages),
+        error_codes=_table(doc, "error_codes", source),
+        faults=_table(doc, "faults", source, bits=True),
+        reset_causes=_table(doc, "reset_causes", source),
+        boards=_table(doc, "boards", source),
+        constants=constants,
+        source=source,
+    )
+
+
+def load_description(path: str | Path = DESCRIPTION_PATH) -> Description:
+    """Reads and checks a protocol description file."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except OSError as exc:
+        raise DescriptionError(f"cannot read the protocol description {path}: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise DescriptionError(f"{path}: not valid JSON: {exc}") from None
+    return parse_description(doc, str(path))
+
+
+DESCRIPTION = load_description()
+
+PROTOCOL_VERSION = DESCRIPTION.protocol_version
+MAX_WIRE = DESCRIPTION.max_wire  # with the delimiter: 64 bytes
+MAX_ENCODED = MAX_WIRE - 1
+MAX_RAW = MAX_ENCODED - 1
+MAX_PAYLOAD = MAX_RAW - MIN_RAW
+
+CHANNELS = DESCRIPTION.value("constants", "channels")
+DEADMAN_DEFAULT_MS = DESCRIPTION.value("constants", "deadman_default_ms")
+DEADMAN_MIN_MS = DESCRIPTION.value("constants", "deadman_min_ms")
+DEADMAN_MAX_MS = DESCRIPTION.value("constants", "deadman_max_ms")
+WDT_TEST_MAGIC = DESCRIPTION.value("constants", "wdt_test_magic")
+
+FAULT_DEADMAN = DESCRIPTION.value("faults", "deadman")
+FAULT_ESTOP = DESCRIPTION.value("faults", "estop")
+FAULT_WATCHDOG = DESCRIPTION.value("faults", "watchdog")
+FAULT_NAMES = {bit: name for name, bit in DESCRIPTION.faults.items()}
+
+RESET_UNKNOWN = DESCRIPTION.value("reset_causes", "unknown")
+RESET_POWER_ON = DESCRIPTION.value("reset_causes", "power_on")
+RESET_EXTERNAL = DESCRIPTION.value("reset_causes", "external")
+RESET_BROWN_OUT = DESCRIPTION.value("reset_causes", "brown_out")
+RESET_WATCHDOG = DESCRIPTION.value("reset_causes", "watchdog")
+RESET_CAUSES = {code: name for name, code in DESCRIPTION.reset_causes.items()}
+
+BOARD_UNO = DESCRIPTION.value("boards", "uno")
+
+E_BAD_VERSION = DESCRIPTION.value("error_codes", "bad_version")
+E_UNKNOWN_TYPE = DESCRIPTION.value("error_codes", "unknown_type")
+E_BAD_LENGTH = DESCRIPTION.value("error_codes", "bad_length")
+E_OUT_OF_RANGE = DESCRIPTION.value("error_codes", "out_of_range")
+E_FAULT_LATCHED = DESCRIPTION.value("error_codes", "fault_latched")
+E_BAD_MAGIC = DESCRIPTION.value("error_codes", "bad_magic")
+ERROR_CODES = {code: name for name, code in DESCRIPTION.error_codes.items()}
 
 
 class ProtocolError(Exception):
@@ -197,11 +416,17 @@ class FrameSplitter:
 
 @dataclass(frozen=True)
 class Message:
-    """Base of every message: TYPE is the wire type, LAYOUT the little-endian struct fields."""
+    """Base of every message: TYPE is the wire type, LAYOUT the little-endian struct fields.
+
+    The concrete classes below take TYPE, DIRECTION, LAYOUT, LENGTH and their fields (with
+    defaults) from the description; a class only adds a docstring and convenience properties.
+    """
 
     TYPE: ClassVar[int]
     DIRECTION: ClassVar[str]  # "h2d" (host to device) or "d2h"
     LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = ()  # (struct code, field name)
+    LENGTH: ClassVar[int] = 0  # payload bytes
+    SPEC: ClassVar[MessageSpec]
 
     def pack(self) -> bytes:
         fmt = "<" + "".join(code for code, _ in self.LAYOUT)
@@ -220,164 +445,102 @@ class Message:
         return cls(*struct.unpack(fmt, payload))
 
 
-@dataclass(frozen=True)
+def _declared(cls: type) -> type:
+    """Makes cls the frozen dataclass of the description's message of the same name."""
+    spec = DESCRIPTION.message(cls.__name__)
+    cls.SPEC = spec
+    cls.TYPE = spec.type
+    cls.DIRECTION = spec.direction
+    cls.LAYOUT = tuple((f.code, f.name) for f in spec.fields)
+    cls.LENGTH = spec.length
+    cls.__annotations__ = {f.name: int for f in spec.fields}
+    for f in spec.fields:
+        setattr(cls, f.name, f.default)
+    return dataclass(frozen=True)(cls)
+
+
+@_declared
 class Hello(Message):
-    TYPE: ClassVar[int] = 0x01
-    DIRECTION: ClassVar[str] = "h2d"
+    """Handshake: answered by HelloInfo."""
 
 
-@dataclass(frozen=True)
+@_declared
 class SetValves(Message):
-    TYPE: ClassVar[int] = 0x02
-    DIRECTION: ClassVar[str] = "h2d"
-    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = (("B", "mask"),)
-    mask: int = 0
+    """Absolute valve state: bit i opens channel i."""
 
 
-@dataclass(frozen=True)
+@_declared
 class Status(Message):
-    TYPE: ClassVar[int] = 0x03
-    DIRECTION: ClassVar[str] = "h2d"
+    """The cheap keep-alive: answered by StatusInfo."""
 
 
-@dataclass(frozen=True)
+@_declared
 class Config(Message):
-    TYPE: ClassVar[int] = 0x04
-    DIRECTION: ClassVar[str] = "h2d"
-    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = (("H", "deadman_ms"),)
-    deadman_ms: int = DEADMAN_DEFAULT_MS
+    """Sets the deadman timeout."""
 
 
-@dataclass(frozen=True)
+@_declared
 class Estop(Message):
-    TYPE: ClassVar[int] = 0x05
-    DIRECTION: ClassVar[str] = "h2d"
+    """Vents every valve and latches the estop fault."""
 
 
-@dataclass(frozen=True)
+@_declared
 class Clear(Message):
-    TYPE: ClassVar[int] = 0x06
-    DIRECTION: ClassVar[str] = "h2d"
+    """Removes every latched fault; the valves stay vented."""
 
 
-@dataclass(frozen=True)
+@_declared
 class WdtTest(Message):
     """Bench test: the device acks, vents, then stalls until the hardware watchdog resets it."""
 
-    TYPE: ClassVar[int] = 0x07
-    DIRECTION: ClassVar[str] = "h2d"
-    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = (("H", "magic"),)
-    magic: int = WDT_TEST_MAGIC
 
-
-@dataclass(frozen=True)
+@_declared
 class Ack(Message):
-    TYPE: ClassVar[int] = 0x80
-    DIRECTION: ClassVar[str] = "d2h"
-    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = (("B", "cmd"), ("B", "mask"), ("B", "faults"))
-    cmd: int = 0
-    mask: int = 0
-    faults: int = 0
+    """A command was accepted: its type, the valve mask as driven, the latched faults."""
 
 
-@dataclass(frozen=True)
+@_declared
 class HelloInfo(Message):
-    TYPE: ClassVar[int] = 0x81
-    DIRECTION: ClassVar[str] = "d2h"
-    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = (
-        ("B", "protocol"),
-        ("B", "fw_major"),
-        ("B", "fw_minor"),
-        ("B", "board"),
-        ("B", "channels"),
-        ("H", "deadman_ms"),
-        ("B", "reset_cause"),
-        ("B", "mcusr"),
-        ("I", "definition_hash"),
-    )
-    protocol: int = PROTOCOL_VERSION
-    fw_major: int = 0
-    fw_minor: int = 0
-    board: int = 0
-    channels: int = CHANNELS
-    deadman_ms: int = DEADMAN_DEFAULT_MS
-    reset_cause: int = 0
-    mcusr: int = 0
-    definition_hash: int = 0
+    """The device's identity, deadman timeout, reset cause and message-definition hash."""
 
     @property
     def reset_cause_name(self) -> str:
         return RESET_CAUSES.get(self.reset_cause, f"cause_{self.reset_cause}")
 
 
-@dataclass(frozen=True)
+@_declared
 class StatusInfo(Message):
-    TYPE: ClassVar[int] = 0x83
-    DIRECTION: ClassVar[str] = "d2h"
-    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = (
-        ("B", "mask"),
-        ("B", "faults"),
-        ("I", "uptime_ms"),
-        ("H", "deadman_ms"),
-        ("H", "rx_frames"),
-        ("H", "crc_errors"),
-        ("H", "framing_errors"),
-        ("H", "overruns"),
-        ("H", "rejected"),
-    )
-    mask: int = 0
-    faults: int = 0
-    uptime_ms: int = 0
-    deadman_ms: int = DEADMAN_DEFAULT_MS
-    rx_frames: int = 0
-    crc_errors: int = 0
-    framing_errors: int = 0
-    overruns: int = 0
-    rejected: int = 0
+    """Valve mask, faults, uptime, deadman timeout and the link counters."""
 
 
-@dataclass(frozen=True)
+@_declared
 class Error(Message):
-    TYPE: ClassVar[int] = 0xFF
-    DIRECTION: ClassVar[str] = "d2h"
-    LAYOUT: ClassVar[tuple[tuple[str, str], ...]] = (
-        ("B", "cmd"),
-        ("B", "code"),
-        ("B", "detail"),
-    )
-    cmd: int = 0
-    code: int = 0
-    detail: int = 0
+    """A command was rejected: its type, the error code and a detail."""
 
     @property
     def code_name(self) -> str:
         return ERROR_CODES.get(self.code, f"code_{self.code}")
 
 
-MESSAGES: tuple[type[Message], ...] = (
-    Hello,
-    SetValves,
-    Status,
-    Config,
-    Estop,
-    Clear,
-    WdtTest,
-    Ack,
-    HelloInfo,
-    StatusInfo,
-    Error,
-)
+_CLASSES = {c.__name__: c for c in Message.__subclasses__()}  # the classes above
+_missing = [m.name for m in DESCRIPTION.messages if m.name not in _CLASSES]
+if _missing:
+    raise DescriptionError(
+        f"{DESCRIPTION.source} declares {', '.join(_missing)}, which host/protocol.py has no "
+        "class for: add one (a docstring is enough)"
+    )
+MESSAGES: tuple[type[Message], ...] = tuple(_CLASSES[m.name] for m in DESCRIPTION.messages)
 BY_TYPE: dict[int, type[Message]] = {m.TYPE: m for m in MESSAGES}
+COMMANDS: dict[int, type[Message]] = {m.TYPE: m for m in MESSAGES if m.DIRECTION == "h2d"}
 
-_STRUCT_NAMES = {"B": "u8", "H": "u16", "I": "u32"}
 
-
-def definition_text() -> str:
-    """Canonical text of every message definition; the firmware embeds the same string."""
-    lines = [f"truss-protocol/{PROTOCOL_VERSION} max_wire={MAX_WIRE}"]
-    for m in MESSAGES:
-        layout = ",".join(f"{_STRUCT_NAMES[c]}:{n}" for c, n in m.LAYOUT) or "-"
-        lines.append(f"{m.__name__} 0x{m.TYPE:02X} {m.DIRECTION} {layout}")
+def definition_text(description: Description | None = None) -> str:
+    """Canonical text of every message definition; the firmware's header holds the same."""
+    d = DESCRIPTION if description is None else description
+    lines = [f"truss-protocol/{d.protocol_version} max_wire={d.max_wire}"]
+    for m in d.messages:
+        layout = ",".join(f"{f.type}:{f.name}" for f in m.fields) or "-"
+        lines.append(f"{m.name} 0x{m.type:02X} {m.direction} {layout}")
     return "\n".join(lines) + "\n"
 
 
@@ -389,7 +552,12 @@ def fnv1a32(data: bytes) -> int:
     return h
 
 
-DEFINITION_HASH = fnv1a32(definition_text().encode("ascii"))
+def definition_hash(description: Description | None = None) -> int:
+    """FNV-1a 32 of the definition text: HELLO reports it, the host checks it."""
+    return fnv1a32(definition_text(description).encode("ascii"))
+
+
+DEFINITION_HASH = definition_hash()
 
 
 def encode_message(msg: Message, seq: int) -> bytes:

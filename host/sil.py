@@ -50,6 +50,7 @@ from typing import TextIO
 import numpy as np
 
 from host.plant import Plant
+from host.protocol import RESET_CAUSES
 from host.sil_core import RESET_EXTERNAL, RESET_POWER_ON, RESET_WATCHDOG, DeviceCore
 
 STATE_FORMAT = "truss-sil-state/1"
@@ -58,7 +59,7 @@ TX_QUEUE = 8192  # bytes the device holds for a host that does not read (as the 
 PLANT_LAG_S = 0.005  # the plant is brought up to the wall clock at least this often
 PLANT_BUDGET_S = 0.002  # compute per loop pass for the plant, so the wire is served meanwhile
 MAX_LAG_S = 0.2  # simulated seconds (at least 50 ms of wall time) the plant may lag
-CAUSE_NAMES = {1: "power_on", 2: "external", 3: "brown_out", 4: "watchdog"}
+CAUSE_NAMES = RESET_CAUSES  # reset cause -> the name in RESET report lines
 DEFAULT_HARNESS = Path(__file__).resolve().parent.parent / "build" / "firmware" / "truss-fw-sim"
 
 

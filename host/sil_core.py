@@ -4,25 +4,32 @@ Same dispatch order, error codes and details, counters, deadman rule (trips when
 `deadman_ms` passed since the last accepted command, armed by any accepted command while no
 fault is latched) and fault latch (any fault vents every valve; SET_VALVES with a non-zero mask
 is refused until CLEAR). Time comes in as milliseconds, as in the firmware, so the SIL emulator
-and the tests drive it with any clock. Framing and CRC come from `host.protocol`.
+and the tests drive it with any clock. Message types, payload lengths, fields, error codes and
+constants come from `host.protocol` (built from host/protocol.json, as the firmware's header is),
+framing and CRC too. A reply leaves at once: a pty has no baud rate, so the firmware's reply
+queue never fills here.
 """
 
 from __future__ import annotations
 
-import struct
-
 from host import protocol as p
+from host.protocol import BOARD_UNO, RESET_BROWN_OUT, RESET_EXTERNAL, RESET_POWER_ON, RESET_WATCHDOG
 
-BOARD_UNO = 1  # HELLO board id of the firmware; the SIL emulator reports the same by default
-FW_MAJOR, FW_MINOR = 1, 0
-RESET_POWER_ON, RESET_EXTERNAL, RESET_BROWN_OUT, RESET_WATCHDOG = 1, 2, 3, 4
+__all__ = [
+    "BOARD_UNO",
+    "FW_MAJOR",
+    "FW_MINOR",
+    "MCUSR_FOR_CAUSE",
+    "RESET_BROWN_OUT",
+    "RESET_EXTERNAL",
+    "RESET_POWER_ON",
+    "RESET_WATCHDOG",
+    "DeviceCore",
+]
+
+FW_MAJOR, FW_MINOR = 1, 0  # as firmware/core/version.h
 MCUSR_FOR_CAUSE = {RESET_POWER_ON: 0x01, RESET_EXTERNAL: 0x02, RESET_BROWN_OUT: 0x04,
                    RESET_WATCHDOG: 0x08}  # fmt: skip
-_PAYLOAD_LEN = {
-    p.SetValves.TYPE: 1,
-    p.Config.TYPE: 2,
-    p.WdtTest.TYPE: 2,
-}
 
 
 class DeviceCore:
@@ -96,41 +103,41 @@ class DeviceCore:
 
     def _dispatch(self, f: p.Frame, now_ms: int) -> bytes:
         if f.version != p.PROTOCOL_VERSION:
-            return self._error(f, 1, p.PROTOCOL_VERSION)
-        if f.type == 0 or f.type > p.WdtTest.TYPE:
-            return self._error(f, 2, 0)
-        want = _PAYLOAD_LEN.get(f.type, 0)
-        if len(f.payload) != want:
-            return self._error(f, 3, want)
+            return self._error(f, p.E_BAD_VERSION, p.PROTOCOL_VERSION)
+        command = p.COMMANDS.get(f.type)
+        if command is None:
+            return self._error(f, p.E_UNKNOWN_TYPE, 0)
+        if len(f.payload) != command.LENGTH:
+            return self._error(f, p.E_BAD_LENGTH, command.LENGTH)
+        msg = command.unpack(f.payload)
 
-        if f.type == p.SetValves.TYPE:
-            m = f.payload[0]
-            if self.channels < 8 and m >> self.channels:
-                return self._error(f, 4, self.channels)
-            if self.faults and m:
-                return self._error(f, 5, self.faults)
-            self.mask = m
-        elif f.type == p.Config.TYPE:
-            (ms,) = struct.unpack("<H", f.payload)
-            if not p.DEADMAN_MIN_MS <= ms <= p.DEADMAN_MAX_MS:
-                return self._error(f, 4, 0)
-            self.deadman_ms = ms
-        elif f.type == p.WdtTest.TYPE:
-            if struct.unpack("<H", f.payload)[0] != p.WDT_TEST_MAGIC:
-                return self._error(f, 6, 0)
+        if isinstance(msg, p.SetValves):
+            if self.channels < 8 and msg.mask >> self.channels:
+                return self._error(f, p.E_OUT_OF_RANGE, self.channels)
+            if self.faults and msg.mask:
+                return self._error(f, p.E_FAULT_LATCHED, self.faults)
+            self.mask = msg.mask
+        elif isinstance(msg, p.Config):
+            if not p.DEADMAN_MIN_MS <= msg.deadman_ms <= p.DEADMAN_MAX_MS:
+                return self._error(f, p.E_OUT_OF_RANGE, 0)
+            self.deadman_ms = msg.deadman_ms
+        elif isinstance(msg, p.WdtTest):
+            if msg.magic != p.WDT_TEST_MAGIC:
+                return self._error(f, p.E_BAD_MAGIC, 0)
             self.mask = 0
             self.stall_requested = True
-        elif f.type == p.Estop.TYPE:
+        elif isinstance(msg, p.Estop):
             self._vent_and_latch(p.FAULT_ESTOP)
-        elif f.type == p.Clear.TYPE:
+        elif isinstance(msg, p.Clear):
             self.faults = 0
             self.mask = 0
 
         self.last_valid_ms = now_ms
         self.deadman_armed = self.faults == 0
 
-        if f.type == p.Hello.TYPE:
-            msg: p.Message = p.HelloInfo(
+        reply: p.Message
+        if isinstance(msg, p.Hello):
+            reply = p.HelloInfo(
                 protocol=p.PROTOCOL_VERSION,
                 fw_major=FW_MAJOR,
                 fw_minor=FW_MINOR,
@@ -141,9 +148,9 @@ class DeviceCore:
                 mcusr=self.mcusr,
                 definition_hash=p.DEFINITION_HASH,
             )
-        elif f.type == p.Status.TYPE:
+        elif isinstance(msg, p.Status):
             u16 = 0xFFFF
-            msg = p.StatusInfo(
+            reply = p.StatusInfo(
                 mask=self.mask,
                 faults=self.faults,
                 uptime_ms=now_ms % 2**32,
@@ -155,5 +162,5 @@ class DeviceCore:
                 rejected=self.rejected & u16,
             )
         else:
-            msg = p.Ack(cmd=f.type, mask=self.mask, faults=self.faults)
-        return p.encode_message(msg, f.seq)
+            reply = p.Ack(cmd=f.type, mask=self.mask, faults=self.faults)
+        return p.encode_message(reply, f.seq)

@@ -1,16 +1,6 @@
 #include "device.h"
 
-static void put_u16(uint8_t *p, uint16_t v)
-{
-    p[0] = (uint8_t)v;
-    p[1] = (uint8_t)(v >> 8);
-}
-
-static void put_u32(uint8_t *p, uint32_t v)
-{
-    put_u16(p, (uint16_t)v);
-    put_u16(p + 2, (uint16_t)(v >> 16));
-}
+#include "version.h"
 
 uint8_t tp_reset_cause_from_mcusr(uint8_t mcusr)
 {
@@ -74,25 +64,11 @@ static uint8_t *reply(tp_device_t *d, const tp_frame_t *f, uint8_t type, uint8_t
 static uint8_t reply_error(tp_device_t *d, const tp_frame_t *f, uint8_t code, uint8_t detail)
 {
     uint8_t *p = reply(d, f, TP_ERROR, TP_ERROR_LEN);
-    p[0] = f->type;
-    p[1] = code;
-    p[2] = detail;
+    TP_ERROR_CMD_PUT(p, f->type);
+    TP_ERROR_CODE_PUT(p, code);
+    TP_ERROR_DETAIL_PUT(p, detail);
     d->counters.rejected++;
     return 1;
-}
-
-static uint8_t expected_len(uint8_t type)
-{
-    switch (type) {
-    case TP_SET_VALVES:
-        return TP_SET_VALVES_LEN;
-    case TP_CONFIG:
-        return TP_CONFIG_LEN;
-    case TP_WDT_TEST:
-        return TP_WDT_TEST_LEN;
-    default:
-        return 0;
-    }
 }
 
 static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
@@ -100,15 +76,15 @@ static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
     uint8_t *p;
     if (f->version != TP_PROTOCOL_VERSION)
         return reply_error(d, f, TP_E_BAD_VERSION, TP_PROTOCOL_VERSION);
-    if (f->type == 0 || f->type > TP_WDT_TEST)
+    int want = tp_command_len(f->type);
+    if (want < 0)
         return reply_error(d, f, TP_E_UNKNOWN_TYPE, 0);
-    uint8_t want = expected_len(f->type);
-    if (f->payload_len != want)
-        return reply_error(d, f, TP_E_BAD_LENGTH, want);
+    if (f->payload_len != (uint8_t)want)
+        return reply_error(d, f, TP_E_BAD_LENGTH, (uint8_t)want);
 
     switch (f->type) {
     case TP_SET_VALVES: {
-        uint8_t m = f->payload[0];
+        uint8_t m = TP_SET_VALVES_MASK_GET(f->payload);
         if (TP_CHANNELS < 8u && (m >> TP_CHANNELS) != 0)
             return reply_error(d, f, TP_E_OUT_OF_RANGE, TP_CHANNELS);
         if (d->faults && m != 0)
@@ -117,14 +93,14 @@ static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
         break;
     }
     case TP_CONFIG: {
-        uint16_t ms = (uint16_t)(f->payload[0] | ((uint16_t)f->payload[1] << 8));
+        uint32_t ms = TP_CONFIG_DEADMAN_MS_GET(f->payload);
         if (ms < TP_DEADMAN_MIN_MS || ms > TP_DEADMAN_MAX_MS)
             return reply_error(d, f, TP_E_OUT_OF_RANGE, 0);
-        d->deadman_ms = ms;
+        d->deadman_ms = (uint16_t)ms;
         break;
     }
     case TP_WDT_TEST:
-        if ((uint16_t)(f->payload[0] | ((uint16_t)f->payload[1] << 8)) != TP_WDT_TEST_MAGIC)
+        if (TP_WDT_TEST_MAGIC_GET(f->payload) != TP_WDT_TEST_MAGIC)
             return reply_error(d, f, TP_E_BAD_MAGIC, 0);
         d->mask = 0;
         d->stall_requested = 1;
@@ -146,34 +122,34 @@ static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
 
     if (f->type == TP_HELLO) {
         p = reply(d, f, TP_HELLO_INFO, TP_HELLO_INFO_LEN);
-        p[0] = TP_PROTOCOL_VERSION;
-        p[1] = TP_FW_MAJOR;
-        p[2] = TP_FW_MINOR;
-        p[3] = TP_BOARD_UNO;
-        p[4] = TP_CHANNELS;
-        put_u16(p + 5, d->deadman_ms);
-        p[7] = d->reset_cause;
-        p[8] = d->mcusr;
-        put_u32(p + 9, TP_DEFINITION_HASH);
+        TP_HELLO_INFO_PROTOCOL_PUT(p, TP_PROTOCOL_VERSION);
+        TP_HELLO_INFO_FW_MAJOR_PUT(p, TP_FW_MAJOR);
+        TP_HELLO_INFO_FW_MINOR_PUT(p, TP_FW_MINOR);
+        TP_HELLO_INFO_BOARD_PUT(p, TP_BOARD_UNO);
+        TP_HELLO_INFO_CHANNELS_PUT(p, TP_CHANNELS);
+        TP_HELLO_INFO_DEADMAN_MS_PUT(p, d->deadman_ms);
+        TP_HELLO_INFO_RESET_CAUSE_PUT(p, d->reset_cause);
+        TP_HELLO_INFO_MCUSR_PUT(p, d->mcusr);
+        TP_HELLO_INFO_DEFINITION_HASH_PUT(p, TP_DEFINITION_HASH);
         return 1;
     }
     if (f->type == TP_STATUS) {
         p = reply(d, f, TP_STATUS_INFO, TP_STATUS_INFO_LEN);
-        p[0] = d->mask;
-        p[1] = d->faults;
-        put_u32(p + 2, now_ms);
-        put_u16(p + 6, d->deadman_ms);
-        put_u16(p + 8, d->counters.rx_frames);
-        put_u16(p + 10, d->counters.crc_errors);
-        put_u16(p + 12, d->counters.framing_errors);
-        put_u16(p + 14, d->counters.overruns);
-        put_u16(p + 16, d->counters.rejected);
+        TP_STATUS_INFO_MASK_PUT(p, d->mask);
+        TP_STATUS_INFO_FAULTS_PUT(p, d->faults);
+        TP_STATUS_INFO_UPTIME_MS_PUT(p, now_ms);
+        TP_STATUS_INFO_DEADMAN_MS_PUT(p, d->deadman_ms);
+        TP_STATUS_INFO_RX_FRAMES_PUT(p, d->counters.rx_frames);
+        TP_STATUS_INFO_CRC_ERRORS_PUT(p, d->counters.crc_errors);
+        TP_STATUS_INFO_FRAMING_ERRORS_PUT(p, d->counters.framing_errors);
+        TP_STATUS_INFO_OVERRUNS_PUT(p, d->counters.overruns);
+        TP_STATUS_INFO_REJECTED_PUT(p, d->counters.rejected);
         return 1;
     }
     p = reply(d, f, TP_ACK, TP_ACK_LEN);
-    p[0] = f->type;
-    p[1] = d->mask;
-    p[2] = d->faults;
+    TP_ACK_CMD_PUT(p, f->type);
+    TP_ACK_MASK_PUT(p, d->mask);
+    TP_ACK_FAULTS_PUT(p, d->faults);
     return 1;
 }
 

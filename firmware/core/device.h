@@ -29,7 +29,7 @@ typedef struct {
     uint8_t stall_requested; /* WDT_TEST accepted: the HAL vents and stops kicking the watchdog */
     uint8_t reply_pending; /* a reply waits for tp_device_take_reply */
     uint8_t reply_seq, reply_type, reply_len;
-    uint8_t reply_payload[TP_STATUS_INFO_LEN]; /* the longest reply payload */
+    uint8_t reply_payload[TP_MAX_REPLY_LEN];
 } tp_device_t;
 
 /* Starts with every valve vented. A watchdog reset latches TP_FAULT_WATCHDOG. */
