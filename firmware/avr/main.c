@@ -2,7 +2,9 @@
  *
  * Thin hardware layer around core/device.c: UART receive/transmit rings driven by interrupts,
  * a 1 kHz Timer1 tick, valves on D2..D9 written as whole port bytes from the core's shadow
- * mask, status LED on D13, hardware watchdog kicked once per main-loop pass. */
+ * mask, status LED on D13, hardware watchdog kicked once per main-loop pass. The core holds
+ * the replies; the transmit ring only bridges them to the UART interrupt. Received bytes wait
+ * in their ring while the core is not ready (its reply queue is full). */
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/sleep.h>
@@ -17,7 +19,7 @@
 #define LED_B 0x20u
 
 #define RX_RING 64u /* powers of two */
-#define TX_RING 128u
+#define TX_RING 32u
 
 uint8_t mcusr_at_boot __attribute__((section(".noinit")));
 
@@ -95,16 +97,20 @@ static uint32_t millis(void)
     return t;
 }
 
-/* Queues a whole reply, or drops it when the ring lacks room (the host retransmits). */
-static void tx_queue(const uint8_t *p, uint8_t n)
+static uint8_t tx_ring_full(void)
 {
-    uint8_t used = (uint8_t)((tx_head - tx_tail) & (TX_RING - 1u));
-    if ((uint8_t)(TX_RING - 1u - used) < n)
+    return (uint8_t)((tx_head + 1u) & (TX_RING - 1u)) == tx_tail;
+}
+
+/* Moves queued reply bytes from the core into the transmit ring. */
+static void tx_pump(void)
+{
+    if (!tp_device_tx_pending(&dev) || tx_ring_full())
         return;
-    for (uint8_t i = 0; i < n; i++) {
-        tx_buf[tx_head] = p[i];
+    do {
+        tx_buf[tx_head] = tp_device_tx_pop(&dev);
         tx_head = (uint8_t)((tx_head + 1u) & (TX_RING - 1u));
-    }
+    } while (tp_device_tx_pending(&dev) && !tx_ring_full());
     UCSR0B |= (uint8_t)(1u << UDRIE0);
 }
 
@@ -124,12 +130,13 @@ static void tick_init(void)
     TIMSK1 = (uint8_t)(1u << OCIE1A);
 }
 
-/* WDT_TEST: the ack goes out, every valve is vented, then the loop stops kicking the
- * watchdog, which resets the chip; HELLO then reports cause "watchdog". */
+/* WDT_TEST: every valve is vented, the ack (and any reply queued before it) goes out, then the
+ * loop stops kicking the watchdog, which resets the chip; HELLO then reports cause "watchdog".
+ * A full reply queue drains in 56 ms, well inside the 250 ms watchdog. */
 static void stall_for_watchdog(void)
 {
-    while (tx_head != tx_tail || !(UCSR0A & (1u << UDRE0)))
-        ;
+    while (tp_device_tx_pending(&dev) || tx_head != tx_tail || !(UCSR0A & (1u << UDRE0)))
+        tx_pump();
     drive_pins(0, 1);
     cli();
     for (;;)
@@ -138,7 +145,6 @@ static void stall_for_watchdog(void)
 
 int main(void)
 {
-    static uint8_t reply[TP_MAX_WIRE];
     uint8_t driven = 0xFF; /* forces the first write */
     uint8_t led = 0;
 
@@ -152,21 +158,20 @@ int main(void)
     for (;;) {
         wdt_reset();
         uint32_t now = millis();
-        while (rx_tail != rx_head) {
+        while (rx_tail != rx_head && tp_device_ready(&dev)) {
             uint8_t byte = rx_buf[rx_tail];
             rx_tail = (uint8_t)((rx_tail + 1u) & (RX_RING - 1u));
-            if (!tp_device_feed(&dev, byte, now))
+            if (tp_device_feed(&dev, byte, now) != TP_FEED_REPLIED)
                 continue;
             if (dev.mask != driven) { /* pins first, then the reply that reports them */
                 driven = dev.mask;
                 drive_pins(driven, led);
             }
-            uint8_t n = (uint8_t)tp_device_take_reply(&dev, reply, sizeof reply);
-            if (n)
-                tx_queue(reply, n);
+            tx_pump();
             if (dev.stall_requested)
                 stall_for_watchdog();
         }
+        tx_pump();
         if (rx_lost) {
             uint8_t lost;
             ATOMIC_BLOCK(ATOMIC_RESTORESTATE)
@@ -184,9 +189,11 @@ int main(void)
             led = want_led;
             drive_pins(driven, led);
         }
-        /* Idle until the next byte or tick; both interrupts wake the core. */
+        /* Idle until the next byte, tick or sent byte when there is nothing to do: no input the
+         * core takes, no reply byte the ring takes. Every interrupt wakes the core. */
         cli();
-        if (rx_tail == rx_head) {
+        if ((rx_tail == rx_head || !tp_device_ready(&dev)) &&
+            (!tp_device_tx_pending(&dev) || tx_ring_full())) {
             sleep_enable();
             sei();
             sleep_cpu();

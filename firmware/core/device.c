@@ -51,29 +51,67 @@ uint8_t tp_device_tick(tp_device_t *d, uint32_t now_ms)
     return 0;
 }
 
-/* Starts a reply to frame f; returns its payload buffer. */
-static uint8_t *reply(tp_device_t *d, const tp_frame_t *f, uint8_t type, uint8_t len)
+/* The queue holds at least one reply of the longest kind. */
+typedef char tp_tx_queue_holds_a_reply[(TP_TX_QUEUE >= TP_MAX_REPLY_WIRE) ? 1 : -1];
+
+uint8_t tp_device_ready(const tp_device_t *d)
 {
-    d->reply_pending = 1;
-    d->reply_seq = f->seq;
-    d->reply_type = type;
-    d->reply_len = len;
-    return d->reply_payload;
+    return (uint16_t)(TP_TX_QUEUE - d->tx_len) >= TP_MAX_REPLY_WIRE;
+}
+
+uint16_t tp_device_tx_pending(const tp_device_t *d)
+{
+    return d->tx_len;
+}
+
+uint8_t tp_device_tx_pop(tp_device_t *d)
+{
+    if (!d->tx_len)
+        return 0;
+    uint8_t b = d->tx[d->tx_head];
+    d->tx_head = (uint16_t)(d->tx_head + 1u == TP_TX_QUEUE ? 0u : d->tx_head + 1u);
+    d->tx_len--;
+    return b;
+}
+
+size_t tp_device_tx_take(tp_device_t *d, uint8_t *out, size_t out_cap)
+{
+    size_t n = 0;
+    while (n < out_cap && d->tx_len)
+        out[n++] = tp_device_tx_pop(d);
+    return n;
+}
+
+/* Queues the reply to frame f as a whole wire frame. tp_device_feed dispatches only while the
+ * device is ready, so the longest reply always fits. */
+static uint8_t queue_reply(tp_device_t *d, const tp_frame_t *f, uint8_t type,
+                           const uint8_t *payload, uint8_t len)
+{
+    uint8_t wire[TP_MAX_REPLY_WIRE];
+    size_t n = tp_frame_build(f->seq, type, payload, len, wire, sizeof wire);
+    uint16_t at = (uint16_t)(d->tx_head + d->tx_len);
+    for (size_t i = 0; i < n; i++) {
+        if (at >= TP_TX_QUEUE)
+            at = (uint16_t)(at - TP_TX_QUEUE);
+        d->tx[at++] = wire[i];
+    }
+    d->tx_len = (uint16_t)(d->tx_len + n);
+    return 1;
 }
 
 static uint8_t reply_error(tp_device_t *d, const tp_frame_t *f, uint8_t code, uint8_t detail)
 {
-    uint8_t *p = reply(d, f, TP_ERROR, TP_ERROR_LEN);
+    uint8_t p[TP_ERROR_LEN];
     TP_ERROR_CMD_PUT(p, f->type);
     TP_ERROR_CODE_PUT(p, code);
     TP_ERROR_DETAIL_PUT(p, detail);
     d->counters.rejected++;
-    return 1;
+    return queue_reply(d, f, TP_ERROR, p, TP_ERROR_LEN);
 }
 
 static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
 {
-    uint8_t *p;
+    uint8_t p[TP_MAX_REPLY_LEN];
     if (f->version != TP_PROTOCOL_VERSION)
         return reply_error(d, f, TP_E_BAD_VERSION, TP_PROTOCOL_VERSION);
     int want = tp_command_len(f->type);
@@ -121,7 +159,6 @@ static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
     d->deadman_armed = d->faults == 0;
 
     if (f->type == TP_HELLO) {
-        p = reply(d, f, TP_HELLO_INFO, TP_HELLO_INFO_LEN);
         TP_HELLO_INFO_PROTOCOL_PUT(p, TP_PROTOCOL_VERSION);
         TP_HELLO_INFO_FW_MAJOR_PUT(p, TP_FW_MAJOR);
         TP_HELLO_INFO_FW_MINOR_PUT(p, TP_FW_MINOR);
@@ -131,10 +168,9 @@ static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
         TP_HELLO_INFO_RESET_CAUSE_PUT(p, d->reset_cause);
         TP_HELLO_INFO_MCUSR_PUT(p, d->mcusr);
         TP_HELLO_INFO_DEFINITION_HASH_PUT(p, TP_DEFINITION_HASH);
-        return 1;
+        return queue_reply(d, f, TP_HELLO_INFO, p, TP_HELLO_INFO_LEN);
     }
     if (f->type == TP_STATUS) {
-        p = reply(d, f, TP_STATUS_INFO, TP_STATUS_INFO_LEN);
         TP_STATUS_INFO_MASK_PUT(p, d->mask);
         TP_STATUS_INFO_FAULTS_PUT(p, d->faults);
         TP_STATUS_INFO_UPTIME_MS_PUT(p, now_ms);
@@ -144,55 +180,44 @@ static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
         TP_STATUS_INFO_FRAMING_ERRORS_PUT(p, d->counters.framing_errors);
         TP_STATUS_INFO_OVERRUNS_PUT(p, d->counters.overruns);
         TP_STATUS_INFO_REJECTED_PUT(p, d->counters.rejected);
-        return 1;
+        return queue_reply(d, f, TP_STATUS_INFO, p, TP_STATUS_INFO_LEN);
     }
-    p = reply(d, f, TP_ACK, TP_ACK_LEN);
     TP_ACK_CMD_PUT(p, f->type);
     TP_ACK_MASK_PUT(p, d->mask);
     TP_ACK_FAULTS_PUT(p, d->faults);
-    return 1;
+    return queue_reply(d, f, TP_ACK, p, TP_ACK_LEN);
 }
 
-uint8_t tp_device_feed(tp_device_t *d, uint8_t byte, uint32_t now_ms)
+tp_feed_t tp_device_feed(tp_device_t *d, uint8_t byte, uint32_t now_ms)
 {
     uint8_t raw[TP_MAX_RAW];
     tp_frame_t f;
+    if (!tp_device_ready(d))
+        return TP_FEED_BUSY;
     tp_framer_event_t ev = tp_framer_push(&d->framer, byte);
     if (ev == TP_FRAMER_OVERSIZE) {
         d->counters.framing_errors++;
-        return 0;
+        return TP_FEED_TAKEN;
     }
     if (ev != TP_FRAMER_FRAME)
-        return 0;
+        return TP_FEED_TAKEN;
     switch (tp_frame_parse(d->framer.buf, d->framer.len, raw, &f)) {
     case TP_PARSE_OK:
         d->counters.rx_frames++;
-        d->reply_pending = 0; /* an unfetched older reply is superseded */
-        return dispatch(d, &f, now_ms);
+        return dispatch(d, &f, now_ms) ? TP_FEED_REPLIED : TP_FEED_TAKEN;
     case TP_PARSE_CRC:
         d->counters.crc_errors++;
-        return 0;
+        return TP_FEED_TAKEN;
     default:
         d->counters.framing_errors++;
-        return 0;
+        return TP_FEED_TAKEN;
     }
-}
-
-size_t tp_device_take_reply(tp_device_t *d, uint8_t *out, size_t out_cap)
-{
-    if (!d->reply_pending)
-        return 0;
-    d->reply_pending = 0;
-    if (out_cap < TP_MAX_WIRE)
-        return 0;
-    return tp_frame_build(d->reply_seq, d->reply_type, d->reply_payload, d->reply_len, out,
-                          out_cap);
 }
 
 size_t tp_device_rx_byte(tp_device_t *d, uint8_t byte, uint32_t now_ms, uint8_t *out,
                          size_t out_cap)
 {
-    if (!tp_device_feed(d, byte, now_ms))
+    if (tp_device_feed(d, byte, now_ms) == TP_FEED_BUSY)
         return 0;
-    return tp_device_take_reply(d, out, out_cap);
+    return tp_device_tx_take(d, out, out_cap);
 }

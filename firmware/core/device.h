@@ -16,6 +16,15 @@ typedef struct {
     uint16_t rejected; /* good frames answered with ERROR */
 } tp_counters_t;
 
+/* Bytes of replies the device holds while its transmitter is busy: replies are queued here,
+ * never dropped, and input waits (tp_device_ready) while the longest reply would not fit. */
+#ifndef TP_TX_QUEUE
+#define TP_TX_QUEUE 640u /* 25 STATUS_INFO replies, 64 ACKs */
+#endif
+/* Wire length of the longest reply: COBS adds one byte to a raw frame under 254, then the
+ * delimiter. */
+#define TP_MAX_REPLY_WIRE (TP_MIN_RAW + TP_MAX_REPLY_LEN + 2u)
+
 typedef struct {
     tp_framer_t framer;
     tp_counters_t counters;
@@ -27,24 +36,39 @@ typedef struct {
     uint8_t reset_cause;
     uint8_t mcusr;
     uint8_t stall_requested; /* WDT_TEST accepted: the HAL vents and stops kicking the watchdog */
-    uint8_t reply_pending; /* a reply waits for tp_device_take_reply */
-    uint8_t reply_seq, reply_type, reply_len;
-    uint8_t reply_payload[TP_MAX_REPLY_LEN];
+    uint16_t tx_head, tx_len; /* the reply queue: first byte, bytes queued */
+    uint8_t tx[TP_TX_QUEUE];
 } tp_device_t;
+
+typedef enum {
+    TP_FEED_TAKEN = 0, /* the byte is consumed; no reply came of it */
+    TP_FEED_REPLIED = 1, /* the byte completed a frame whose reply is now queued */
+    TP_FEED_BUSY = 2, /* refused: the reply queue lacks room; feed the byte again later */
+} tp_feed_t;
 
 /* Starts with every valve vented. A watchdog reset latches TP_FAULT_WATCHDOG. */
 void tp_device_init(tp_device_t *d, uint8_t reset_cause, uint8_t mcusr);
 
-/* Feeds one received byte and acts on a completed frame (the mask is updated at once).
- * Returns 1 when a reply is pending: drive the pins from d->mask first, then fetch the reply
- * with tp_device_take_reply. */
-uint8_t tp_device_feed(tp_device_t *d, uint8_t byte, uint32_t now_ms);
+/* 1 while the reply queue has room for the longest reply, so the next byte is taken. */
+uint8_t tp_device_ready(const tp_device_t *d);
 
-/* Builds the pending reply's wire frame into out (out_cap >= TP_MAX_WIRE); returns its
- * length, or 0 when none is pending or out is too small (the reply is then dropped). */
-size_t tp_device_take_reply(tp_device_t *d, uint8_t *out, size_t out_cap);
+/* Feeds one received byte and acts on a completed frame at once (the mask is updated before
+ * its reply is queued: drive the pins from d->mask before sending queued bytes). Every good
+ * frame gets exactly one reply, in order. While the device is not ready the byte is refused
+ * (TP_FEED_BUSY) and nothing changes. */
+tp_feed_t tp_device_feed(tp_device_t *d, uint8_t byte, uint32_t now_ms);
 
-/* tp_device_feed and tp_device_take_reply in one call: returns the reply length or 0. */
+/* Bytes of queued replies waiting for the transmitter. */
+uint16_t tp_device_tx_pending(const tp_device_t *d);
+
+/* Removes and returns the next queued reply byte; call only while tx_pending > 0. */
+uint8_t tp_device_tx_pop(tp_device_t *d);
+
+/* Moves up to out_cap queued reply bytes into out; returns how many. The rest stays queued. */
+size_t tp_device_tx_take(tp_device_t *d, uint8_t *out, size_t out_cap);
+
+/* tp_device_feed, then tp_device_tx_take: returns the reply bytes taken, or 0. A caller that
+ * takes every queued byte each time (out_cap >= TP_MAX_WIRE) is never refused a byte. */
 size_t tp_device_rx_byte(tp_device_t *d, uint8_t byte, uint32_t now_ms, uint8_t *out,
                          size_t out_cap);
 

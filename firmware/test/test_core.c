@@ -260,17 +260,80 @@ static void test_frame_split_by_noise_is_dropped(void **state)
     assert_int_equal(d.counters.framing_errors + d.counters.crc_errors, 2);
 }
 
-static void test_small_reply_buffer_gets_nothing(void **state)
+static void test_small_reply_buffer_gets_the_reply_in_pieces(void **state)
 {
     (void)state;
     tp_device_t d;
-    uint8_t wire[TP_MAX_WIRE], reply[TP_MAX_WIRE];
+    uint8_t wire[TP_MAX_WIRE], got[TP_MAX_WIRE], raw[TP_MAX_RAW];
     tp_device_init(&d, TP_RESET_POWER_ON, 1);
     size_t n = tp_frame_build(1, TP_STATUS, NULL, 0, wire, sizeof wire);
     size_t r = 0;
     for (size_t i = 0; i < n; i++)
-        r += tp_device_rx_byte(&d, wire[i], 0, reply, TP_MAX_WIRE - 1);
-    assert_int_equal(r, 0);
+        r += tp_device_rx_byte(&d, wire[i], 0, got, 10);
+    assert_int_equal(r, 10);
+    assert_int_equal(tp_device_tx_pending(&d), TP_MAX_REPLY_WIRE - 10);
+    r += tp_device_tx_take(&d, got + r, sizeof got - r);
+    assert_int_equal(r, TP_MAX_REPLY_WIRE); /* nothing lost */
+    assert_int_equal(tp_device_tx_pending(&d), 0);
+    assert_int_equal(parse_reply(got, r, raw).type, TP_STATUS_INFO);
+}
+
+/* Frames back to back with nobody taking the replies: every frame the device took is
+ * answered, in order; it refuses input (rather than dropping a reply) while the queue is full,
+ * and takes it again once replies have left. */
+static void test_burst_replies_are_held_not_dropped(void **state)
+{
+    (void)state;
+    tp_device_t d;
+    uint8_t wire[TP_MAX_WIRE], raw[TP_MAX_RAW];
+    static uint8_t out[TP_TX_QUEUE + TP_MAX_WIRE];
+    const uint8_t on = 0x21;
+    tp_device_init(&d, TP_RESET_POWER_ON, 1);
+    unsigned seq = 0, busy = 0, taken_frames = 0;
+    while (!busy) {
+        /* STATUS, the longest reply, with a SET_VALVES now and then */
+        uint8_t type = seq % 5 == 4 ? TP_SET_VALVES : TP_STATUS;
+        size_t n = tp_frame_build((uint8_t)seq, type, &on, type == TP_STATUS ? 0 : 1, wire,
+                                  sizeof wire);
+        for (size_t i = 0; i < n; i++) {
+            tp_feed_t r = tp_device_feed(&d, wire[i], 5);
+            if (r == TP_FEED_BUSY) {
+                assert_false(tp_device_ready(&d));
+                assert_int_equal(i, 0); /* the first byte after the reply that filled it */
+                busy = 1;
+                break;
+            }
+            assert_int_equal(r, i + 1 == n ? TP_FEED_REPLIED : TP_FEED_TAKEN);
+        }
+        if (!busy) {
+            taken_frames++;
+            seq++;
+        }
+    }
+    assert_int_equal(d.counters.rx_frames, taken_frames);
+    assert_true(taken_frames >= TP_TX_QUEUE / TP_MAX_REPLY_WIRE);
+    assert_int_equal(d.mask, on); /* commands act when read, not when their reply leaves */
+    size_t len = tp_device_tx_take(&d, out, sizeof out);
+    assert_int_equal(tp_device_tx_pending(&d), 0);
+    size_t start = 0;
+    unsigned replies = 0;
+    for (size_t i = 0; i < len; i++) {
+        if (out[i] != 0)
+            continue;
+        tp_frame_t f = parse_reply(out + start, i + 1 - start, raw);
+        assert_int_equal(f.seq, replies);
+        assert_int_equal(f.type, replies % 5 == 4 ? TP_ACK : TP_STATUS_INFO);
+        replies++;
+        start = i + 1;
+    }
+    assert_int_equal(start, len);
+    assert_int_equal(replies, taken_frames);
+    /* the replies left: the refused frame is taken now */
+    assert_true(tp_device_ready(&d));
+    size_t n = tp_frame_build((uint8_t)seq, TP_STATUS, NULL, 0, wire, sizeof wire);
+    for (size_t i = 0; i < n; i++)
+        assert_int_not_equal(tp_device_feed(&d, wire[i], 6), TP_FEED_BUSY);
+    assert_int_equal(d.counters.rx_frames, taken_frames + 1);
 }
 
 static void test_deadman_wraps_and_estop_latches(void **state)
@@ -351,7 +414,8 @@ int main(void)
         cmocka_unit_test(test_definition_hash),
         cmocka_unit_test(test_resync_after_garbage),
         cmocka_unit_test(test_frame_split_by_noise_is_dropped),
-        cmocka_unit_test(test_small_reply_buffer_gets_nothing),
+        cmocka_unit_test(test_small_reply_buffer_gets_the_reply_in_pieces),
+        cmocka_unit_test(test_burst_replies_are_held_not_dropped),
         cmocka_unit_test(test_deadman_wraps_and_estop_latches),
         cmocka_unit_test(test_config_sets_deadman),
         cmocka_unit_test(test_overruns_and_reset_causes),
