@@ -3,8 +3,9 @@
 ``DeviceClient("/dev/ttyACM0")``, a pty of the firmware emulator or the SIL emulator, or
 ``socket://host:port`` all work (``serial.serial_for_url``). One request is in flight at a
 time: each command gets the next sequence number, is retransmitted unchanged when its reply
-does not come (every command is idempotent, so a duplicate is harmless), and replies whose
-sequence number is not the one awaited are dropped as stale.
+does not come or says the frame was cut on the way (ERROR bad_length with the command's own
+length; every command is idempotent, so a duplicate is harmless), and replies whose sequence
+number is not the one awaited are dropped as stale.
 
 Thread safety: ``request`` holds a lock, so a keep-alive thread may share the client.
 """
@@ -57,6 +58,7 @@ class LinkStats:
     retransmits: int = 0
     stale_replies: int = 0
     bad_frames: int = 0
+    damaged: int = 0  # commands the device got cut short (bad_length, our length): sent again
 
 
 class DeviceClient:
@@ -187,6 +189,29 @@ class DeviceClient:
         with self._lock:
             self._write(data)
 
+    def read_replies(self, count: int, quiet: float = 0.5) -> list[tuple[P.Frame, P.Message]]:
+        """Reads replies, whatever their seq, until `count` (or more) arrived or none came for
+        `quiet` seconds; returns (frame, message) pairs in arrival order (for tests of the device's
+        output after send_raw). Bytes that are no valid message count in stats.bad_frames."""
+        got: list[tuple[P.Frame, P.Message]] = []
+        with self._lock:
+            if self._port is None:
+                raise DeviceError(f"{self.url} is not open; call connect() first")
+            deadline = time.monotonic() + quiet
+            while len(got) < count and time.monotonic() < deadline:
+                try:
+                    data = self._port.read(max(1, self._port.in_waiting))
+                except serial.SerialException as exc:
+                    raise DeviceError(f"{self.url}: read failed: {exc}") from None
+                for raw in self._splitter.feed(data):
+                    try:
+                        got.append(P.decode_message(raw))
+                    except P.ProtocolError:
+                        self.stats.bad_frames += 1
+                        continue
+                    deadline = time.monotonic() + quiet
+        return got
+
     def request(
         self,
         msg: P.Message,
@@ -196,7 +221,9 @@ class DeviceClient:
     ) -> M:
         """Sends msg and returns its reply of type expect; raises CommandRejected on ERROR,
         NoReplyError when no matching reply comes after 1 + retries transmissions, each
-        awaited for timeout seconds (default: reply_timeout)."""
+        awaited for timeout seconds (default: reply_timeout). An ERROR saying the frame lost
+        bytes on the way (protocol.damaged_on_the_way) is answered like a lost reply: the
+        same frame goes again, while retries last."""
         name = type(msg).__name__
         with self._lock:
             self._seq = (self._seq + 1) & 0xFF
@@ -213,6 +240,9 @@ class DeviceClient:
                 if reply is None:
                     continue
                 if isinstance(reply, P.Error):
+                    if P.damaged_on_the_way(msg, reply) and attempt + 1 < tries:
+                        self.stats.damaged += 1
+                        continue
                     raise CommandRejected(name, reply, self.url)
                 if not isinstance(reply, expect) or (
                     isinstance(reply, P.Ack) and reply.cmd != msg.TYPE

@@ -578,6 +578,14 @@ def decode_message(wire: bytes) -> tuple[Frame, Message]:
     return frame, cls.unpack(frame.payload)
 
 
+def damaged_on_the_way(msg: Message, error: Error) -> bool:
+    """Whether `error` answers `msg` as a frame that lost bytes on the way: bad_length whose
+    detail (the length the device expects) is the length msg was sent with. A frame that lost
+    its last byte passes the CRC when that byte was 0x00 (see PROTOCOL.md); it changed
+    nothing, and the host sends it again as after a lost reply."""
+    return error.code == E_BAD_LENGTH and error.cmd == msg.TYPE and error.detail == len(msg.pack())
+
+
 def fault_names(faults: int) -> list[str]:
     """Fault bit field -> names, e.g. 0x03 -> ["deadman", "estop"]."""
     names = [name for bit, name in FAULT_NAMES.items() if faults & bit]

@@ -23,6 +23,8 @@ class FakeSerial:
         self.stale_before_next = False
         self.silent = False
         self.faults = 0
+        self.cut_next = 0  # commands that arrive one byte short (answered bad_length)
+        self.expects_length: int | None = None  # else the length bad_length says it expects
 
     # the slice of the pyserial API the client uses
     in_waiting = property(lambda self: len(self.rx))
@@ -39,6 +41,12 @@ class FakeSerial:
             if self.stale_before_next:
                 self.stale_before_next = False
                 self.rx += P.encode_message(P.Ack(cmd=msg.TYPE), (frame.seq - 1) & 0xFF)
+            if self.cut_next and msg.LENGTH:
+                self.cut_next -= 1  # as the firmware answers a frame that lost its last byte
+                want = msg.LENGTH if self.expects_length is None else self.expects_length
+                error = P.Error(cmd=msg.TYPE, code=P.E_BAD_LENGTH, detail=want)
+                self.rx += P.encode_message(error, frame.seq)
+                continue
             self.rx += P.encode_message(self.reply(msg), frame.seq)
         return len(data)
 
@@ -93,6 +101,31 @@ def test_stale_reply_is_ignored(fake):
     assert c.set_valves(0x07).mask == 0x07
     assert c.stats.stale_replies == 1
     assert c.stats.retransmits == 0
+
+
+def test_frame_cut_on_the_way_is_sent_again(fake):
+    c = connected(fake)
+    fake.cut_next = 1
+    assert c.set_valves(0x05).mask == 0x05
+    sends = [(s, m) for s, m in fake.received if isinstance(m, P.SetValves)]
+    assert len(sends) == 2 and sends[0] == sends[1]  # the same frame, the same seq
+    assert (c.stats.retransmits, c.stats.damaged) == (1, 1)
+
+
+def test_frame_cut_on_every_try_is_a_rejection(fake):
+    c = connected(fake, retries=2)
+    fake.cut_next = 3
+    with pytest.raises(D.CommandRejected, match=r"Config: bad_length \(detail 2\)"):
+        c.config(100)
+    assert (c.stats.retransmits, c.stats.damaged) == (2, 2)
+
+
+def test_bad_length_for_another_length_is_not_sent_again(fake):
+    c = connected(fake)
+    fake.cut_next, fake.expects_length = 1, 2  # a device built from other definitions
+    with pytest.raises(D.CommandRejected, match=r"SetValves: bad_length \(detail 2\)"):
+        c.set_valves(1)
+    assert (c.stats.retransmits, c.stats.damaged) == (0, 0)
 
 
 def test_silence_raises_after_every_retry(fake):

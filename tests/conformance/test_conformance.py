@@ -217,3 +217,141 @@ def test_retransmitted_command_is_harmless(target):
     assert c.status().mask == 0x21
     # the three acks for seq 77 arrive before the STATUS reply and are dropped as stale
     assert c.stats.stale_replies >= 3
+
+
+def _burst(n: int, first_seq: int) -> tuple[bytes, list[tuple[int, type[P.Message]]]]:
+    """n commands back to back: STATUS (the longest reply), every tenth a SET_VALVES."""
+    wire, sent = b"", []
+    for i in range(n):
+        seq = (first_seq + i) & 0xFF
+        msg = P.SetValves(0x0F if i % 20 == 9 else 0x3C) if i % 10 == 9 else P.Status()
+        wire += P.encode_message(msg, seq)
+        sent.append((seq, P.Ack if isinstance(msg, P.SetValves) else P.StatusInfo))
+    return wire, sent
+
+
+def test_burst_of_commands_gets_every_reply(target):
+    c = target.client
+    c.set_valves(0x0F)
+    before = c.status()
+    wire, sent = _burst(40, 100)
+    c.send_raw(wire)  # written at once: the device reads them back to back
+    replies = c.read_replies(len(sent), quiet=1.0)
+    assert [(f.seq, type(m)) for f, m in replies] == sent
+    counts = [m.rx_frames for _, m in replies if isinstance(m, P.StatusInfo)]
+    assert counts == sorted(set(counts)), "each STATUS reports its own frame, in order"
+    after = c.status()
+    assert after.rx_frames - before.rx_frames == len(sent) + 1
+    assert after.overruns == before.overruns
+    assert after.mask == 0x3C
+
+
+def test_longer_burst_loses_input_never_replies(target):
+    """More than the device can hold: every frame it counts in rx_frames is answered, and
+    the input it had no room for is counted in overruns."""
+    c = target.client
+    before = c.status()
+    wire, sent = _burst(150, 0)
+    c.send_raw(wire)
+    replies = c.read_replies(len(sent), quiet=0.3)
+    c.send_raw(P.DELIMITER)  # ends a frame whose tail was lost
+    after = c.status()
+    answered = (after.rx_frames - before.rx_frames - 1) & 0xFFFF
+    assert len(replies) == answered
+    seqs = [f.seq for f, _ in replies]
+    assert seqs == [s for s, _ in sent if s in set(seqs)], "replies in the order of the burst"
+    if answered < len(sent):
+        assert after.overruns > before.overruns
+
+
+def _cut_last_byte(wire: bytes) -> bytes:
+    return wire[:-2] + wire[-1:]
+
+
+def _crc_low_zero(seq: int, msg: P.Message) -> bool:
+    return P.crc16(bytes([P.PROTOCOL_VERSION, seq, msg.TYPE]) + msg.pack()) & 0xFF == 0
+
+
+def _set_valves_losing_crc_low_zero(seq: int) -> P.SetValves:
+    """The SET_VALVES whose CRC ends in 0x00 at this seq: cut by one byte, it passes the CRC."""
+    return next(P.SetValves(m) for m in range(256) if _crc_low_zero(seq, P.SetValves(m)))
+
+
+CUT_CASES = {
+    "set_valves": (1, _set_valves_losing_crc_low_zero(1)),
+    "config": (5, next(P.Config(ms) for ms in range(51, 2000) if _crc_low_zero(5, P.Config(ms)))),
+    "wdt_test": (next(s for s in range(256) if _crc_low_zero(s, P.WdtTest())), P.WdtTest()),
+}
+
+
+@pytest.mark.parametrize("case", CUT_CASES)
+def test_frame_that_lost_its_last_byte_changes_nothing(target, case):
+    seq, msg = CUT_CASES[case]
+    c = target.client
+    c.set_valves(0x0F)
+    before = c.status()
+    wire = P.encode_message(msg, seq)
+    cut = _cut_last_byte(wire)
+    assert P.decode_frame(cut).payload == msg.pack()[:-1], "passes the CRC as a shorter frame"
+    c.send_raw(cut)
+    replies = c.read_replies(1, quiet=0.5)
+    # answered bad_length with the length the host sent: the host sends it again (PROTOCOL.md)
+    error = P.Error(cmd=msg.TYPE, code=P.E_BAD_LENGTH, detail=len(msg.pack()))
+    assert [(f.seq, m) for f, m in replies] == [(seq, error)]
+    assert P.damaged_on_the_way(msg, error)
+    after = c.status()
+    assert (after.mask, after.faults, after.deadman_ms) == (0x0F, 0, before.deadman_ms)
+    assert after.rejected == before.rejected + 1
+    if not isinstance(msg, P.WdtTest):
+        c.send_raw(wire)  # the same frame again, whole
+        ack = c.read_replies(1, quiet=0.5)
+        assert [(f.seq, type(m)) for f, m in ack] == [(seq, P.Ack)]
+        assert ack[0][1].cmd == msg.TYPE
+
+
+class _CutOnce:
+    """A serial port that loses the last byte of the first SET_VALVES or CONFIG frame whose
+    CRC ends in 0x00 (so that the rest passes the CRC), and notes every seq it sends."""
+
+    def __init__(self, port):
+        self._port = port
+        self.cut = 0
+        self.last_seq = 0
+
+    def write(self, data):
+        if len(data) > 1:
+            frame = P.decode_frame(data)
+            self.last_seq = frame.seq
+            if (
+                not self.cut
+                and frame.type in (P.SetValves.TYPE, P.Config.TYPE)
+                and P.crc16(P.cobs_decode(data[:-1])[:-2]) & 0xFF == 0
+            ):
+                self.cut += 1
+                data = _cut_last_byte(data)
+        return self._port.write(data)
+
+    def __getattr__(self, name):
+        return getattr(self._port, name)
+
+
+def test_client_resends_a_frame_that_lost_its_last_byte(target, monkeypatch):
+    import serial
+
+    links = []
+    open_port = serial.serial_for_url
+    monkeypatch.setattr(
+        serial,
+        "serial_for_url",
+        lambda url, **kw: links.append(_CutOnce(open_port(url, **kw))) or links[-1],
+    )
+    c = target.new_client()
+    c.connect()
+    link = links[0]
+    mask = _set_valves_losing_crc_low_zero((link.last_seq + 1) & 0xFF).mask
+    ack = c.set_valves(mask)
+    assert link.cut == 1, "the test link cut no frame"
+    assert (ack.mask, ack.faults) == (mask, 0)
+    assert c.stats.retransmits == 1
+    assert c.status().mask == mask
+    c.close()
