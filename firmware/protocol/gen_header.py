@@ -117,7 +117,7 @@ def header(desc: P.Description) -> str:
     text = P.definition_text(desc)
     lines = "".join(f'    "{line}\\n" \\\n' for line in text.splitlines())
     out.append(
-        f"\n/* Hash of the message definitions (FNV-1a 32 of TP_DEFINITION_TEXT), sent by HELLO so a"
+        "\n/* Hash of the message definitions (FNV-1a 32 of TP_DEFINITION_TEXT), sent by HELLO so a"
         "\n * host built against other definitions refuses to talk. */\n"
     )
     out.append(define("TP_DEFINITION_HASH", _u(P.definition_hash(desc), 8)))
