@@ -87,6 +87,21 @@ def test_sessions_messages_encode_to_their_bytes():
     assert n > 30
 
 
+def test_cut_frames_pass_the_crc_and_their_error_says_resend():
+    steps = [step for s in VECTORS["sessions"] for step in s["steps"] if "cut_from" in step]
+    assert {step["cut_from"]["message"] for step in steps} == {"SetValves", "Config", "WdtTest"}
+    for step in steps:
+        original = getattr(P, step["cut_from"]["message"])(**step["cut_from"]["fields"])
+        cut = P.decode_frame(bytes.fromhex(step["send"]))  # the CRC does not catch it
+        assert cut.payload == original.pack()[:-1]
+        whole = P.encode_message(original, cut.seq)
+        assert bytes.fromhex(step["send"]) == whole[:-2] + whole[-1:]
+        frame, error = P.decode_message(bytes.fromhex(step["reply"]))
+        assert frame.seq == cut.seq
+        assert P.damaged_on_the_way(original, error)
+        assert not P.damaged_on_the_way(P.Status(), error)
+
+
 def test_errors_name_what_and_where():
     with pytest.raises(P.FramingError, match="offset 2"):
         P.cobs_decode(bytes([0x03, 0x11, 0x00]))

@@ -144,8 +144,35 @@ def broken_frames() -> list[dict]:
     return out
 
 
-def step(t_ms, send=None, reply=None, *, seq=0, tick=False, mask=None, faults=None, stall=None):
+def cut_last_byte(msg: P.Message, seq: int) -> bytes:
+    """msg's frame without its last byte, for a frame whose CRC ends in 0x00: the rest passes
+    the CRC as a frame one payload byte shorter."""
+    wire = P.encode_message(msg, seq)
+    cut = wire[:-2] + wire[-1:]
+    assert P.decode_frame(cut).payload == msg.pack()[:-1], f"{msg} at seq {seq}: CRC not ..00"
+    return cut
+
+
+def crc_ends_in_zero(msg: P.Message, seq: int) -> bool:
+    return P.crc16(bytes([P.PROTOCOL_VERSION, seq, msg.TYPE]) + msg.pack()) & 0xFF == 0
+
+
+def step(
+    t_ms,
+    send=None,
+    reply=None,
+    *,
+    seq=0,
+    tick=False,
+    mask=None,
+    faults=None,
+    stall=None,
+    cut_from=None,
+):
     s: dict = {"t_ms": t_ms}
+    if cut_from is not None:
+        send = cut_last_byte(cut_from, seq)
+        s["cut_from"] = {"message": type(cut_from).__name__, "fields": P.message_fields(cut_from)}
     if isinstance(send, P.Message):
         s["send"] = P.encode_message(send, seq).hex()
         s["send_message"] = {"message": type(send).__name__, "fields": P.message_fields(send)}
@@ -246,6 +273,26 @@ def sessions() -> list[dict]:
         step(3, P.SetValves(0x81), A(cmd=2, mask=0x81, faults=0), seq=3, mask=0x81),
         step(4, P.WdtTest(), A(cmd=7, mask=0, faults=0), seq=4, mask=0, stall=1),
     ]
+    # Frames that lost their last byte, a CRC low byte of 0x00: answered bad_length with the
+    # original seq and the length the host sent (so the host sends them again), nothing changes.
+    mask = next(m for m in range(256) if crc_ends_in_zero(P.SetValves(m), 2))
+    config = next(P.Config(ms) for ms in range(51, 2000) if crc_ends_in_zero(P.Config(ms), 4))
+    wdt_seq = next(s for s in range(256) if crc_ends_in_zero(P.WdtTest(), s))
+    cut = [
+        step(0, P.SetValves(0x0F), A(cmd=2, mask=0x0F, faults=0), seq=1, mask=0x0F),
+        step(1, None, E(cmd=2, code=3, detail=1), seq=2, mask=0x0F, cut_from=P.SetValves(mask)),
+        step(2, P.SetValves(mask), A(cmd=2, mask=mask, faults=0), seq=2, mask=mask),
+        step(3, None, E(cmd=4, code=3, detail=2), seq=4, cut_from=config),
+        step(4, None, E(cmd=7, code=3, detail=2), seq=wdt_seq, cut_from=P.WdtTest(), stall=0),
+        step(
+            5,
+            P.Status(),
+            P.StatusInfo(mask=mask, uptime_ms=5, deadman_ms=500, rx_frames=6, rejected=3),
+            seq=6,
+            mask=mask,
+            faults=0,
+        ),
+    ]
     power_on = {"reset_cause": 1, "mcusr": 0x01}
     return [
         {"name": "basic", **power_on, "steps": basic},
@@ -253,6 +300,7 @@ def sessions() -> list[dict]:
         {"name": "deadman", **power_on, "steps": deadman},
         {"name": "deadman_unarmed_at_boot", **power_on, "steps": unarmed},
         {"name": "after_watchdog_reset", "reset_cause": 4, "mcusr": 0x08, "steps": watchdog},
+        {"name": "frames_that_lost_their_last_byte", **power_on, "steps": cut},
     ]
 
 
