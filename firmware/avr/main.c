@@ -158,10 +158,12 @@ int main(void)
     for (;;) {
         wdt_reset();
         uint32_t now = millis();
-        while (rx_tail != rx_head && tp_device_ready(&dev)) {
-            uint8_t byte = rx_buf[rx_tail];
+        while (rx_tail != rx_head) {
+            tp_feed_t fed = tp_device_feed(&dev, rx_buf[rx_tail], now);
+            if (fed == TP_FEED_BUSY)
+                break; /* the byte waits in the ring until replies have left */
             rx_tail = (uint8_t)((rx_tail + 1u) & (RX_RING - 1u));
-            if (tp_device_feed(&dev, byte, now) != TP_FEED_REPLIED)
+            if (fed != TP_FEED_REPLIED)
                 continue;
             if (dev.mask != driven) { /* pins first, then the reply that reports them */
                 driven = dev.mask;

@@ -54,18 +54,50 @@ uint8_t tp_device_tick(tp_device_t *d, uint32_t now_ms)
 /* The queue holds at least one reply of the longest kind. */
 typedef char tp_tx_queue_holds_a_reply[(TP_TX_QUEUE >= TP_MAX_REPLY_WIRE) ? 1 : -1];
 
-uint8_t tp_device_ready(const tp_device_t *d)
+/* Starts the reply to frame f and returns its payload buffer. The reply is held in its slot
+ * and encoded into the queue only when its bytes are asked for, so that the HAL drives the
+ * pins before the CRC and COBS work of the reply that reports them. */
+static uint8_t *reply(tp_device_t *d, const tp_frame_t *f, uint8_t type, uint8_t len)
 {
-    return (uint16_t)(TP_TX_QUEUE - d->tx_len) >= TP_MAX_REPLY_WIRE;
+    d->reply_held = 1;
+    d->reply_seq = f->seq;
+    d->reply_type = type;
+    d->reply_len = len;
+    return d->reply_payload;
 }
 
-uint16_t tp_device_tx_pending(const tp_device_t *d)
+/* Encodes the held reply into the queue (tp_device_ready left room for it). */
+static void encode_reply(tp_device_t *d)
 {
+    uint8_t wire[TP_MAX_REPLY_WIRE];
+    d->reply_held = 0;
+    size_t n = tp_frame_build(d->reply_seq, d->reply_type, d->reply_payload, d->reply_len, wire,
+                              sizeof wire);
+    uint16_t at = (uint16_t)(d->tx_head + d->tx_len);
+    for (size_t i = 0; i < n; i++) {
+        if (at >= TP_TX_QUEUE)
+            at = (uint16_t)(at - TP_TX_QUEUE);
+        d->tx[at++] = wire[i];
+    }
+    d->tx_len = (uint16_t)(d->tx_len + n);
+}
+
+/* The check stays inline: the byte-by-byte path pays no call when nothing is held. */
+#define ENCODE_HELD_REPLY(d)                                                                   \
+    do {                                                                                       \
+        if ((d)->reply_held)                                                                   \
+            encode_reply(d);                                                                   \
+    } while (0)
+
+uint16_t tp_device_tx_pending(tp_device_t *d)
+{
+    ENCODE_HELD_REPLY(d);
     return d->tx_len;
 }
 
 uint8_t tp_device_tx_pop(tp_device_t *d)
 {
+    ENCODE_HELD_REPLY(d);
     if (!d->tx_len)
         return 0;
     uint8_t b = d->tx[d->tx_head];
@@ -77,41 +109,24 @@ uint8_t tp_device_tx_pop(tp_device_t *d)
 size_t tp_device_tx_take(tp_device_t *d, uint8_t *out, size_t out_cap)
 {
     size_t n = 0;
-    while (n < out_cap && d->tx_len)
+    while (n < out_cap && tp_device_tx_pending(d))
         out[n++] = tp_device_tx_pop(d);
     return n;
 }
 
-/* Queues the reply to frame f as a whole wire frame. tp_device_feed dispatches only while the
- * device is ready, so the longest reply always fits. */
-static uint8_t queue_reply(tp_device_t *d, const tp_frame_t *f, uint8_t type,
-                           const uint8_t *payload, uint8_t len)
-{
-    uint8_t wire[TP_MAX_REPLY_WIRE];
-    size_t n = tp_frame_build(f->seq, type, payload, len, wire, sizeof wire);
-    uint16_t at = (uint16_t)(d->tx_head + d->tx_len);
-    for (size_t i = 0; i < n; i++) {
-        if (at >= TP_TX_QUEUE)
-            at = (uint16_t)(at - TP_TX_QUEUE);
-        d->tx[at++] = wire[i];
-    }
-    d->tx_len = (uint16_t)(d->tx_len + n);
-    return 1;
-}
-
 static uint8_t reply_error(tp_device_t *d, const tp_frame_t *f, uint8_t code, uint8_t detail)
 {
-    uint8_t p[TP_ERROR_LEN];
+    uint8_t *p = reply(d, f, TP_ERROR, TP_ERROR_LEN);
     TP_ERROR_CMD_PUT(p, f->type);
     TP_ERROR_CODE_PUT(p, code);
     TP_ERROR_DETAIL_PUT(p, detail);
     d->counters.rejected++;
-    return queue_reply(d, f, TP_ERROR, p, TP_ERROR_LEN);
+    return 1;
 }
 
 static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
 {
-    uint8_t p[TP_MAX_REPLY_LEN];
+    uint8_t *p;
     if (f->version != TP_PROTOCOL_VERSION)
         return reply_error(d, f, TP_E_BAD_VERSION, TP_PROTOCOL_VERSION);
     int want = tp_command_len(f->type);
@@ -159,6 +174,7 @@ static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
     d->deadman_armed = d->faults == 0;
 
     if (f->type == TP_HELLO) {
+        p = reply(d, f, TP_HELLO_INFO, TP_HELLO_INFO_LEN);
         TP_HELLO_INFO_PROTOCOL_PUT(p, TP_PROTOCOL_VERSION);
         TP_HELLO_INFO_FW_MAJOR_PUT(p, TP_FW_MAJOR);
         TP_HELLO_INFO_FW_MINOR_PUT(p, TP_FW_MINOR);
@@ -168,9 +184,10 @@ static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
         TP_HELLO_INFO_RESET_CAUSE_PUT(p, d->reset_cause);
         TP_HELLO_INFO_MCUSR_PUT(p, d->mcusr);
         TP_HELLO_INFO_DEFINITION_HASH_PUT(p, TP_DEFINITION_HASH);
-        return queue_reply(d, f, TP_HELLO_INFO, p, TP_HELLO_INFO_LEN);
+        return 1;
     }
     if (f->type == TP_STATUS) {
+        p = reply(d, f, TP_STATUS_INFO, TP_STATUS_INFO_LEN);
         TP_STATUS_INFO_MASK_PUT(p, d->mask);
         TP_STATUS_INFO_FAULTS_PUT(p, d->faults);
         TP_STATUS_INFO_UPTIME_MS_PUT(p, now_ms);
@@ -180,12 +197,13 @@ static uint8_t dispatch(tp_device_t *d, const tp_frame_t *f, uint32_t now_ms)
         TP_STATUS_INFO_FRAMING_ERRORS_PUT(p, d->counters.framing_errors);
         TP_STATUS_INFO_OVERRUNS_PUT(p, d->counters.overruns);
         TP_STATUS_INFO_REJECTED_PUT(p, d->counters.rejected);
-        return queue_reply(d, f, TP_STATUS_INFO, p, TP_STATUS_INFO_LEN);
+        return 1;
     }
+    p = reply(d, f, TP_ACK, TP_ACK_LEN);
     TP_ACK_CMD_PUT(p, f->type);
     TP_ACK_MASK_PUT(p, d->mask);
     TP_ACK_FAULTS_PUT(p, d->faults);
-    return queue_reply(d, f, TP_ACK, p, TP_ACK_LEN);
+    return 1;
 }
 
 tp_feed_t tp_device_feed(tp_device_t *d, uint8_t byte, uint32_t now_ms)
@@ -194,6 +212,7 @@ tp_feed_t tp_device_feed(tp_device_t *d, uint8_t byte, uint32_t now_ms)
     tp_frame_t f;
     if (!tp_device_ready(d))
         return TP_FEED_BUSY;
+    ENCODE_HELD_REPLY(d);
     tp_framer_event_t ev = tp_framer_push(&d->framer, byte);
     if (ev == TP_FRAMER_OVERSIZE) {
         d->counters.framing_errors++;

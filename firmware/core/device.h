@@ -36,6 +36,9 @@ typedef struct {
     uint8_t reset_cause;
     uint8_t mcusr;
     uint8_t stall_requested; /* WDT_TEST accepted: the HAL vents and stops kicking the watchdog */
+    uint8_t reply_held; /* the last frame's reply, not yet encoded into the queue */
+    uint8_t reply_seq, reply_type, reply_len;
+    uint8_t reply_payload[TP_MAX_REPLY_LEN];
     uint16_t tx_head, tx_len; /* the reply queue: first byte, bytes queued */
     uint8_t tx[TP_TX_QUEUE];
 } tp_device_t;
@@ -50,7 +53,13 @@ typedef enum {
 void tp_device_init(tp_device_t *d, uint8_t reset_cause, uint8_t mcusr);
 
 /* 1 while the reply queue has room for the longest reply, so the next byte is taken. */
-uint8_t tp_device_ready(const tp_device_t *d);
+static inline uint8_t tp_device_ready(const tp_device_t *d)
+{
+    uint16_t used = d->tx_len;
+    if (d->reply_held)
+        used = (uint16_t)(used + d->reply_len + TP_MIN_RAW + 2u);
+    return (uint16_t)(TP_TX_QUEUE - used) >= TP_MAX_REPLY_WIRE;
+}
 
 /* Feeds one received byte and acts on a completed frame at once (the mask is updated before
  * its reply is queued: drive the pins from d->mask before sending queued bytes). Every good
@@ -58,8 +67,9 @@ uint8_t tp_device_ready(const tp_device_t *d);
  * (TP_FEED_BUSY) and nothing changes. */
 tp_feed_t tp_device_feed(tp_device_t *d, uint8_t byte, uint32_t now_ms);
 
-/* Bytes of queued replies waiting for the transmitter. */
-uint16_t tp_device_tx_pending(const tp_device_t *d);
+/* Bytes of queued replies waiting for the transmitter. A reply is encoded (CRC, COBS) when
+ * its bytes are first asked for, so drive the pins before calling this or the two below. */
+uint16_t tp_device_tx_pending(tp_device_t *d);
 
 /* Removes and returns the next queued reply byte; call only while tx_pending > 0. */
 uint8_t tp_device_tx_pop(tp_device_t *d);
