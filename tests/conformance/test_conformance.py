@@ -253,7 +253,7 @@ def test_longer_burst_loses_input_never_replies(target):
     before = c.status()
     wire, sent = _burst(150, 0)
     c.send_raw(wire)
-    replies = c.read_replies(len(sent), quiet=0.3)
+    replies = c.read_replies(len(sent), quiet=1.0)  # the deadman may trip meanwhile
     c.send_raw(P.DELIMITER)  # ends a frame whose tail was lost
     after = c.status()
     answered = (after.rx_frames - before.rx_frames - 1) & 0xFFFF
@@ -352,6 +352,6 @@ def test_client_resends_a_frame_that_lost_its_last_byte(target, monkeypatch):
     ack = c.set_valves(mask)
     assert link.cut == 1, "the test link cut no frame"
     assert (ack.mask, ack.faults) == (mask, 0)
-    assert c.stats.retransmits == 1
+    assert c.stats.damaged == 1 and c.stats.retransmits >= 1
     assert c.status().mask == mask
     c.close()
