@@ -221,3 +221,41 @@ def test_generator_reports_a_bad_description_in_one_line(tmp_path):
     assert r.returncode == 1
     assert r.stderr.startswith("gen_header.py: ") and "not valid JSON" in r.stderr
     assert not (tmp_path / "h").exists()
+
+
+def test_protocol_md_tables_match_the_description():
+    """PROTOCOL.md describes the messages in prose; its tables must say what the file says."""
+    text = (ROOT / "firmware" / "PROTOCOL.md").read_text()
+    rows = [
+        [cell.strip() for cell in line.strip("|").split("|")]
+        for line in text.splitlines()
+        if re.match(r"\| 0x[0-9A-F]{2} \| [A-Z_]+ \|", line)
+    ]
+    assert len(rows) == len(P.MESSAGES)
+    for (type_, name, direction, payload, reply), cls in zip(rows, P.MESSAGES, strict=True):
+        spec = cls.SPEC
+        assert (int(type_, 16), name) == (spec.type, spec.c_name)
+        assert direction == ("host → dev" if spec.direction == "h2d" else "dev → host"), name
+        if "see below" in payload:
+            assert f"({spec.length} bytes)" in payload, name
+            payload = re.search(rf"\*\*{name}\*\*: (.*?)\n\n", text, re.S).group(1)
+        fields = re.findall(r"(\w+):(u\d+)\b", payload)
+        assert fields == [(f.name, f.type) for f in spec.fields], name
+        assert reply.split(",")[0].strip() == (
+            P.DESCRIPTION.message(spec.reply).c_name if spec.reply else ""
+        ), name
+    for title, table in (
+        ("ERROR code", P.DESCRIPTION.error_codes),
+        ("fault bit", P.DESCRIPTION.faults),
+        ("reset_cause", P.DESCRIPTION.reset_causes),
+    ):
+        block = text[text.index(f"| {title} | name |") :].split("\n\n")[0]
+        rows = re.findall(r"^\| (\w+) \| (\w+) \|", block, re.M)
+        got = {n: int(v, 0) for v, n in rows if n != "name"}
+        assert got == table, title
+    c = P.DESCRIPTION.constants
+    assert (
+        f"{c['deadman_min_ms']}..{c['deadman_max_ms']} ms (default {c['deadman_default_ms']}"
+        in text
+    )
+    assert f"`magic:u16` = 0x{c['wdt_test_magic']:04X}" in text
