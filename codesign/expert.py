@@ -14,12 +14,9 @@ distilled from):
   ties never become labels.
 - Because the sequence is always a candidate, the expert's objective is never below the
   sequence's in any world it plays (deterministic physics); `rollout_expert` reports both.
-- Also tried (2026-12-15): every single-channel flip of the row or the held state as further
-  candidates. That expert turned the table's 16 training worlds to 0.53 deg of error (the
-  sequence: 13.6) but its choices depend on the world more than on anything the student
-  sees, and the student it taught turned worse than the sequence (validation -15.6 deg
-  against -11.3); the pause-only expert's student is better than the sequence
-  (docs/policies.md).
+- Only pauses are candidates: an expert that also flips single channels plays its own worlds
+  better, but its choices depend on the world more than on anything the student sees, and
+  its student does worse than the sequence (docs/experiments.md).
 - Cost: per world and decision, two rollouts of the rest of the episode, all worlds in one
   batched simulator per decision; about n_decisions + 1 episodes per world.
 """

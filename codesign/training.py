@@ -27,9 +27,8 @@ Choices the paper leaves open, written down here:
   deviation from that path scaled to its running spread. From the nominal start the agent
   then replays the sequence exactly whatever PPO does, and PPO learns feedback on the
   deviation; the pinning's pull fades with the deviation (`train --anchor-fade`). Without
-  an anchor, PPO's policies traded nominal performance for perturbed (lower on the
-  2026-12-15 design: 2.7 mm worse nominally, 7.8 mm better perturbed) and the selection,
-  which asks for both, refused them.
+  an anchor, PPO's policies trade nominal performance for perturbed and the selection, which
+  asks for both, refuses them (docs/experiments.md).
 - The sequence itself is candidate zero. `plan_agent` builds a network that replays the
   GA's sequence exactly from every state (a `SequencePrior` on a zero actor head; the same
   file format, ONNX graph and host code as any policy). Validation keeps it unless a trained

@@ -26,10 +26,8 @@ RESUME_KEYS = ("seed", "randomize", "reward", "control_period_s", "anchored", "a
                "expert")  # fmt: skip
 """Settings a resumed run must share with the run it continues."""
 """Default width of the anchor's pull (`NominalAnchor.pull`): at the training worlds' typical
-deviation it is exp(-1) = 0.37. On the 2026-12-15 table design, against a pull that does not
-fade (same seed and budget; `evaluate`'s 50 worlds): lower 0.1138 against 0.1113 m (which
-is the sequence's), tilt -1.186 against -1.201 deg; forward and turn_left kept their
-sequences either way (docs/policies.md)."""
+deviation it is exp(-1) = 0.37, so the pinning lets go where the world departs from the
+nominal path (measured against a pull that does not fade: docs/experiments.md)."""
 SIM_SECONDS_BUDGET = 75_000.0
 """Default training budget in simulated truss-seconds (all envs together): about 12 minutes
 alone on one core of this 2-core machine (two runs side by side take about as long)."""
