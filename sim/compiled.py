@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 from types import ModuleType
 
-MAX_DEGREE = 129  # beams per joint the kernel sums in numpy's order (= sim.kernel.MAX_DEGREE)
+MAX_DEGREE = 129  # beams per joint the kernel sums in numpy's order (its pairwise block + 1)
 _kernel: ModuleType | None = None
 _failure: str | None = None
 

@@ -190,20 +190,25 @@ class Simulator:
         self.z_min = np.zeros((V, B), dtype=self.dtype)
         self.time = 0.0
         self.steps = 0
-        self._buf = {
-            "ends": np.zeros((2 * E, 3, B), self.dtype),
-            "diff": np.zeros((E, 3, B), self.dtype),
-            "eb": np.zeros((4, E, B), self.dtype),
-            "fv": np.zeros((2 * E, 3, B), self.dtype),
-            "he": np.zeros((2 * E, 3, B), self.dtype),
-            "force": np.zeros((V, 3, B), self.dtype),
-            "vb": np.zeros((4, V, B), self.dtype),
-            "vt": np.zeros((V, 2, B), self.dtype),
-        }
         # The last step's normal impulse per unit mass and friction's change of tangential
-        # velocity, which `contact_forces` reads (views into the numpy step's buffers).
-        self._dn = self._buf["vb"][0]
-        self._dvt = self._buf["vt"]
+        # velocity, which `contact_forces` reads. The numpy step's scratch buffers exist only
+        # on that backend (dn and dvt are views into two of them there).
+        if self.backend == "numpy":
+            self._buf = {
+                "ends": np.zeros((2 * E, 3, B), self.dtype),
+                "diff": np.zeros((E, 3, B), self.dtype),
+                "eb": np.zeros((4, E, B), self.dtype),
+                "fv": np.zeros((2 * E, 3, B), self.dtype),
+                "he": np.zeros((2 * E, 3, B), self.dtype),
+                "force": np.zeros((V, 3, B), self.dtype),
+                "vb": np.zeros((4, V, B), self.dtype),
+                "vt": np.zeros((V, 2, B), self.dtype),
+            }
+            self._dn = self._buf["vb"][0]
+            self._dvt = self._buf["vt"]
+        else:
+            self._dn = np.zeros((V, B), self.dtype)
+            self._dvt = np.zeros((V, 2, B), self.dtype)
         degree = np.diff(self._he_bounds).max()
         if self.backend == "compiled" and degree > compiled.MAX_DEGREE:
             raise SimulationError(

@@ -3,13 +3,14 @@ operations as the numpy step, in one numba kernel that runs all n steps of `adva
 
 Each design is independent of the others, so the kernel runs designs in parallel (`prange`)
 and, for each one, copies its state into small contiguous local arrays, steps them n times
-and writes them back. Inside a step it keeps the numpy step's operation order exactly (beam
-pass; node sums over the half-edges in their sorted order, the first term plus numpy's pairwise sum of
-the others, as `np.add.reduceat` along the half-edge axis computes them, for joints of up to
-MAX_DEGREE beams; libm's `hypot`; no fused multiply-add, no reassociation:
-`fastmath=False`), so both backends give bit-identical positions, velocities and rest
-lengths in float64 and in float32. Every constant reaches the kernel as a value of the
-state's dtype, so float32 arithmetic never widens to float64.
+and writes them back. Inside a step it keeps the numpy step's operation order exactly: beam
+pass; joint sums over the half-edges in their sorted order, the first term plus numpy's
+pairwise sum of the others, as `np.add.reduceat` along the half-edge axis computes them
+(for joints of up to `sim.compiled.MAX_DEGREE` beams; the engine refuses more); libm's
+`hypot`; no fused multiply-add, no reassociation (`fastmath=False`). So both backends give
+bit-identical positions, velocities and rest lengths in float64 and in float32. Every
+constant reaches the kernel as a value of the state's dtype, so float32 arithmetic never
+widens to float64.
 
 numba compiles the kernel once per machine and dtype (`cache=True`: the cache lives beside
 this module, or under `NUMBA_CACHE_DIR`); later processes load it from disk.
@@ -24,12 +25,11 @@ from numba import njit, prange
 
 # Order of the scalar constants in the `consts` argument (all of the state's dtype).
 C_DT, DAMP, GDT, NEG_INV_DT, DT, TINY, ONE, ZERO = range(8)
-MAX_DEGREE = 129  # beams per joint the kernel sums in numpy's order (numpy's pairwise block + 1)
 
 
 @njit(cache=True, nogil=True, fastmath=False)
 def _pairwise_sum(fs, lo, n, c):
-    """Sum of fs[lo + i, c] for i < n (8 <= n < MAX_DEGREE) in the order of numpy's
+    """Sum of fs[lo + i, c] for i < n (8 <= n <= 128, numpy's pairwise block) in the order of numpy's
     pairwise sum (`pairwise_sum` of its add loops) of 8 to 128 terms: eight running sums
     combined as a tree, then the remainder one after another. (Below 8 terms numpy adds them
     one after another; `_advance_design` does that inline.)"""

@@ -12,7 +12,7 @@ import pytest
 from codesign.evaluate import replay
 from export.design_files import load_channels, load_sequences
 from sim.engine import SimulationError, Simulator, Variation, settled_start
-from sim.truss import load_truss
+from sim.truss import load_truss, truss_from_dict
 
 TABLE = load_truss("examples/table.json")
 SMALL = load_truss("examples/small.json")
@@ -139,3 +139,16 @@ def test_simulators_in_two_threads_at_once_give_the_main_thread_result():
     for t in threads:
         t.join()
     assert np.array_equal(got[0], expect[0]) and np.array_equal(got[1], expect[0])
+
+
+def test_a_joint_beyond_numpys_pairwise_block_is_refused_by_the_compiled_backend():
+    """A hub holding 130 beams: the numpy step takes it, the compiled one says why not."""
+    ring = [
+        [0.2 * np.cos(a), 0.2 * np.sin(a), 0.0] for a in np.linspace(0, 6.28, 130, endpoint=False)
+    ]
+    t = truss_from_dict({"format": "truss/1", "nodes": [[0, 0, 0.05], *ring],
+                         "beams": [[0, i] for i in range(1, 131)], "channels": {"count": 1},
+                         "actuator": {}})  # fmt: skip
+    Simulator(t, np.zeros((1, 130), int), backend="numpy").advance(2)
+    with pytest.raises(SimulationError, match="a joint holds 130 beams"):
+        Simulator(t, np.zeros((1, 130), int), backend="compiled")
