@@ -199,16 +199,9 @@ class DeviceClient:
                 raise DeviceError(f"{self.url} is not open; call connect() first")
             deadline = time.monotonic() + quiet
             while len(got) < count and time.monotonic() < deadline:
-                try:
-                    data = self._port.read(max(1, self._port.in_waiting))
-                except serial.SerialException as exc:
-                    raise DeviceError(f"{self.url}: read failed: {exc}") from None
-                for raw in self._splitter.feed(data):
-                    try:
-                        got.append(P.decode_message(raw))
-                    except P.ProtocolError:
-                        self.stats.bad_frames += 1
-                        continue
+                replies = self._read_replies()
+                if replies:
+                    got += replies
                     deadline = time.monotonic() + quiet
         return got
 
@@ -263,19 +256,25 @@ class DeviceClient:
         except serial.SerialException as exc:
             raise DeviceError(f"{self.url}: write failed: {exc}") from None
 
+    def _read_replies(self) -> list[tuple[P.Frame, P.Message]]:
+        """The valid replies in what the port has now (waiting for at least one byte up to
+        the port's timeout); bytes that are no valid message count in stats.bad_frames."""
+        try:
+            data = self._port.read(max(1, self._port.in_waiting))
+        except serial.SerialException as exc:
+            raise DeviceError(f"{self.url}: read failed: {exc}") from None
+        replies = []
+        for raw in self._splitter.feed(data):
+            try:
+                replies.append(P.decode_message(raw))
+            except P.ProtocolError:
+                self.stats.bad_frames += 1
+        return replies
+
     def _await(self, seq: int, deadline: float) -> P.Message | None:
         """Reads until the reply with this seq arrives or the deadline passes."""
         while time.monotonic() < deadline:
-            try:
-                data = self._port.read(max(1, self._port.in_waiting))
-            except serial.SerialException as exc:
-                raise DeviceError(f"{self.url}: read failed: {exc}") from None
-            for raw in self._splitter.feed(data):
-                try:
-                    frame, msg = P.decode_message(raw)
-                except P.ProtocolError:
-                    self.stats.bad_frames += 1
-                    continue
+            for frame, msg in self._read_replies():
                 if frame.seq != seq:
                     self.stats.stale_replies += 1
                     continue
