@@ -29,7 +29,6 @@ end together and are reset together (same-step autoreset).
 
 from __future__ import annotations
 
-import math
 import pickle
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,6 +38,12 @@ import numpy as np
 
 from codesign.tasks import Task
 from codesign.vecenv import derive_env_seeds
+from codesign.worlds import (
+    EpisodeDraw,
+    Randomization,
+    draw_episode,
+    place,
+)
 from sim.engine import Simulator, Trajectory, Variation, settled_start
 from sim.observation import build_observation, decode_actions, observation_size
 from sim.truss import Truss
@@ -46,40 +51,6 @@ from sim.truss import Truss
 REWARDS = ("terminal", "shaped")
 SETTLE_SECONDS = 3.0  # as long as `settled_start` lets the standing truss settle
 MEASURE_EVERY_S = 0.25  # frame interval the task measures read, as the GA's rollouts
-
-
-@dataclass(frozen=True)
-class Randomization:
-    """Ranges (low, high) of what domain randomisation draws, uniformly, per episode."""
-
-    friction: tuple[float, float] = (0.7, 1.3)
-    """Multiplier of the floor's Coulomb friction."""
-    stiffness: tuple[float, float] = (0.8, 1.2)
-    """Multiplier of the beams' axial stiffness."""
-    speed: tuple[float, float] = (0.8, 1.2)
-    """Multiplier of the actuator speed."""
-    mass: tuple[float, float] = (0.9, 1.1)
-    """Multiplier of every joint's mass."""
-    yaw_deg: tuple[float, float] = (-180.0, 180.0)
-    """Start heading, degrees, about the truss's centroid."""
-    offset_m: tuple[float, float] = (-0.5, 0.5)
-    """Start offset along x and along y, metres (each drawn independently)."""
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first empty or non-physical range."""
-        for name in ("friction", "stiffness", "speed", "mass", "yaw_deg", "offset_m"):
-            lo, hi = getattr(self, name)
-            if not lo <= hi:
-                raise ValueError(f"Randomization.{name}: low {lo} > high {hi}")
-            if name in ("friction", "stiffness", "speed", "mass") and lo <= 0:
-                raise ValueError(f"Randomization.{name}: multipliers must be positive, got {lo}")
-
-
-EVALUATION_RANGES = Randomization(
-    friction=(0.7, 1.3), stiffness=(1.0, 1.0), speed=(0.8, 1.2), mass=(1.0, 1.0)
-)
-"""The perturbed starts and worlds of `truss-codesign evaluate`: random yaw and offset,
-friction +-30 %, actuator speed +-20 %."""
 
 
 @dataclass(frozen=True)
@@ -100,27 +71,6 @@ class EnvConfig:
     """Floating type of the simulator state."""
 
 
-@dataclass
-class EpisodeDraw:
-    """What randomisation drew for one env's episode (nominal: all 1, yaw 0, offset 0)."""
-
-    friction: float = 1.0
-    stiffness: float = 1.0
-    speed: float = 1.0
-    mass: float = 1.0
-    yaw_deg: float = 0.0
-    offset_m: tuple[float, float] = (0.0, 0.0)
-
-
-def draw_episode(rng: np.random.Generator, ranges: Randomization) -> EpisodeDraw:
-    """One episode's randomisation, always the same number of draws in the same order."""
-    u = {n: float(rng.uniform(*getattr(ranges, n))) for n in ("friction", "stiffness", "speed")}
-    mass = float(rng.uniform(*ranges.mass))
-    yaw = float(rng.uniform(*ranges.yaw_deg))
-    off = (float(rng.uniform(*ranges.offset_m)), float(rng.uniform(*ranges.offset_m)))
-    return EpisodeDraw(u["friction"], u["stiffness"], u["speed"], mass, yaw, off)
-
-
 def start_pose(truss: Truss, sim: Simulator, contraction: np.ndarray | None) -> np.ndarray:
     """Standing pose (V, 3) episodes start from: the cached settled pose, or, with contraction
     settings (vented lengths that differ from the build), the design settled on its own."""
@@ -129,16 +79,6 @@ def start_pose(truss: Truss, sim: Simulator, contraction: np.ndarray | None) -> 
     sim.reset()
     sim.run(SETTLE_SECONDS)
     return sim.positions[0]
-
-
-def place(start: np.ndarray, yaw_deg: float, offset_m: tuple[float, float]) -> np.ndarray:
-    """A pose (V, 3) turned by yaw about its centroid and moved by an (x, y) offset."""
-    c = start[:, :2].mean(axis=0)
-    t = math.radians(yaw_deg)
-    r = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
-    out = start.copy()
-    out[:, :2] = (start[:, :2] - c) @ r.T + c + np.asarray(offset_m)
-    return out
 
 
 class TrussBatch:

@@ -9,6 +9,11 @@ on the other designs of its batch, so how the chunks are grouped into batches (a
 batch in this process, one contiguous group per worker of a local process pool, one Dask
 task per chunk in `codesign.cluster`) changes the work, not the objectives: the same seed
 gives the same objectives on any executor.
+
+Robust objectives (`EvalConfig.worlds`): every design's task rollout runs in each of the
+config's worlds (the nominal one and perturbed ones, `codesign.worlds.draw_worlds`), all in
+the same simulator call, and its objective is the worst over them. A fall in any world is
+then a fall (a fall scores the task's penalty, below any honest score).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import numpy as np
 from codesign.gene import Gene
 from codesign.symmetry import half_graph
 from codesign.tasks import Task, get_task
+from codesign.worlds import NOMINAL, EpisodeDraw, place
 from sim import compiled
 from sim.engine import Simulator, Trajectory, Variation, rollout, settled_start, warm_up
 from sim.truss import Truss
@@ -39,8 +45,9 @@ class EvalConfig:
     """How a batch is simulated: tasks, float precision and optional physics variation."""
 
     tasks: tuple[str, ...]
-    dtype: str = "float32"
+    dtype: str = "float64"  # what replays use, so a replay equals what the search saw
     variation: float = 0.0  # relative spread of friction and mass per design (0 = nominal)
+    worlds: tuple[EpisodeDraw, ...] = (NOMINAL,)  # each rollout runs in all; objective = worst
 
 
 def design_arrays(truss: Truss, genes: list[Gene]) -> tuple[np.ndarray, np.ndarray | None]:
@@ -70,12 +77,33 @@ def simulate_task(
     seconds: float,
     contraction: np.ndarray | None = None,
     variation: Variation | None = None,
-    dtype: type = np.float32,
+    dtype: type = np.float64,
     record_every_s: float | None = None,
+    worlds: tuple[EpisodeDraw, ...] | None = None,
 ) -> Trajectory:
-    """Roll out B designs (channels (B, E), patterns (B, S, C)) for `seconds` from standing."""
+    """Roll out B designs (channels (B, E), patterns (B, S, C)) for `seconds` from standing.
+    With `worlds` (W of them), every design runs in each: row b * W + w of the trajectory is
+    design b in world w (its friction and speed multiplied into `variation`, its start pose
+    turned and moved)."""
+    channels, patterns = np.asarray(channels), np.asarray(patterns, dtype=bool)
+    if worlds is not None:
+        W = len(worlds)
+        channels, patterns = np.repeat(channels, W, axis=0), np.repeat(patterns, W, axis=0)
+        contraction = None if contraction is None else np.repeat(contraction, W, axis=0)
+        B = len(channels)
+        var = variation or Variation()
+        variation = Variation(
+            **{n: np.repeat(np.broadcast_to(np.asarray(getattr(var, n), dtype=np.float64),
+                                            (B // W,)), W)
+                  * np.tile([getattr(w, n) for w in worlds], B // W)
+               for n in ("friction", "stiffness", "speed", "mass")}
+        )  # fmt: skip
     sim = Simulator(truss, channels, contraction=contraction, variation=variation, dtype=dtype)
     start = start_pose(truss, sim, contraction)
+    if worlds is not None and any(w.yaw_deg or any(w.offset_m) for w in worlds):
+        poses = np.broadcast_to(start, (len(channels), truss.n_nodes, 3))
+        start = np.stack([place(p, worlds[i % W].yaw_deg, worlds[i % W].offset_m)
+                          for i, p in enumerate(poses)])  # fmt: skip
     sim.reset(start)
     return rollout(sim, patterns, seconds, record_every_s=record_every_s)
 
@@ -115,10 +143,20 @@ def evaluate_chunks(
         patterns = np.stack([g.sequences[k] for g in genes])
         traj = simulate_task(
             truss, channels, patterns, task.seconds, con, var,
-            dtype=np.dtype(cfg.dtype).type, record_every_s=RECORD_EVERY_S,
+            dtype=np.dtype(cfg.dtype).type, record_every_s=RECORD_EVERY_S, worlds=cfg.worlds,
         )  # fmt: skip
-        out[:, k] = task.objective(truss, traj)
+        out[:, k] = worst_over_worlds(task, truss, traj, len(cfg.worlds))
     return out
+
+
+def worst_over_worlds(task: Task, truss: Truss, traj: Trajectory, n_worlds: int) -> np.ndarray:
+    """Objective (B,) of B designs each rolled out in `n_worlds` worlds (trajectory rows
+    b * n_worlds + w): the task's fall penalty if it fell in any world, else its worst
+    honest score (an honest score may lie below the penalty: a tilted lowering's cost)."""
+    m = task.measure(truss, traj)
+    fallen = np.asarray(m["fallen"]).reshape(-1, n_worlds).any(axis=1)
+    worst = np.asarray(m["score"]).reshape(-1, n_worlds).min(axis=1)
+    return np.where(fallen, -task.fall_penalty, worst)
 
 
 def evaluate_batch(

@@ -26,28 +26,6 @@ random sequences for their other tasks, with random genes filling the population
 objectives nearly every design is non-dominated, so NSGA-II's pressure on any one objective
 is weak, and a channel layout that can do a rare motion (lowering the table level by a fifth)
 was never found in 60 generations, while 20 generations on that task alone found one.
-With `specialist_extra` E > 0, a task whose specialists are still below its floor after S
-generations (they cannot do it at all yet) keeps evolving alone, up to E more generations,
-and stops as soon as its best reaches the floor. Off by default: on the table (seed 0, E =
-32) lowering went from 0.063 m at its 16th generation to 0.114 m (floor 0.104) at its 22nd,
-but that layout could not turn (35 degrees off after refinement) and the run's pick could
-not lower, where the default run's pick lowers 0.121 m (one run each; README).
-
-Feasibility first (`feasible_first`, our addition, off by default): in the multi-task
-generations survival, tournaments and the archive rank designs by Deb's constrained
-domination (`nsga2`), the constraint being every task's floor (`Task.floor`, the least that
-does the task at all: walk 0.5 m/min, lower a fifth of the standing height, ...). A design
-that reaches every floor dominates one that does not; among those that do not, the smaller
-largest shortfall (`floor_shortfall`) wins, and equal ones compare by objectives. Why: the
-issue asks for one design that does all four tasks, and with plain domination the front
-fills with designs that excel at three and cannot do the fourth (on the table, walkers of
-0.9-1.0 m that cannot lower at all), which the pick then has to pass over. The largest, not
-the sum: a summed shortfall ranked a lowering specialist with three random sequences (three
-tasks failed) below any design failing only the lowering, and a 14-minute run never lowered.
-Specialists are unaffected (one objective each). Off by default: with the largest shortfall
-(and `specialist_extra` 32) no multi-task design reached every floor in 14 minutes either,
-and the pick lowered 0.019 m (README).
-
 `random_search=True` replaces every generation's offspring by fresh random genes (N per
 generation), for baselines: same bookkeeping, no evolution.
 
@@ -67,10 +45,9 @@ import numpy as np
 from codesign import nsga2
 from codesign.gene import Gene, GeneSpec, crossover, hold_postures, mutate, random_gene
 from codesign.symmetry import half_graph
-from codesign.tasks import TASKS, get_task
 from sim.truss import Truss
 
-CHECKPOINT_FORMAT = "truss-evolve-checkpoint/1"
+CHECKPOINT_FORMAT = "truss-evolve-checkpoint/2"
 
 
 @dataclass(frozen=True)
@@ -83,9 +60,7 @@ class GAConfig:
     archive_size: int = 64
     random_search: bool = False
     specialist_generations: int = 0  # single-task generations per task first (see module doc)
-    specialist_extra: int = 0  # at most this many more for a task still below its floor
     reuse: bool = True  # reuse simulated (channels, task, sequence) objectives, see `GA`
-    feasible_first: bool = False  # constrained domination on the tasks' floors (module doc)
 
 
 @dataclass
@@ -117,37 +92,17 @@ class Pool:
         return Pool([Gene.from_json(g) for g in d["genes"]], F)
 
 
-def floor_shortfall(F: np.ndarray, floor: np.ndarray) -> np.ndarray:
-    """Per design (rows of maximised objectives F (N, K)), its largest shortfall below a
-    task's floor (K,), each task's as a fraction of its floor's size (|floor|, 1 at a zero
-    floor) capped at 1 (a fall scores far below any floor; failing is failing). 0 = every
-    floor reached. Tasks without a floor (-inf) and unknown objectives (NaN) count 0."""
-    F = np.asarray(F, dtype=np.float64)
-    floor = np.asarray(floor, dtype=np.float64)
-    has = np.isfinite(floor)
-    size = np.where(has & (floor != 0), np.abs(np.where(has, floor, 1.0)), 1.0)
-    short = np.where(has, np.maximum(0.0, np.where(has, floor, 0.0) - F), 0.0)
-    out = np.nan_to_num(np.minimum(1.0, short / size), nan=0.0)
-    return out.max(axis=1) if out.shape[1] else np.zeros(len(F))
-
-
-def front_of(
-    pool: Pool, cap: int, rng: np.random.Generator, floor: np.ndarray | None = None
-) -> Pool:
-    """Non-dominated members of a pool (duplicates dropped), cut to `cap` by crowding; with
-    `floor` (K,), by constrained domination on it (`floor_shortfall`)."""
+def front_of(pool: Pool, cap: int, rng: np.random.Generator) -> Pool:
+    """Non-dominated members of a pool (duplicates dropped), cut to `cap` by crowding."""
     if not len(pool):
         return pool
     keys: dict[bytes, int] = {}
     for i, g in enumerate(pool.genes):
         keys.setdefault(g.key(), i)
     pool = pool.take(np.array(sorted(keys.values())))
-    v = None if floor is None else floor_shortfall(pool.F, floor)
-    front = nsga2.fast_non_dominated_sort(-pool.F, v)[0]
-    pool = pool.take(front)
+    pool = pool.take(nsga2.fast_non_dominated_sort(-pool.F)[0])
     if len(pool) > cap:
-        v = None if floor is None else floor_shortfall(pool.F, floor)
-        pool = pool.take(np.sort(nsga2.select(-pool.F, cap, rng, v)))
+        pool = pool.take(np.sort(nsga2.select(-pool.F, cap, rng)))
     return pool
 
 
@@ -194,21 +149,11 @@ class GA:
         self.rollouts = 0  # task rollouts simulated (one design on one task)
         self.best_ever = np.full(k, -np.inf)
         self.memo: dict[bytes, float] = {}
-        # Each task's floor; a task the registry does not know (a test's own objective) has none.
-        self.task_floor = np.array([get_task(t).floor_for(truss) if t in TASKS else -np.inf
-                                    for t in spec.tasks])  # fmt: skip
-        # The multi-task generations' constraint, None = plain domination.
-        use = cfg.feasible_first and not cfg.random_search
-        self.floor = self.task_floor if use else None
         # Specialist phase: the task now evolving alone (K when done), its generations so far,
         # and the phase's generations in all.
         self.spec_task = 0 if self.specialists_on else k
         self.spec_gen = 0
         self.spec_used = 0
-
-    def violation(self, F: np.ndarray) -> np.ndarray | None:
-        """Constrained domination's violation of designs F (N, K), or None without it."""
-        return None if self.floor is None else floor_shortfall(F, self.floor)
 
     def _task_key(self, gene: Gene, k: int) -> bytes:
         """Memory key of task k's rollout; a one-task gene (specialist phase) holds only
@@ -241,18 +186,13 @@ class GA:
 
     @property
     def total_generations(self) -> int:
-        """Specialist generations plus the multi-task `generations`; while the specialist
-        phase runs, its known part (a task's extension is counted as it happens)."""
+        """Specialist generations plus the multi-task `generations`."""
         return self.specialist_total + self.cfg.generations
 
     @property
     def specialist_total(self) -> int:
-        """Generations of the specialist phase (0 without it): those run so far, plus, while
-        it runs, the rest of the current task's S (at least one) and S per task still to come."""
-        if not self.in_specialists:
-            return self.spec_used
-        S, K = self.cfg.specialist_generations, len(self.spec.tasks)
-        return self.spec_used + max(1, S - self.spec_gen) + S * (K - self.spec_task - 1)
+        """Generations of the specialist phase (0 without it)."""
+        return self.cfg.specialist_generations * len(self.spec.tasks) if self.specialists_on else 0
 
     def _evaluate(self, genes: list[Gene], only: int | None = None) -> Pool:
         """Objectives of `genes`: remembered ones reused, the rest simulated in one batch per
@@ -318,9 +258,7 @@ class GA:
     def _offspring(self, n: int, only: int | None = None) -> list[Gene]:
         spec = self._task_spec(only)
         if only is None:
-            rank, crowd = nsga2.rank_and_crowding(
-                -self.survivors.F, self.violation(self.survivors.F)
-            )
+            rank, crowd = nsga2.rank_and_crowding(-self.survivors.F)
         else:  # one objective: rank by it, ties broken at random by the tournament
             rank = _ranks_desc(self.survivors.F[:, only : only + 1])[:, 0]
             crowd = np.zeros(len(rank))
@@ -337,7 +275,7 @@ class GA:
     def _survive(self, pool: Pool, n: int) -> Pool:
         if len(pool) <= n:
             return pool
-        return pool.take(np.sort(nsga2.select(-pool.F, n, self.rng, self.violation(pool.F))))
+        return pool.take(np.sort(nsga2.select(-pool.F, n, self.rng)))
 
     @staticmethod
     def _survive_on(pool: Pool, n: int, k: int) -> Pool:
@@ -362,8 +300,7 @@ class GA:
         self.survivors = self._survive_on(pool, self.n_keep, k)
         self.spec_gen += 1
         self.spec_used += 1
-        reached = self.survivors.F[:, k].max() >= self.task_floor[k]
-        if self.spec_gen >= S and (reached or self.spec_gen >= S + self.cfg.specialist_extra):
+        if self.spec_gen >= S:
             # this task's best join the seeds of the first multi-task loop
             best = self._survive_on(self.survivors, max(1, self.n_keep // K), k)
             self.elites = self.elites + best
@@ -388,7 +325,7 @@ class GA:
         population was taken from the full elite pool (nothing new to evaluate yet)."""
         N = self.cfg.population
         if self.generation > 0:
-            front = front_of(self.survivors, N, self.rng, self.floor)
+            front = front_of(self.survivors, N, self.rng)
             self.elites = self._survive(self.elites + front, N)
         if len(self.elites) >= N:
             self.survivors = self._survive(self.elites, self.n_keep)
@@ -420,7 +357,7 @@ class GA:
                 else:
                     pool = new
             self.survivors = self._survive(pool, self.n_keep)
-            self.archive = front_of(self.archive + new, self.cfg.archive_size, self.rng, self.floor)
+            self.archive = front_of(self.archive + new, self.cfg.archive_size, self.rng)
         self.generation += 1
         best = {t: (None if np.isinf(v) else v)
                 for t, v in zip(self.spec.tasks, self.best_ever.tolist(), strict=True)}  # fmt: skip
@@ -457,6 +394,7 @@ class GA:
             "survivors": self.survivors.to_json(),
             "elites": self.elites.to_json(),
             "archive": self.archive.to_json(),
+            "memo": {k.hex(): v for k, v in self.memo.items()},
         }
 
     def load_state(self, d: dict) -> None:
@@ -485,16 +423,10 @@ class GA:
         self.survivors = Pool.from_json(d["survivors"], k)
         self.elites = Pool.from_json(d["elites"], k)
         self.archive = Pool.from_json(d["archive"], k)
-        self.rollouts = int(d.get("rollouts", self.evaluations * k))
-        if "specialists" in d:
-            sp = d["specialists"]
-            self.spec_task, self.spec_gen, self.spec_used = sp["task"], sp["generation"], sp["used"]
-        elif self.specialists_on:  # a checkpoint from before extensions: S per task
-            S = self.cfg.specialist_generations
-            done = min(self.generation, S * k)
-            self.spec_task, self.spec_gen = divmod(done, S)
-            self.spec_used = done
-        self.memo = {}
+        self.rollouts = int(d["rollouts"])
+        sp = d["specialists"]
+        self.spec_task, self.spec_gen, self.spec_used = sp["task"], sp["generation"], sp["used"]
+        self.memo = {bytes.fromhex(k): float(v) for k, v in d.get("memo", {}).items()}
         for pool in (self.survivors, self.elites, self.archive):
             self.remember(pool)
 
@@ -524,26 +456,6 @@ def as_picked(
     return F
 
 
-def improves(
-    cands: np.ndarray,
-    current: np.ndarray,
-    resolution: np.ndarray | None = None,
-    enough: np.ndarray | None = None,
-    floor: np.ndarray | None = None,
-) -> np.ndarray:
-    """Which candidates (rows of cands (N, K)) improve on `current` (K,) as pick rules see
-    objectives (capped and rounded, `as_picked`): at least as good on every task, better
-    on one, and every floor `current` reaches still reached."""
-    cands = np.atleast_2d(np.asarray(cands, dtype=np.float64))
-    current = np.asarray(current, dtype=np.float64)
-    a, b = as_picked(cands, resolution, enough), as_picked(current[None], resolution, enough)
-    ok = (a >= b).all(axis=1) & (a > b).any(axis=1)
-    if floor is not None:
-        kept = current >= floor
-        ok &= (cands[:, kept] >= np.asarray(floor)[kept]).all(axis=1)
-    return ok
-
-
 def pick(
     F: np.ndarray,
     tasks: tuple[str, ...],
@@ -551,10 +463,9 @@ def pick(
     resolution: np.ndarray | None = None,
     enough: np.ndarray | None = None,
     floor: np.ndarray | None = None,
-    nearest: bool = False,
 ) -> int:
     """Index of the design a rule chooses from a front of maximised objectives (N, K)."""
-    return int(pick_order(F, tasks, rule, resolution, enough, floor, nearest)[0])
+    return int(pick_order(F, tasks, rule, resolution, enough, floor)[0])
 
 
 def pick_order(
@@ -564,7 +475,6 @@ def pick_order(
     resolution: np.ndarray | None = None,
     enough: np.ndarray | None = None,
     floor: np.ndarray | None = None,
-    nearest: bool = False,
 ) -> np.ndarray:
     """Front members from most to least preferred by a rule, on maximised objectives (N, K).
 
@@ -578,9 +488,6 @@ def pick_order(
     differences too small to matter (a tenth of a degree of tilt) do not outrank real ones.
     With `floor` (K,), members at or above every task's floor come first (each group in the
     rule's order): a design that does all tasks beats one that excels at three and fails one.
-    With `nearest` too, those that miss a floor come nearest first (smallest largest
-    shortfall, `floor_shortfall`; equal ones in the rule's order): for a pick whose layout
-    and sequences are refined further, which can close a small gap but not a large one.
     """
     F_raw = np.asarray(F, dtype=np.float64)
     meets = np.ones(len(F_raw), dtype=bool) if floor is None else (F_raw >= floor).all(axis=1)
@@ -598,8 +505,4 @@ def pick_order(
         order = np.lexsort((np.arange(len(F)), worst, -F[:, tasks.index(t)]))
     else:
         raise ValueError(f"unknown pick rule {rule!r} (use worst-rank, rank-sum or best:TASK)")
-    rest = order[~meets[order]]
-    if nearest and floor is not None and len(rest):
-        short = floor_shortfall(F_raw[rest], floor)
-        rest = rest[np.argsort(short, kind="stable")]
-    return np.concatenate([order[meets[order]], rest])
+    return np.concatenate([order[meets[order]], order[~meets[order]]])

@@ -231,19 +231,6 @@ def _boundary_moves(hg: HalfGraph, full: np.ndarray) -> list[tuple[int, int]]:
     return moves
 
 
-def neighbour_layouts(hg: HalfGraph, half: np.ndarray) -> list[np.ndarray]:
-    """Every buildable half assignment one channel move away from `half` (the moves
-    `mutate_channels` draws from), in a fixed order (by orbit, then channel)."""
-    full = hg.expand(half)
-    out = []
-    for o, c in _boundary_moves(hg, full):
-        if _move_keeps_buildable(hg, full, o, c):
-            moved = half.copy()
-            moved[o] = c
-            out.append(moved)
-    return out
-
-
 def mutate_channels(
     hg: HalfGraph, half: np.ndarray, rng: np.random.Generator, n_moves: int = 1
 ) -> tuple[np.ndarray, int]:

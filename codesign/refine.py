@@ -16,15 +16,10 @@ climb can reach from the one it came with. With `starts` S, each task then climb
 S best distinct sequences side by side and keeps the best end. This is our
 addition to the paper's GA (a memetic polish of the design it picks); every evaluation is
 counted, so baselines get the same budget.
-
-`refine_layout` moves the channel layout itself, one channel move at a time: neighbouring
-layouts are screened with the design's sequences and the most promising are verified by
-refining their sequences (see its docstring).
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -224,100 +219,3 @@ def random_patterns(
     for a, b in mirror_pairs:
         cands[: n // 2, :, b] = cands[: n // 2, :, a]
     return cands
-
-
-def refine_layout(
-    gene: Gene,
-    F: np.ndarray,
-    tasks: tuple[str, ...],
-    evaluate: TaskEvaluate,
-    seed: int,
-    rounds: int,
-    neighbours: Callable[[np.ndarray], list[np.ndarray]],
-    scales: tuple[np.ndarray, np.ndarray, np.ndarray],
-    rule: str = "worst-rank",
-    verify: int = 2,
-    deadline: float = np.inf,
-    should_stop: Callable[[], bool] = lambda: False,
-    **refine_kw,
-) -> tuple[Gene, np.ndarray, int, list[dict]]:
-    """Move the channel layout of `gene` (objectives F (K,)) one channel at a time; returns
-    the moved gene, its objectives, the number of evaluations and the log. The sequence
-    polish (`refine_sequences`) cannot leave a layout; this can.
-
-    Each round screens every neighbouring layout (`neighbours(half)`, one channel move) with
-    the gene's own sequences, one batch per task: first the posture floors the gene reaches,
-    then the other tasks on the neighbours that keep them (the table's lowering layouts lose
-    the floor with about half of their moves, and a gait rollout costs two to three posture
-    ones). Sequences tuned for the
-    old layout can fail on a new one where a re-tuned gait would not (on the table, a move
-    whose carried gait walked 0.85 m instead of 0.69 fell over turning with the carried turn,
-    and turned within 0.01 degree once re-tuned), so the screen only nominates: for each
-    task, the neighbour best on it among those that keep every posture floor the gene
-    reaches (`Task.pose` tasks hold a valve state; carried, they are what the layout does),
-    when it beats the gene there as pick rules see objectives (`scales` = (resolution,
-    enough, floor), `ga.as_picked`). The `verify` largest gains (in resolution units) are
-    verified: their sequences refined as a candidate's are (`refine_sequences` with
-    `refine_kw`), each with an equal share of the time to `deadline` (monotonic seconds).
-    The verified neighbour that improves on the gene (`ga.improves`), first in the pick
-    rule's order, replaces it; a round without one ends the climb, as do `rounds` rounds
-    and the deadline or `should_stop()` (a verification cut short still counts: its
-    objectives are real)."""
-    from codesign.ga import as_picked, improves, pick_order
-
-    resolution, enough, floor = (np.asarray(a, dtype=np.float64) for a in scales)
-    unit = np.where(resolution > 0, resolution, 1.0)
-    pose = np.array([get_task(t).pose for t in tasks])
-    gene = gene.copy()
-    F = np.asarray(F, dtype=np.float64).copy()
-    n_eval = 0
-    log: list[dict] = []
-    for r in range(rounds):
-        layouts = neighbours(gene.half)
-        if not layouts or should_stop() or time.monotonic() > deadline:
-            break
-        N, K = len(layouts), len(tasks)
-        Fn = np.full((N, K), -np.inf)  # -inf: not screened (it lost a posture floor first)
-        keep = pose & (F >= floor)
-        ok = np.ones(N, dtype=bool)
-        for k in sorted(range(K), key=lambda k: not keep[k]):  # the floors to keep first
-            idx = np.flatnonzero(ok)
-            genes = [Gene(layouts[j], gene.sequences[k : k + 1], gene.contraction) for j in idx]
-            n_eval += len(idx)
-            ss = np.random.SeedSequence(seed, spawn_key=(5, r, k))
-            Fn[idx, k] = evaluate(genes, ss, (tasks[k],))[:, 0] if len(idx) else []
-            if keep[k]:
-                ok &= Fn[:, k] >= floor[k]
-        gain = (as_picked(Fn, resolution, enough) - as_picked(F[None], resolution, enough)) / unit
-        nominees: dict[int, float] = {}
-        for k in range(K):
-            cand = np.flatnonzero(ok & (gain[:, k] > 0))
-            if len(cand):
-                j = int(cand[np.argmax(Fn[cand, k])])
-                nominees[j] = max(nominees.get(j, 0.0), float(gain[j, k]))
-        chosen = sorted(nominees, key=lambda j: (-nominees[j], j))[:verify]
-        record: dict = {"layout_round": r + 1, "neighbours": N, "kept_floors": int(ok.sum()),
-                        "verified": []}  # fmt: skip
-        log.append(record)
-        if not chosen:
-            break
-        tried_genes, tried_F = [], []
-        for v, j in enumerate(chosen):
-            until = time.monotonic() + (deadline - time.monotonic()) / (len(chosen) - v)
-            cand = Gene(layouts[j].copy(), gene.sequences.copy(), gene.contraction)
-            g, f, used, _ = refine_sequences(
-                cand, Fn[j], tasks, evaluate, seed + 1000 * (r + 1) + v, rounds,
-                should_stop=lambda u=until: should_stop() or time.monotonic() > u, **refine_kw,
-            )  # fmt: skip
-            n_eval += used
-            tried_genes.append(g)
-            tried_F.append(f)
-            record["verified"].append(dict(zip(tasks, f.tolist(), strict=True)))
-        tried = np.array(tried_F)
-        better = np.flatnonzero(improves(tried, F, resolution, enough, floor))
-        if not len(better):
-            break
-        b = int(better[pick_order(tried[better], tasks, rule, resolution, enough, floor)[0]])
-        gene, F = tried_genes[b], tried[b].copy()
-        record["objectives"] = dict(zip(tasks, F.tolist(), strict=True))
-    return gene, F, n_eval, log

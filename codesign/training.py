@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from codesign.env import EVALUATION_RANGES, EnvConfig, TrussBatch, TrussVecEnv
+from codesign.env import EnvConfig, TrussBatch, TrussVecEnv
 from codesign.expert import ExpertEpisodes, rollout_expert
 from codesign.ppo import (
     Agent,
@@ -65,6 +65,7 @@ from codesign.ppo import (
     save_torch,
 )
 from codesign.tasks import Task, fell
+from codesign.worlds import EVALUATION_RANGES
 from export.design_files import ChannelMap, Sequence, load_design_channels, load_sequences
 from sim.jsonio import FileFormatError
 from sim.observation import encode_valves, observation_layout

@@ -8,15 +8,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from codesign.env import (
-    EnvConfig,
-    Randomization,
-    TrussEnv,
-    TrussVecEnv,
-    place,
-)
+from codesign.env import EnvConfig, TrussEnv, TrussVecEnv
 from codesign.tasks import get_task
 from codesign.vecenv import derive_env_seeds
+from codesign.worlds import Randomization, place
 from sim.engine import Simulator, rollout, settled_start
 from sim.motion import yaw_deg
 from sim.observation import (

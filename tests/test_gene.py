@@ -14,7 +14,6 @@ from codesign.gene import (
     hold_postures,
     mutate,
     mutate_channels,
-    neighbour_layouts,
     random_gene,
 )
 from codesign.symmetry import half_graph
@@ -71,24 +70,6 @@ def test_channel_mutation_moves_a_boundary_beam() -> None:
     moved, made = mutate_channels(hg, half, rng, n_moves=3)
     assert made == 3
     assert 1 <= int((moved != half).sum()) <= 3
-
-
-@settings(max_examples=20, deadline=None)
-@given(name=st.sampled_from(sorted(TRUSSES)), seed=st.integers(0, 2**32 - 1))
-def test_neighbour_layouts_are_every_buildable_single_move(name: str, seed: int) -> None:
-    truss = TRUSSES[name]
-    hg = half_graph(truss)
-    rng = np.random.default_rng(seed)
-    half = grow_channels(hg, rng)
-    nbs = neighbour_layouts(hg, half)
-    keys = {n.tobytes() for n in nbs}
-    assert len(keys) == len(nbs) > 0  # distinct
-    for n in nbs:
-        assert int((n != half).sum()) == 1
-        _assert_buildable(truss, n)
-    for _ in range(10):  # a one-move mutation always lands on a neighbour
-        moved, made = mutate_channels(hg, half, rng)
-        assert made == 1 and moved.tobytes() in keys
 
 
 def test_mutation_does_not_touch_the_parent() -> None:

@@ -162,7 +162,7 @@ def simulate(
     if collapse:  # the run starts from the settled pose: say when that pose is a collapse
         click.echo(f"warning: {truss_path}: settle: {collapse}", err=True)
     if task:
-        from codesign.commands.evolve import format_measures
+        from codesign.search import format_measures
 
         t = get_task(task)
         m = {k: float(v[0]) for k, v in t.measure(truss, traj).items()}

@@ -1,0 +1,540 @@
+"""The co-design search behind `truss-codesign evolve`: the GA, then the refinement of its
+front, then the pick, all within one budget of work.
+
+The budget counts task rollouts: one design doing one task, in every world of the run (the
+nominal one and `SearchConfig.worlds` perturbed ones, `codesign.worlds.draw_worlds`, fixed per
+run and drawn from its seed). Rollouts the GA remembers (`GA` reuse) cost nothing. The GA
+runs its generations until its share of the budget (`ga_share`) is spent (checked when a
+generation ends, once the front has a member) or its generations are done; the refinement
+then gets `(1 - ga_share) / ga_share` rollouts for every one the GA spent, so a small GA gets
+a small refinement. Every stop is checked between two evaluation batches, by count, so the
+same seed gives the same design on any machine, under any load, with any worker count.
+`max_minutes` is only a safety stop: when it cuts the run, the run says so and writes the
+best it has.
+
+The objective of a design on a task is the worst over the run's worlds, and a fall in any
+world is a fall (`codesign.evaluate.worst_over_worlds`).
+
+Refinement (`refine_front`), after the GA:
+- candidates: the front's best design on each task, then the pick rule's first picks;
+- triage, when a posture task is asked: every candidate tries every held valve state on the
+  posture tasks (`refine.screen_held`: the posture fewest front members reach first, the next
+  only when a held state reached its floor), then so do the other front members, nearest that
+  scarcest posture first, for `screen_share` of the candidates' rollouts. Only those that then
+  reach every posture floor (the first candidates when none does) are refined: a layout that
+  cannot hold a posture never gets there by climbing;
+- refinement of those: `restarts` random sequences per task, then hill climbing
+  (`refine.refine_sequences`), each an equal share of `candidate_share` of the rollouts;
+- the pick (`pick_rule` among the front after dropping what the refined designs dominate),
+  then its polish with the rest: `polish_restarts` random sequences per task, then
+  `polish_starts` climbs per task with single and paired flips; then the pick again.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from codesign.evaluate import EvalConfig, replay
+from codesign.ga import GA, GAConfig, front_of, pick, pick_order
+from codesign.gene import Gene, GeneSpec
+from codesign.refine import refine_sequences, screen_held
+from codesign.symmetry import half_graph
+from codesign.tasks import fell, get_task, show_objective
+from codesign.worlds import draw_worlds
+from export.design_files import Sequence, channel_map, save_channels, save_sequences
+from sim.jsonio import atomic_write_json, read_json
+from sim.truss import Truss
+
+PARETO_FORMAT = "truss-pareto/1"
+DEFAULT_TASKS = ("forward", "turn_left", "lower", "tilt")
+SPECIALIST_GENERATIONS = 16  # per task, when the budget alone bounds the GA
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """Everything `evolve` searches with; the CLI maps its options onto these fields."""
+
+    tasks: tuple[str, ...] = DEFAULT_TASKS
+    population: int = 64
+    """Designs per generation pool."""
+    generations: int | None = None
+    """GA generations in all, the specialist phase included; None = until the GA's share of
+    the budget is spent."""
+    specialist_generations: int | None = None
+    """Single-task generations per task first; None = 16, or with `generations` at most
+    generations // (2 x tasks), so a short run is mostly multi-task."""
+    loop_generations: int = 20
+    """Generations per exploration loop (elite pool refresh)."""
+    n_steps: int = 4
+    """Valve pattern rows per task sequence."""
+    contraction: bool = False
+    """Also evolve each beam's contraction setting."""
+    budget: int = 16000
+    """Task rollouts in all (one design on one task, in all its worlds)."""
+    worlds: int = 4
+    """Perturbed worlds each rollout also runs in (0 = the nominal world only)."""
+    ga_share: float = 0.6
+    """Of the budget for the GA; the refinement gets the rest, in proportion to what the GA
+    spent."""
+    rule: str = "worst-rank"
+    """Pick rule: worst-rank, rank-sum or best:TASK (`ga.pick_order`)."""
+    refine_rounds: int = 16
+    """Hill-climbing rounds per refined design (0 = no refinement)."""
+    refine_candidates: int = 6
+    """Front members refined before the pick."""
+    candidate_share: float = 0.6
+    """Of the refinement's rollouts for the candidates; the rest polishes the pick."""
+    screen_share: float = 0.25
+    """Of the candidates' rollouts for screening held postures (0 = no triage)."""
+    restarts: int = 128
+    """Random sequences per task tried on each refined candidate first."""
+    polish_restarts: int = 256
+    """Random sequences per task tried on the pick before its polish."""
+    polish_starts: int = 3
+    """Climbs per task in the polish (its best sequence and two restarts)."""
+    random_search: bool = False
+    """Baseline: the whole budget on random buildable designs, no refinement."""
+    max_minutes: float = 0.0
+    """Safety stop in wall minutes (0 = none); a run it cuts says so."""
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first setting out of range."""
+        for t in self.tasks:
+            get_task(t)
+        if not self.tasks:
+            raise ValueError("tasks: at least one")
+        checks = [
+            ("population", self.population >= 4, "at least 4"),
+            ("generations", self.generations is None or self.generations >= 1, "at least 1"),
+            ("specialists", (self.specialist_generations or 0) >= 0, "must be >= 0"),
+            ("budget", self.budget >= 1, "at least 1"),
+            ("worlds", self.worlds >= 0, "must be >= 0"),
+            ("ga_share", 0 < self.ga_share <= 1, "in (0, 1]"),
+            ("refine", self.refine_rounds >= 0, "must be >= 0"),
+            ("refine_candidates", self.refine_candidates >= 0, "must be >= 0"),
+            ("max_minutes", self.max_minutes >= 0, "must be >= 0"),
+        ]
+        for name, ok, want in checks:
+            if not ok:
+                raise ValueError(f"{name}: {getattr(self, name, None)!r}, {want}")
+        pick(np.zeros((1, len(self.tasks))), self.tasks, self.rule)  # a bad rule, before work
+
+    def schedule(self) -> tuple[int, int]:
+        """(specialist generations per task, multi-task generations cap)."""
+        K = len(self.tasks)
+        if self.generations is None:
+            S = SPECIALIST_GENERATIONS if self.specialist_generations is None else \
+                self.specialist_generations  # fmt: skip
+            return S, 10**9
+        S = self.specialist_generations
+        if S is None:
+            S = min(SPECIALIST_GENERATIONS, self.generations // (2 * K)) if K > 1 else 0
+        return S, max(1, self.generations - S * (K if K > 1 else 0))
+
+    def ga_config(self) -> GAConfig:
+        S, multi = self.schedule()
+        return GAConfig(population=self.population, generations=multi,
+                        loop_generations=self.loop_generations,
+                        random_search=self.random_search, specialist_generations=S)  # fmt: skip
+
+    def gene_spec(self) -> GeneSpec:
+        return GeneSpec(tasks=self.tasks, n_steps=self.n_steps,
+                        evolve_contraction=self.contraction)  # fmt: skip
+
+    def eval_config(self, seed: int) -> EvalConfig:
+        return EvalConfig(self.tasks, worlds=draw_worlds(seed, self.worlds))
+
+    @property
+    def ga_budget(self) -> int:
+        return self.budget if self.random_search else int(round(self.ga_share * self.budget))
+
+    def refine_budget(self, ga_spent: int) -> int:
+        """Rollouts the refinement may spend after a GA that spent `ga_spent`."""
+        if self.random_search or self.refine_rounds <= 0:
+            return 0
+        return int(round(ga_spent * (1 - self.ga_share) / self.ga_share))
+
+    def checked(self) -> dict:
+        """What a resumed run must share with the checkpoint's (the GA checks its own)."""
+        d = asdict(self)
+        return {k: d[k] for k in ("budget", "worlds", "ga_share")}
+
+
+class Counting:
+    """An evaluator that counts the task rollouts it is asked for (genes x tasks)."""
+
+    def __init__(self, evaluate: Callable, n_tasks: int) -> None:
+        self.evaluate, self.n_tasks, self.count = evaluate, n_tasks, 0
+
+    def __call__(self, genes, seed, tasks=None):
+        self.count += len(genes) * (self.n_tasks if tasks is None else len(tasks))
+        return self.evaluate(genes, seed, tasks)
+
+
+def pick_scales(truss: Truss, tasks: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+    """Each task's objective resolution, `enough` value and floor on truss, for pick rules."""
+    ts = [get_task(t) for t in tasks]
+    return (
+        np.array([t.resolution for t in ts]),
+        np.array([t.enough for t in ts]),
+        np.array([t.floor_for(truss) for t in ts]),
+    )
+
+
+def design_files(truss: Truss, gene: Gene, tasks: tuple[str, ...]):
+    """ChannelMap and per-task Sequences of one gene."""
+    hg = half_graph(truss)
+    con = None if gene.contraction is None else hg.expand_beams(gene.contraction, fill=1)
+    cmap = channel_map(truss, hg.expand(gene.half), con)
+    seqs = {
+        t: Sequence(gene.sequences[k], get_task(t).seconds, truss.step_seconds)
+        for k, t in enumerate(tasks)
+    }
+    return cmap, seqs
+
+
+@dataclass
+class Stops:
+    """When the search stops: a safety deadline (monotonic seconds) and whether it struck."""
+
+    deadline: float = float("inf")
+    struck: bool = False
+
+    def timed_out(self) -> bool:
+        if time.monotonic() > self.deadline:
+            self.struck = True
+        return self.struck
+
+
+@dataclass
+class Outcome:
+    """What a search ended with: the chosen front member and the refinement's log."""
+
+    chosen: int | None = None
+    refinement: list[dict] = field(default_factory=list)
+    stopped: str = ""  # "" = the budget ran out as planned; else what cut the run
+    interrupted: BaseException | None = None  # Ctrl-C or a lost cluster, re-raised by the caller
+    measures: dict | None = None  # the pick's nominal replay per task; None = nothing written
+
+
+def refine_front(
+    ga: GA, ev: Counting, cfg: SearchConfig, stops: Stops, echo: Callable[[str], None]
+) -> tuple[int, list[dict]]:
+    """Refine the GA's front within `cfg.refine_budget(ga.rollouts)` rollouts (module
+    docstring); returns the pick's index in the archive and the refinement's records."""
+    tasks = ga.spec.tasks
+    scales = pick_scales(ga.truss, tasks)
+    n_cand = cfg.refine_candidates
+    ranked = pick_order(ga.archive.F, tasks, cfg.rule, *scales).tolist()
+    firsts = [int(np.argmax(ga.archive.F[:, k])) for k in range(len(tasks))]
+    order = list(dict.fromkeys(firsts + ranked))[:n_cand]
+    floor = scales[2]
+    pose = [k for k, t in enumerate(tasks) if get_task(t).pose]
+    reached = (ga.archive.F >= floor).sum(axis=0)
+    postures = tuple(sorted(pose, key=lambda k: (reached[k], k))) if cfg.screen_share > 0 else ()
+    if postures:  # the rest of the front, nearest the scarcest posture first, may be screened
+        by_posture = np.argsort(-ga.archive.F[:, postures[0]], kind="stable").tolist()
+        order += [i for i in by_posture if i not in order]
+    records: list[dict] = []
+    start = ev.count
+    total = start + cfg.refine_budget(ga.rollouts)
+    share_end = start + cfg.candidate_share * (total - start)
+    screen_end = start + cfg.screen_share * (share_end - start)
+
+    def refine(i: int, n: int, until: float, label: str, how=refine_sequences, **kw) -> None:
+        before = ga.archive.F[i].copy()
+        gene, F, used, log = how(
+            ga.archive.genes[i], before, tasks, ev, ga.seed + n,
+            should_stop=lambda: ev.count >= until or stops.timed_out(), **kw,
+        )  # fmt: skip
+        ga.archive.genes[i], ga.archive.F[i] = gene, F
+        ga.evaluations += used
+        ga.best_ever = np.maximum(ga.best_ever, F)
+        records.extend({"candidate": n + 1, **r} for r in log)
+        pairs = "  ".join(
+            f"{t} {show_objective(t, a)}->{show_objective(t, b)}"
+            for t, a, b in zip(tasks, before, F, strict=True)
+        )
+        echo(f"{label} ({len(log)} rounds, {used} rollouts): {pairs}")
+
+    screened = []  # triage: which candidates (and other front members) hold the postures
+    for n, i in enumerate(order):
+        if n >= n_cand and (not postures or ev.count >= screen_end):
+            break
+        if postures:
+            refine(i, n, share_end, f"held states of candidate {n + 1}", how=screen_held,
+                   floor=floor, order=postures)  # fmt: skip
+        screened.append(i)
+    holds = [n for n, i in enumerate(screened) if (ga.archive.F[i, pose] >= floor[pose]).all()]
+    if postures and holds:
+        names = ", ".join(str(n + 1) for n in holds)
+        many = len(holds) > 1
+        echo(f"candidate{'s' * many} {names} of {len(screened)} reach{'es' * (not many)} every "
+             f"posture floor with a held state: only {'they are' if many else 'it is'} refined "
+             "further")  # fmt: skip
+    else:
+        if postures:
+            echo("no candidate reaches every posture floor with a held state: "
+                 f"the first {min(n_cand, len(screened))} are refined")  # fmt: skip
+        holds = list(range(min(n_cand, len(screened))))
+    for m, n in enumerate(holds):
+        until = ev.count + (share_end - ev.count) / (len(holds) - m)
+        refine(order[n], n, until, f"refined candidate {n + 1}", rounds=cfg.refine_rounds,
+               restarts=cfg.restarts, held=False, mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
+    refined = {ga.archive.genes[order[n]].key() for n in holds}
+    ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what the refined beat
+    chosen = pick(ga.archive.F, tasks, cfg.rule, *scales)
+    if ga.archive.genes[chosen].key() not in refined:
+        echo("note: the pick is a front member that was not refined")
+    if ev.count < total and not stops.timed_out():
+        refine(chosen, len(screened), total, "polished the pick", rounds=cfg.refine_rounds,
+               pairs=True, held=False, restarts=cfg.polish_restarts, starts=cfg.polish_starts,
+               mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
+        ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)
+        chosen = pick(ga.archive.F, tasks, cfg.rule, *scales)
+    return chosen, records
+
+
+def history_lines(path: Path, upto: int) -> list[str]:
+    """The history records (JSON lines) of generations 1..upto."""
+    if not path.exists():
+        return []
+    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    return [ln for ln in lines if json.loads(ln)["generation"] <= upto]
+
+
+def all_fell(h: dict) -> bool:
+    """Whether every design of a generation (its history record `h`) fell in every task it
+    was scored on: its best objective is each task's fall penalty."""
+    objectives = h["objectives"]
+    return bool(objectives) and all(bool(fell(t, o["best"])) for t, o in objectives.items())
+
+
+def fall_warning(truss: Truss, path: str, generation: int) -> str:
+    """The warning when a whole generation fell, with the settle test's verdict on the truss
+    (a truss that collapses standing makes every design fall)."""
+    from codesign.checks import settle_test
+
+    st = settle_test(truss)
+    verdict = st.problem() or f"it passes ({st.summary()})"
+    return (
+        f"warning: every design of generation {generation} fell in every task; the settle "
+        f"test of {path}: {verdict}; `truss-codesign check {path}` says what is wrong "
+        "with the truss"
+    )
+
+
+def generation_line(h: dict, total: str, dt: float) -> str:
+    """One progress line of a generation's history record."""
+    best = "  ".join(
+        f"{t} {show_objective(t, v)}" for t, v in h["best_ever"].items() if v is not None
+    )
+    phase = "" if h.get("phase", "multi-task") == "multi-task" else f" [{h['phase']}]"
+    return (
+        f"gen {h['generation']:4d}/{total}{phase}  rollouts {h.get('rollouts', 0):6d}  "
+        f"best: {best}  front {h['front']}  {dt:.1f} s"
+    )
+
+
+def run_ga(
+    ga: GA,
+    cfg: SearchConfig,
+    out: Path,
+    stops: Stops,
+    echo: Callable[[str], None],
+    on_generation: Callable[[dict], None] = lambda h: None,
+) -> str:
+    """Run the GA's generations within its share of the budget, appending to
+    out/history.jsonl and checkpointing every generation; returns "" when its share or its
+    generations are done, "max-minutes" when the safety stop cut it. KeyboardInterrupt
+    propagates (the last checkpoint is intact)."""
+    hist, ckpt = out / "history.jsonl", out / "checkpoint.json"
+    S, multi = cfg.schedule()
+    cap = "" if cfg.generations is None else str(ga.total_generations)
+    while ga.generation < ga.total_generations:
+        if ga.rollouts >= cfg.ga_budget and len(ga.archive):
+            return ""
+        if stops.timed_out():
+            return "max-minutes"
+        g0 = time.monotonic()
+        h = ga.step()
+        h["budget"] = cfg.ga_budget
+        with hist.open("a") as f:
+            f.write(json.dumps(h) + "\n")
+        atomic_write_json(ckpt, {**ga.state(), "search": cfg.checked()}, indent=None)
+        echo(generation_line(h, cap or f"{cfg.ga_budget} rollouts", time.monotonic() - g0))
+        on_generation(h)
+    return ""
+
+
+def load_checkpoint(ga: GA, cfg: SearchConfig, out: Path) -> None:
+    """Continue the run saved in out: the GA's state, its history cut to its generation."""
+    ckpt = out / "checkpoint.json"
+    d = read_json(ckpt)
+    if d.get("search", cfg.checked()) != cfg.checked():
+        raise ValueError(f"{ckpt}: made with other search settings {d['search']}; rerun "
+                         "without --resume or match them")  # fmt: skip
+    ga.load_state(d)
+    hist = out / "history.jsonl"
+    kept = history_lines(hist, ga.generation)
+    hist.write_text("".join(ln + "\n" for ln in kept))
+
+
+def write_results(
+    out: Path,
+    truss: Truss,
+    ga: GA,
+    cfg: SearchConfig,
+    rrd: bool = True,
+    chosen_index: int | None = None,
+    refinement: list[dict] | None = None,
+) -> dict:
+    """Write channels and sequences of the chosen front member (by the pick rule unless
+    given), pareto.json and evolve.rrd. Returns the chosen design's nominal float64 replay
+    measures per task."""
+    tasks = ga.spec.tasks
+    front = ga.archive
+    i = pick(front.F, tasks, cfg.rule, *pick_scales(ga.truss, tasks)) \
+        if chosen_index is None else chosen_index  # fmt: skip
+    chosen = front.genes[i]
+    cmap, seqs = design_files(truss, chosen, tasks)
+    save_channels(out / "channels.json", truss, cmap)
+    save_sequences(out / "sequences.json", truss, cmap, seqs)
+    members = []
+    for g, f in zip(front.genes, front.F, strict=True):
+        cm, sq = design_files(truss, g, tasks)
+        members.append(
+            {
+                "objectives": dict(zip(tasks, f.tolist(), strict=True)),
+                "channels": cm.channels.tolist(),
+                "contraction": None if cm.contraction is None else cm.contraction.tolist(),
+                "sequences": {t: s.pattern.astype(int).tolist() for t, s in sq.items()},
+            }
+        )
+    measures, trajs = {}, {}
+    for t in tasks:
+        trajs[t], measures[t] = replay(
+            truss, cmap.channels, seqs[t].pattern, t, contraction=cmap.contraction
+        )
+    atomic_write_json(
+        out / "pareto.json",
+        {
+            "format": PARETO_FORMAT,
+            "truss_hash": truss.hash,
+            "tasks": list(tasks),
+            "units": {t: get_task(t).units for t in tasks},
+            "objectives": f"worst over the nominal world and {cfg.worlds} perturbed ones",
+            "budget": cfg.budget,
+            "generations": ga.generation,
+            "evaluations": ga.evaluations,
+            "pick_rule": cfg.rule,
+            "chosen": i,
+            "chosen_replay": measures,
+            "refinement": refinement or [],
+            "members": members,
+        },
+    )
+    if rrd:
+        write_rrd(out / "evolve.rrd", truss, out / "history.jsonl", cmap, trajs)
+    return measures
+
+
+def write_rrd(path: Path, truss: Truss, history: Path, cmap, trajs: dict) -> None:
+    """Objective curves per generation and the chosen design performing each task."""
+    import rerun as rr
+
+    rec = rr.RecordingStream("truss-evolve")
+    rec.save(str(path))
+    for ln in history_lines(history, 10**9):
+        h = json.loads(ln)
+        rec.set_time("generation", sequence=h["generation"])
+        for t, s in h["objectives"].items():
+            rec.log(f"objectives/{t}/best", rr.Scalars(s["best"]))
+            rec.log(f"objectives/{t}/median", rr.Scalars(s["median"]))
+    try:
+        from sim.rrlog import log_ground, log_trajectory
+    except ImportError:
+        log_trajectory = None
+    if log_trajectory is not None:
+        rec.reset_time()  # replays live on their own sim_time timeline, not at a generation
+        log_ground(rec)
+        for t, traj in trajs.items():
+            log_trajectory(rec, truss, traj, cmap.channels, entity=f"replay/{t}")
+    rec.flush()
+
+
+def format_measures(task: str, m: dict[str, float]) -> str:
+    """One line of a task's physical measures."""
+    keys = ["objective", "forward_m", "heading_deg", "max_abs_heading_deg", "tilt_deg",
+            "max_tilt_deg", "drop_m", "held_drop_m", "drop_frac", "clearance_m"]  # fmt: skip
+    extra = [k for k in m if k.endswith("_error_deg") or k == "forward_m_per_min"]
+    parts = [f"{k}={m[k]:.3f}" for k in keys + extra if k in m]
+    if "objective" in m and fell(task, m["objective"]):
+        parts[0] = "objective=fell"  # the fall penalty is no score
+    parts.append("FALLEN" if m.get("fallen") else "standing")
+    return " ".join(parts)
+
+
+def run_search(
+    truss: Truss,
+    truss_path: str,
+    cfg: SearchConfig,
+    seed: int,
+    evaluate: Callable,
+    out: Path,
+    resume: bool = False,
+    rrd: bool = True,
+    echo: Callable[[str], None] = print,
+    warn: Callable[[str], None] = print,
+    interrupts: tuple[type[BaseException], ...] = (),
+) -> tuple[GA, Outcome]:
+    """The whole search into `out` (truss.json is the caller's): GA, refinement, pick and
+    the result files. Ctrl-C (and `interrupts`, a lost cluster) stop it with the last
+    generation's checkpoint intact and its pick written, no refinement; the exception is in
+    the outcome for the caller to report."""
+    ev = Counting(evaluate, len(cfg.tasks))
+    ga = GA(truss, cfg.gene_spec(), cfg.ga_config(), seed, ev)
+    ckpt, hist = out / "checkpoint.json", out / "history.jsonl"
+    if resume:
+        load_checkpoint(ga, cfg, out)
+        echo(f"resuming at generation {ga.generation} ({ga.rollouts} rollouts)")
+    else:
+        hist.write_text("")
+    stops = Stops(time.monotonic() + cfg.max_minutes * 60 if cfg.max_minutes > 0 else np.inf)
+    outcome = Outcome()
+    warned = []
+
+    def check_falls(h: dict) -> None:
+        if not warned and all_fell(h):
+            warned.append(True)
+            warn(fall_warning(truss, truss_path, h["generation"]))
+
+    try:
+        outcome.stopped = run_ga(ga, cfg, out, stops, echo, check_falls)
+    except (KeyboardInterrupt, *interrupts) as e:
+        outcome.interrupted = e
+        if ckpt.exists():  # drop the half-done generation
+            ga.load_state(read_json(ckpt))
+        else:
+            ga.archive = ga.archive.take(np.zeros(0, dtype=np.int64))
+    if not len(ga.archive):
+        return ga, outcome
+    if outcome.interrupted is None and not outcome.stopped and cfg.refine_budget(ga.rollouts):
+        snapshot = (list(ga.archive.genes), ga.archive.F.copy(), ga.evaluations)
+        try:
+            outcome.chosen, outcome.refinement = refine_front(ga, ev, cfg, stops, echo)
+            if stops.struck:
+                outcome.stopped = "max-minutes"
+        except (KeyboardInterrupt, *interrupts) as e:
+            outcome.interrupted = e
+            ga.archive.genes, ga.archive.F, ga.evaluations = snapshot
+            warn("refinement interrupted; writing the GA's pick")
+    outcome.measures = write_results(out, truss, ga, cfg, rrd, outcome.chosen,
+                                     outcome.refinement)  # fmt: skip
+    return ga, outcome
