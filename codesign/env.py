@@ -223,12 +223,16 @@ class TrussBatch:
         )
 
     def trajectory(self) -> Trajectory:
-        """The episodes so far: frames every `MEASURE_EVERY_S` and at the episode's end."""
+        """The episodes so far: frames every `MEASURE_EVERY_S` and at the episode's end.
+        The actions come one control period at a time (a policy's, or a sequence's played
+        step by step): no looped pattern, so no `cycle_s` and travel reads the last frame,
+        for a policy and for the open-loop sequence it is compared with alike."""
         return Trajectory(
             times=np.array(self.frame_times),
             positions=np.stack(self.frames),
             valves=np.stack(self.frame_valves),
             z_min=self.sim.z_min.T.astype(np.float64),
+            cycle_s=None,
         )
 
     def fine_trajectory(self) -> Trajectory:
@@ -240,6 +244,7 @@ class TrussBatch:
             positions=np.stack([f[1] for f in self.fine]),
             valves=np.stack([f[2] for f in self.fine]),
             z_min=self.sim.z_min.T.astype(np.float64),
+            cycle_s=None,
         )
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:

@@ -6,7 +6,11 @@ measures (`body_measures`) so reports and the RL reward read the same numbers:
 
 - heading and forward/lateral travel of the body group, as `sim.motion` defines them (the
   host prints the same numbers): the heading at the end and its largest magnitude over the
-  frames (`max_abs_heading_deg`), the body centroid's displacement along/across the front;
+  frames (`max_abs_heading_deg`), the body centroid's displacement along/across the front.
+  Travel (`forward_m`, `lateral_m`) is the mean displacement over the frames of the last gait
+  cycle (`Trajectory.cycle_s`, the looped pattern's period: the frames later than one cycle
+  before the end, and the last), so a rollout that ends mid-lunge is paid for the whole
+  cycle, not the lunge; without a cycle it is the last frame's (as `sim.motion.motion`);
 - tilt: angle of the tabletop's best-fit 3-D rotation from the start pose applied to the
   vertical (the standing table's tabletop is level, so this is its tilt to the horizontal),
   at the end and its largest value over the frames (`max_tilt_deg`);
@@ -18,6 +22,11 @@ measures (`body_measures`) so reports and the RL reward read the same numbers:
   (`Trajectory.z_min`); below `CONTACT_M` the body touched the ground. `fallen` is that, or the
   body tipped over by more than `FALLEN_TILT_DEG`. A fallen design scores `-fall_penalty`,
   worse than any honest score, so no objective can be won by falling or collapsing.
+
+The walking tasks (forward, turn_left) walk like a table: the tabletop stays within
+`WALK_LEVEL_LIMIT_DEG` of level at every frame (`max_tilt_deg`). Tilt costs per degree from
+`WALK_LEVEL_MARGIN_DEG` below the limit (a gradient and a margin for a search); beyond the limit
+the score drops below the task's floor, so pick rules and floors see no walk (`_level_kept`).
 
 Register a new task with `register_task(Task(...))`; the GA looks tasks up by name only.
 """
@@ -81,20 +90,25 @@ def tilt_of(ref: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 def body_measures(truss: Truss, traj: Trajectory, hold_s: float = 0.0) -> Measures:
     """Physical measures (B,) of every design's rollout, shared by all tasks; the `held_*`
-    ones over the frames of the last `hold_s` seconds (the last frame alone when 0)."""
+    ones over the frames of the last `hold_s` seconds (the last frame alone when 0), travel
+    over the frames of the last `traj.cycle_s` (the last frame alone when None)."""
     pos = np.asarray(traj.positions, dtype=np.float64)  # (T, B, V, 3)
     start, end = pos[0], pos[-1]
     body, top = body_nodes(truss), top_nodes(truss)
+    times = np.asarray(traj.times, dtype=np.float64)
 
     headings = headings_deg(truss, pos)  # (T, B)
     heading = headings[-1]
-    forward, lateral = travel_m(truss, start, end)
+    cycle = np.zeros(len(times), dtype=bool)
+    if traj.cycle_s is not None:  # one frame per phase of the last cycle
+        cycle = times > times[-1] - traj.cycle_s + 1e-9
+    cycle[-1] = True
+    forward, lateral = np.mean([travel_m(truss, start, p) for p in pos[cycle]], axis=0)
 
     h0 = start[:, top, 2].mean(axis=1)
     h1 = end[:, top, 2].mean(axis=1)
     tilts = tilt_of(np.broadcast_to(start[None][:, :, top], pos[:, :, top].shape), pos[:, :, top])
     tilt = tilts[-1]
-    times = np.asarray(traj.times, dtype=np.float64)
     held = times >= times[-1] - hold_s - 1e-9
     drops = h0[None] - pos[held][:, :, top, 2].mean(axis=2)
     body_tilt = tilt_of(start[:, body], end[:, body]) if len(body) >= 3 else np.zeros_like(h0)
@@ -216,11 +230,30 @@ FORWARD_SECONDS = 24.0  # the forward task's rollout
 FORWARD_FLOOR_M_PER_MIN = 0.5  # a walk slower than this does not count as walking
 LOWER_FLOOR_FRAC = 0.2  # lowering less than this fraction of the standing height does not count
 HOLD_SECONDS = 2.0  # a posture (lower, tilt) counts only when held over the rollout's last 2 s
+WALK_LEVEL_LIMIT_DEG = 10.0  # forward and turn_left keep the tabletop this close to level
+WALK_LEVEL_MARGIN_DEG = 2.0  # their tilt cost starts this far below the limit
+FORWARD_LEVEL_COST_M_PER_DEG = 0.05  # forward score lost per degree of tilt beyond the slack
+TURN_LEVEL_COST_DEG_PER_DEG = 1.0  # turn score lost per degree of tilt beyond the slack
 
 
 def standing_height(truss: Truss) -> float:
     """Mean height of the top joints in the settled standing pose (m)."""
     return float(settled_start(truss)[top_nodes(truss), 2].mean())
+
+
+def _level_kept(
+    score: np.ndarray, max_tilt: np.ndarray, limit: float, cost: float, floor: float,
+    resolution: float, fall_penalty: float,
+) -> np.ndarray:  # fmt: skip
+    """A walk's `score` (B,) with its tabletop kept level: less `cost` per degree of the
+    largest tilt beyond `limit - WALK_LEVEL_MARGIN_DEG`; a walk tilting beyond `limit` does not
+    do the task, so its score is capped one `resolution` below `floor` and loses `cost` more
+    per degree beyond the limit. That never takes it below -fall_penalty / 2 (unless the
+    costed score already was), so `fell` never mistakes it for a fall."""
+    s = score - cost * np.maximum(max_tilt - (limit - WALK_LEVEL_MARGIN_DEG), 0.0)
+    over = np.minimum(s, floor - resolution) - cost * (max_tilt - limit)
+    over = np.maximum(over, np.minimum(s, -fall_penalty / 2))
+    return np.where(max_tilt > limit, over, s)
 
 
 def _forward_score(m: Measures) -> np.ndarray:
@@ -233,23 +266,67 @@ def _lower_score(m: Measures) -> np.ndarray:
     return m["held_drop_m"] - LEVEL_COST_M_PER_DEG * off_level
 
 
+def forward_task(
+    level_limit_deg: float = WALK_LEVEL_LIMIT_DEG, name: str = "forward",
+    seconds: float = FORWARD_SECONDS,
+) -> Task:  # fmt: skip
+    """Walk along the truss's front keeping its heading and the tabletop within
+    `level_limit_deg` of level; objective in metres (see `_forward_score`, `_level_kept`).
+    The floor is `FORWARD_FLOOR_M_PER_MIN` over the rollout."""
+    floor_m = FORWARD_FLOOR_M_PER_MIN * seconds / 60.0
+    resolution, fall_penalty, cost = 0.01, 5.0, FORWARD_LEVEL_COST_M_PER_DEG
+
+    def score(m: Measures) -> np.ndarray:
+        s = _forward_score(m)
+        return _level_kept(s, m["max_tilt_deg"], level_limit_deg, cost, floor_m, resolution,
+                           fall_penalty)  # fmt: skip
+
+    return Task(
+        name=name,
+        seconds=seconds,
+        description="walk along the truss's front keeping its heading and the tabletop within "
+        f"{level_limit_deg:g} degrees of level; score = metres forward (averaged over the last "
+        f"cycle of a looped sequence) minus {HEADING_COST_M_PER_DEG} m per degree of the largest heading drift beyond "
+        f"{HEADING_SLACK_DEG:g} and {cost} m per degree of the largest tabletop tilt beyond "
+        f"{level_limit_deg - WALK_LEVEL_MARGIN_DEG:g}; a tilt beyond {level_limit_deg:g} "
+        f"scores below the floor ({floor_m:g} m)",
+        score=score,
+        units="m",
+        resolution=resolution,
+        floor=lambda truss: floor_m,
+        fall_penalty=fall_penalty,
+        extra=lambda m: {"forward_m_per_min": m["forward_m"] * 60.0 / m["duration_s"]},
+    )
+
+
 def turn_task(
     target_deg: float = 90.0, name: str = "turn_left", seconds: float = 36.0,
-    tolerance_deg: float = 10.0,
+    tolerance_deg: float = 10.0, level_limit_deg: float = WALK_LEVEL_LIMIT_DEG,
 ) -> Task:  # fmt: skip
-    """Turn in place to `target_deg` (positive = left); objective = -|heading error| in deg.
-    Picking counts errors below half the tolerance as equally good (a margin for the
-    world not being the nominal one)."""
+    """Turn in place to `target_deg` (positive = left) keeping the tabletop within
+    `level_limit_deg` of level; objective = -|heading error| in deg, less the tilt cost of
+    `_level_kept`. Picking counts errors below half the tolerance as equally good (a margin
+    for the world not being the nominal one)."""
+    resolution, fall_penalty, cost = 1.0, 720.0, TURN_LEVEL_COST_DEG_PER_DEG
+
+    def score(m: Measures) -> np.ndarray:
+        return _level_kept(-m["turn_error_deg"], m["max_tilt_deg"], level_limit_deg, cost,
+                           -tolerance_deg, resolution, fall_penalty)  # fmt: skip
+
     return Task(
         enough=-tolerance_deg / 2,
         floor=lambda truss: -tolerance_deg,
         name=name,
         seconds=seconds,
-        description=f"turn {target_deg:g} degrees {'left' if target_deg >= 0 else 'right'}",
-        score=lambda m: -m["turn_error_deg"],
+        description=f"turn {target_deg:g} degrees {'left' if target_deg >= 0 else 'right'} "
+        f"keeping the tabletop within {level_limit_deg:g} degrees of level; score = minus the "
+        f"heading error minus {cost:g} degree per degree of the largest tabletop tilt beyond "
+        f"{level_limit_deg - WALK_LEVEL_MARGIN_DEG:g}; a tilt beyond {level_limit_deg:g} scores "
+        f"below the floor ({-tolerance_deg:g} deg)",
+        score=score,
         units="deg",
-        resolution=1.0,
-        fall_penalty=720.0,
+        resolution=resolution,
+        fall_penalty=fall_penalty,
         extra=lambda m: {"turn_error_deg": np.abs(m["heading_deg"] - target_deg)},
     )
 
@@ -283,21 +360,7 @@ def tilt_task(
     )
 
 
-register_task(
-    Task(
-        name="forward",
-        seconds=FORWARD_SECONDS,
-        description="walk along the truss's front keeping its heading; score = metres forward "
-        f"minus {HEADING_COST_M_PER_DEG} m per degree of the largest heading drift beyond "
-        f"{HEADING_SLACK_DEG:g}",
-        score=_forward_score,
-        units="m",
-        resolution=0.01,
-        floor=lambda truss: FORWARD_FLOOR_M_PER_MIN * FORWARD_SECONDS / 60.0,
-        fall_penalty=5.0,
-        extra=lambda m: {"forward_m_per_min": m["forward_m"] * 60.0 / m["duration_s"]},
-    )
-)
+register_task(forward_task())
 register_task(turn_task())
 register_task(
     Task(

@@ -432,12 +432,18 @@ class Simulator:
 
 @dataclass
 class Trajectory:
-    """A recorded rollout: `positions[t, b]` is design b's joints (V, 3) at `times[t]`."""
+    """A recorded rollout: `positions[t, b]` is design b's joints (V, 3) at `times[t]`.
+
+    `cycle_s` is the period of the looped valve pattern played (None when nothing looped:
+    a policy's actions, a hand-built or recorded trajectory). Travel is read over the frames
+    of the last cycle, so that a rollout ending mid-stride is paid for its whole gait cycle
+    rather than its last lunge (`codesign.tasks.body_measures`)."""
 
     times: np.ndarray  # (T,) s
     positions: np.ndarray  # (T, B, V, 3) m
     valves: np.ndarray  # (T, B, C) bool, the valve state during the interval ending at times[t]
     z_min: np.ndarray  # (B, V) lowest height each joint reached, m
+    cycle_s: float | None = None  # period of the looped pattern, s; None: no cycle
 
     @property
     def final(self) -> np.ndarray:
@@ -454,7 +460,8 @@ def rollout(
 ) -> Trajectory:
     """Play valve patterns (B, S, C) bool, looping, for `seconds` from the simulator's current
     state; each pattern row is held for `step_seconds` (default: the truss's). Records the state
-    every `record_every_s` (default: once per pattern row) and at the start."""
+    every `record_every_s` (default: once per pattern row) and at the start. The trajectory's
+    `cycle_s` is the pattern's period, rows x `step_seconds`."""
     pat = np.asarray(patterns, dtype=bool)
     if pat.ndim == 2:
         pat = np.broadcast_to(pat, (sim.B, *pat.shape))
@@ -486,6 +493,7 @@ def rollout(
         positions=np.stack(frames),
         valves=np.stack(valves),
         z_min=sim.z_min.T.astype(np.float64),
+        cycle_s=float(pat.shape[1] * step_s),
     )
 
 

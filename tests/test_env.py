@@ -152,6 +152,7 @@ def test_shaped_return_equals_terminal_reward_and_the_rollout_objective() -> Non
     sim = Simulator(SMALL, SMALL_CH[None])
     sim.reset(settled_start(SMALL))
     traj = rollout(sim, pattern[None], 6.0, step_seconds=1.0)
+    traj.cycle_s = None  # the env plays actions, no looped pattern: travel at the last frame
     expect = float(FORWARD.objective(SMALL, traj)[0])
     assert returns["terminal"] == pytest.approx(expect, rel=1e-6, abs=1e-7)
     assert returns["shaped"] == pytest.approx(expect, rel=1e-5, abs=1e-6)

@@ -6,15 +6,21 @@ import numpy as np
 import pytest
 
 from codesign.tasks import (
+    FORWARD_LEVEL_COST_M_PER_DEG,
     HEADING_COST_M_PER_DEG,
     LEVEL_COST_M_PER_DEG,
     LEVEL_SLACK_DEG,
     TASKS,
+    TURN_LEVEL_COST_DEG_PER_DEG,
+    WALK_LEVEL_LIMIT_DEG,
     Task,
     body_measures,
+    fell,
+    forward_task,
     get_task,
     register_task,
     top_nodes,
+    turn_task,
 )
 from sim.engine import Simulator, Trajectory, rollout, settled_start
 from sim.motion import yaw_deg
@@ -24,14 +30,16 @@ TABLE = load_truss("examples/table.json")
 START = settled_start(TABLE)
 
 
-def _traj(frames: list[np.ndarray]) -> Trajectory:
-    """A trajectory of one or more designs from (B, V, 3) frames, z_min from the frames."""
+def _traj(frames: list[np.ndarray], cycle_s: float | None = None) -> Trajectory:
+    """A trajectory of one or more designs from (B, V, 3) frames over 24 s, z_min from the
+    frames."""
     pos = np.stack([np.asarray(f, dtype=np.float64) for f in frames])
     return Trajectory(
         times=np.linspace(0.0, 24.0, len(frames)),
         positions=pos,
         valves=np.zeros((len(frames), pos.shape[1], TABLE.n_channels), dtype=bool),
         z_min=pos[..., 2].min(axis=0),
+        cycle_s=cycle_s,
     )
 
 
@@ -225,3 +233,71 @@ def test_kept_heading_and_level_count_the_worst_moment_not_just_the_end() -> Non
     assert m["tilt_deg"][0] == pytest.approx(0.0, abs=1e-6)
     assert m["max_tilt_deg"][0] == pytest.approx(20.0)
     assert m["score"][0] == pytest.approx(0.1 - LEVEL_COST_M_PER_DEG * (20.0 - LEVEL_SLACK_DEG))
+
+
+def test_walks_keep_the_tabletop_level_at_every_frame() -> None:
+    """A walk (1 m forward, or the 90 degree turn) whose tabletop tips 9 degrees at one frame
+    pays the per-degree cost beyond the slack (8) and still does the task; at 12 degrees, past
+    the limit, it scores below the task's floor, honest and above the fall penalty."""
+    assert WALK_LEVEL_LIMIT_DEG == 10.0
+    forward, turn = get_task("forward"), get_task("turn_left")
+    end_f = (START + [1.0, 0, 0])[None]
+    end_t = _rot_z(START, 90.0)[None]
+    for deg in (9.0, 12.0):
+        tipped = _tilt_top(deg)[None]
+        tr_f = _traj([START[None], tipped, end_f])
+        tr_t = _traj([START[None], _rot_z(_tilt_top(deg), 45.0)[None], end_t])
+        m = forward.measure(TABLE, tr_f)
+        assert m["max_tilt_deg"][0] == pytest.approx(deg, abs=1e-6) and not m["fallen"][0]
+        obj_f = forward.objective(TABLE, tr_f)[0]
+        obj_t = turn.objective(TABLE, tr_t)[0]
+        if deg < WALK_LEVEL_LIMIT_DEG:
+            assert obj_f == pytest.approx(1.0 - FORWARD_LEVEL_COST_M_PER_DEG * 1.0)
+            assert obj_t == pytest.approx(-TURN_LEVEL_COST_DEG_PER_DEG * 1.0, abs=1e-6)
+            assert obj_f > forward.floor_for(TABLE) and obj_t > turn.floor_for(TABLE)
+        else:  # capped one resolution below the floor, less the cost beyond the limit
+            assert obj_f == pytest.approx(0.2 - 0.01 - FORWARD_LEVEL_COST_M_PER_DEG * 2.0)
+            assert obj_t == pytest.approx(-10.0 - 1.0 - TURN_LEVEL_COST_DEG_PER_DEG * 2.0)
+            assert obj_f < forward.floor_for(TABLE) and obj_t < turn.floor_for(TABLE)
+        assert not fell("forward", obj_f) and not fell("turn_left", obj_t)
+    # The limit is a parameter; beyond it a score never reaches the fall penalty.
+    loose = forward_task(level_limit_deg=15.0, name="_loose")
+    assert loose.objective(TABLE, tr_f)[0] == pytest.approx(1.0)
+    assert turn_task(level_limit_deg=15.0).objective(TABLE, tr_t)[0] == pytest.approx(0.0, abs=1e-6)
+    flat = _traj([START[None], _tilt_top(70.0)[None], START[None]])
+    for name in ("forward", "turn_left"):
+        t = get_task(name)
+        obj = t.objective(TABLE, flat)[0]
+        assert -t.fall_penalty < obj < t.floor_for(TABLE) and not fell(name, obj), name
+
+
+def test_a_fallen_walker_still_scores_exactly_the_fall_penalty() -> None:
+    low = _tilt_top(12.0)
+    low[0, 2] = 0.0005  # and a body joint touched the ground
+    tr = _traj([START[None], low[None], (START + [1.0, 0, 0])[None]])
+    for name in ("forward", "turn_left"):
+        obj = get_task(name).objective(TABLE, tr)[0]
+        assert obj == -get_task(name).fall_penalty and fell(name, obj), name
+
+
+def test_travel_is_averaged_over_the_last_gait_cycle() -> None:
+    """A walk 1 m forward whose last frame lunges 0.3 m further: with a 3 s cycle the last
+    cycle's frames (21.25 .. 24 s, one per 0.25 s phase) share the lunge, without a cycle the
+    last frame takes it all."""
+    frames = [START[None] + [x, 0, 0] for x in np.linspace(0.0, 1.0, 96)]
+    frames.append(START[None] + [1.3, 0.1, 0])  # 97 frames, 0.25 s apart
+    cycled = body_measures(TABLE, _traj(frames, cycle_s=3.0))
+    window = [1.0 * k / 95 for k in range(84, 96)][1:] + [1.3]  # 12 frames, the last the lunge
+    assert len(window) == 12
+    assert cycled["forward_m"][0] == pytest.approx(np.mean(window))
+    assert cycled["forward_m"][0] < 1.0  # the lunge is paid for its twelfth only
+    assert cycled["lateral_m"][0] == pytest.approx(0.1 / 12)
+    last = body_measures(TABLE, _traj(frames))
+    assert last["forward_m"][0] == pytest.approx(1.3) and last["lateral_m"][0] == pytest.approx(0.1)
+
+
+def test_rollout_records_its_pattern_cycle() -> None:
+    sim = Simulator(TABLE, np.tile(np.arange(TABLE.n_beams) % 6, (1, 1)), dtype=np.float32)
+    sim.reset(START)
+    pat = np.zeros((1, 4, TABLE.n_channels), dtype=bool)
+    assert rollout(sim, pat, 2.0, step_seconds=0.5).cycle_s == pytest.approx(2.0)
