@@ -47,7 +47,13 @@ from codesign.refine import refine_sequences, screen_held
 from codesign.symmetry import half_graph
 from codesign.tasks import fell, get_task, show_objective
 from codesign.worlds import draw_worlds
-from export.design_files import Sequence, channel_map, save_channels, save_sequences
+from export.design_files import (
+    Sequence,
+    channel_map,
+    save_channels,
+    save_design_truss,
+    save_sequences,
+)
 from sim.jsonio import atomic_write_json, read_json
 from sim.truss import Truss
 
@@ -248,6 +254,8 @@ def refine_front(
     screen_end = start + cfg.screen_share * (share_end - start)
 
     def refine(i: int, n: int, until: float, label: str, how=refine_sequences, **kw) -> None:
+        if "restarts" in kw:  # restarts are one batch per task: no more than half the share
+            kw["restarts"] = int(min(kw["restarts"], max(2, (until - ev.count) // (2 * len(tasks)))))
         before = ga.archive.F[i].copy()
         gene, F, used, log = how(
             ga.archive.genes[i], before, tasks, ev, ga.seed + n,
@@ -494,8 +502,8 @@ def run_search(
     warn: Callable[[str], None] = print,
     interrupts: tuple[type[BaseException], ...] = (),
 ) -> tuple[GA, Outcome]:
-    """The whole search into `out` (truss.json is the caller's): GA, refinement, pick and
-    the result files. Ctrl-C (and `interrupts`, a lost cluster) stop it with the last
+    """The whole search into `out`: GA, refinement, pick and the result files, and
+    out/truss.json (the folder is self-contained: later commands find the truss there). Ctrl-C (and `interrupts`, a lost cluster) stop it with the last
     generation's checkpoint intact and its pick written, no refinement; the exception is in
     the outcome for the caller to report."""
     ev = Counting(evaluate, len(cfg.tasks))
@@ -506,6 +514,7 @@ def run_search(
         echo(f"resuming at generation {ga.generation} ({ga.rollouts} rollouts)")
     else:
         hist.write_text("")
+    save_design_truss(out, truss)  # after the checkpoint's check: a refused resume keeps it
     stops = Stops(time.monotonic() + cfg.max_minutes * 60 if cfg.max_minutes > 0 else np.inf)
     outcome = Outcome()
     warned = []

@@ -28,8 +28,8 @@ from codesign.cluster import (  # noqa: E402
     WorkerMismatch,
     parse_scheduler,
 )
-from codesign.commands import evolve as evolve_cmd  # noqa: E402
 from codesign.evaluate import EvalConfig, Evaluator  # noqa: E402
+from codesign.ga import GA  # noqa: E402
 from codesign.gene import Gene, GeneSpec, random_gene  # noqa: E402
 from codesign.symmetry import half_graph  # noqa: E402
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task  # noqa: E402
@@ -68,7 +68,7 @@ def local_cluster():
         yield lc, client
 
 
-def _run_evolve(out: Path, *extra: str, gens: int = 3):
+def _run_evolve(out: Path, *extra: str, gens: int = 6):
     """One evolve run of the small truss through the CLI; returns click's Result."""
     _register()
     args = ["evolve", SMALL_PATH, "--tasks", ",".join(TASK_NAMES), "--population", "6",
@@ -170,7 +170,7 @@ def _when_busy(scheduler, action, timeout: float = 30.0) -> threading.Thread:
 def _on_call(monkeypatch, n: int, hook) -> None:
     """Call hook() when the GA starts its n-th evaluation (a generation's first)."""
     calls = {"n": 0}
-    real = evolve_cmd.GA._evaluate
+    real = GA._evaluate
 
     def wrapped(self, genes, only=None):
         calls["n"] += 1
@@ -178,7 +178,7 @@ def _on_call(monkeypatch, n: int, hook) -> None:
             hook()
         return real(self, genes, only)
 
-    monkeypatch.setattr(evolve_cmd.GA, "_evaluate", wrapped)
+    monkeypatch.setattr(GA, "_evaluate", wrapped)
 
 
 @pytest.mark.slow

@@ -83,8 +83,7 @@ def test_a_generation_that_all_fell_is_a_warning_and_a_fall_prints_as_fell(tmp_p
 
 
 def test_no_posture_phase_without_a_posture_task(tmp_path):
-    brief = ["--specialists", "0", "--refine", "1", "--refine-candidates", "1",
-             "--max-minutes", "0.1", *FAST]  # fmt: skip
+    brief = ["--specialists", "0", "--refine", "1", "--refine-candidates", "1", *FAST]
     r = _evolve(Path("examples/small.json"), tmp_path / "run", "--tasks", "forward", *brief)
     assert r.returncode == 0, r.stderr
     assert "refined candidate 1" in r.stdout

@@ -11,9 +11,9 @@ from click.testing import CliRunner
 
 from codesign.commands import evolve as evolve_cmd
 from codesign.evaluate import EvalConfig, Evaluator
-from codesign.ga import GA, GAConfig, Pool, floor_shortfall, pick, pick_order
-from codesign.gene import Gene, GeneSpec, random_gene
-from codesign.symmetry import half_graph
+from codesign.ga import GA, GAConfig, pick, pick_order
+from codesign.gene import Gene, GeneSpec
+from codesign.search import format_measures
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task
 from export.design_files import load_channels, load_sequences
 from sim.symmetry import channel_problems
@@ -248,38 +248,6 @@ def test_specialist_phase_runs_each_task_alone_then_seeds_the_first_loop() -> No
     assert ga.specialist_total == 6
 
 
-def test_a_task_below_its_floor_keeps_its_specialists_longer() -> None:
-    """After S generations a task whose best is below its floor goes on alone, up to
-    `specialist_extra` more, and stops the moment its best reaches the floor; the others
-    take S. A resumed run continues the extension exactly."""
-    reach_at = 4  # turn's specialists reach its floor (-10 deg) from their 4th generation on
-
-    def ev(genes, seed, tasks=TASK_NAMES):
-        out = np.tile([0.3, -20.0, -1.0], (len(genes), 1))
-        if ev.turn_calls >= reach_at:
-            out[:, 1] = -5.0
-        ev.turn_calls += tasks == ("_ga_turn",)
-        return out[:, [TASK_NAMES.index(t) for t in tasks]]
-
-    spec = GeneSpec(tasks=TASK_NAMES, n_steps=2)
-    for extra, turn_gens in ((0, 2), (1, 3), (9, 5)):
-        ev.turn_calls = 0
-        cfg = GAConfig(population=6, generations=2, loop_generations=2, specialist_generations=2,
-                       specialist_extra=extra, reuse=False)  # fmt: skip
-        ga = GA(SMALL, spec, cfg, 0, ev)
-        assert ga.total_generations == 8
-        phases = []
-        while ga.generation < ga.total_generations:
-            if len(phases) == 4:  # resume once, where the extension begins
-                again = GA(SMALL, spec, cfg, 0, ev)
-                again.load_state(json.loads(json.dumps(ga.state())))
-                ga = again
-            phases.append(ga.step()["phase"])
-        want = ["specialist:_ga_forward"] * 2 + ["specialist:_ga_turn"] * turn_gens
-        assert phases == want + ["specialist:_ga_tilt"] * 2 + ["multi-task"] * 2
-        assert ga.specialist_total == 4 + turn_gens
-
-
 def test_specialist_phase_is_off_for_one_task_and_random_search() -> None:
     one = GA(SMALL, GeneSpec(tasks=("x",), n_steps=2), GAConfig(specialist_generations=5), 0,
              _fake_objectives)  # fmt: skip
@@ -297,10 +265,10 @@ def _invoke(args: list[str]):
 
 
 def _args(out: Path, gens: int, specialists: int = 0) -> list[str]:
-    return ["--tasks", ",".join(TASK_NAMES), "--population", "6", "--generations", str(gens),
+    total = gens + len(TASK_NAMES) * specialists  # --generations counts the specialist phase too
+    return ["--tasks", ",".join(TASK_NAMES), "--population", "6", "--generations", str(total),
             "--loop", "2", "--steps", "2", "--workers", "1", "--refine", "1",
-            "--specialists", str(specialists), "--specialist-extra", "0",
-            "--out", str(out)]  # fmt: skip
+            "--specialists", str(specialists), "--out", str(out)]  # fmt: skip
 
 
 def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
@@ -335,24 +303,9 @@ def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
     assert a["members"] == b["members"] and a["evaluations"] == b["evaluations"]
 
 
-def test_evolve_layout_moves_log_their_rounds_and_the_pick_is_real(tmp_path: Path) -> None:
-    out = tmp_path / "run"
-    r = _invoke([*_args(out, 2), "--layout-moves", "--no-rrd"])
-    assert r.exit_code == 0, r.output
-    assert "moved the pick's layout" in r.output
-    pareto = json.loads((out / "pareto.json").read_text())
-    rounds = [x for x in pareto["refinement"] if "layout_round" in x]
-    assert rounds and all(x["neighbours"] > 0 for x in rounds)
-    cmap = load_channels(out / "channels.json", SMALL)  # a moved layout is still buildable
-    assert channel_problems(SMALL, cmap.channels) == []
-    plain = tmp_path / "plain"
-    r = _invoke([*_args(plain, 2), "--no-rrd"])
-    assert "moved the pick's layout" not in r.output
-
-
 def test_ctrl_c_keeps_the_last_generation(tmp_path: Path, monkeypatch) -> None:
     calls = {"n": 0}
-    real = evolve_cmd.GA._evaluate
+    real = GA._evaluate
 
     def interrupting(self, genes):  # Ctrl-C in the third generation's evaluation
         calls["n"] += 1
@@ -360,7 +313,7 @@ def test_ctrl_c_keeps_the_last_generation(tmp_path: Path, monkeypatch) -> None:
             raise KeyboardInterrupt
         return real(self, genes)
 
-    monkeypatch.setattr(evolve_cmd.GA, "_evaluate", interrupting)
+    monkeypatch.setattr(GA, "_evaluate", interrupting)
     out = tmp_path / "run"
     r = CliRunner().invoke(evolve_cmd.evolve, [SMALL_PATH, *_args(out, 5), "--no-rrd"])
     assert r.exit_code == 130
@@ -386,7 +339,7 @@ def test_simulate_replays_a_designed_task(tmp_path: Path) -> None:
     assert f"objective {replayed:.4g} deg" in r.output
     for task in TASK_NAMES:  # every measure as evolve replayed it (same frames: largest tilt...)
         r = CliRunner().invoke(cli, [*args[:-1], task], catch_exceptions=False)
-        line = evolve_cmd.format_measures(task, pareto["chosen_replay"][task])
+        line = format_measures(task, pareto["chosen_replay"][task])
         assert "  " + line in r.output.splitlines(), (task, line, r.output)
     bad = CliRunner().invoke(cli, [*args[:-1], "fly"])
     assert bad.exit_code != 0 and "no sequence for 'fly'" in bad.output
@@ -504,221 +457,6 @@ def test_pair_flips_go_in_random_batches_and_the_first_batch_with_a_better_one_w
     assert len(positions) > 1  # the order is random: the winner is not always in one batch
 
 
-def _distinct_layouts(ga: GA, n: int) -> list[Gene]:
-    genes, seen = [], set()
-    while len(genes) < n:  # n layouts, no two alike
-        g = ga._random(1)[0]
-        if g.half.tobytes() not in seen:
-            seen.add(g.half.tobytes())
-            genes.append(g)
-    return genes
-
-
-def test_only_candidates_that_hold_the_postures_are_refined_further() -> None:
-    from collections import Counter
-
-    spec = GeneSpec(tasks=("forward", "lower"), n_steps=2)
-    ga = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)
-    genes = _distinct_layouts(ga, 6)
-    holders = {genes[1].half.tobytes(), genes[4].half.tobytes()}  # only they can lower
-    calls: Counter = Counter()
-
-    def fake(gs, seed, tasks):  # forward: bits set; lower: 1 m when held on a holder layout
-        out = []
-        for g in gs:
-            calls[g.half.tobytes(), tasks[0]] += 1
-            seq = g.sequences[0]
-            if tasks[0] == "forward":
-                out.append(float(seq.sum()))
-            else:
-                out.append(float((seq == seq[0]).all() and g.half.tobytes() in holders))
-        return np.array(out, dtype=np.float64)[:, None]
-
-    for g in genes:  # none lowers with the sequence it came with
-        g.sequences[1] = False
-        g.sequences[1][0, 0] = True
-    F = np.array([[fake([Gene(g.half, g.sequences[k : k + 1])], None, (t,))[0, 0]
-                   for k, t in enumerate(spec.tasks)] for g in genes])  # fmt: skip
-    assert (F[:, 1] == 0).all() and get_task("lower").floor_for(SMALL) < 1.0
-    ga.archive = Pool(genes, F)
-    before, used = dict(calls), ga.evaluations
-    chosen, log = evolve_cmd._refine(ga, fake, "worst-rank", 3, 6, np.inf)
-    n_held = 2**SMALL.n_channels
-    for g in genes:
-        key = g.half.tobytes()
-        new_calls = {t: calls[key, t] - before.get((key, t), 0) for t in spec.tasks}
-        if key in holders:  # held states, then restarts and climbing
-            assert new_calls["forward"] >= evolve_cmd.RESTARTS
-        else:  # the held states alone
-            assert new_calls == {"forward": 0, "lower": n_held}
-    assert ga.archive.genes[chosen].half.tobytes() in holders
-    assert ga.archive.F[chosen, 1] == 1.0
-    assert [r["candidate"] for r in log if "held_state" in r] == list(range(1, 7))
-    assert ga.evaluations - used == sum(calls.values()) - sum(before.values())
-
-
-def test_the_triage_screens_the_rest_of_the_front_scarcest_posture_first() -> None:
-    from collections import Counter
-
-    spec = GeneSpec(tasks=("forward", "lower", "tilt"), n_steps=2)
-    ga = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)
-    genes = _distinct_layouts(ga, 8)
-    floor = get_task("lower").floor_for(SMALL)
-    own = {g.half.tobytes(): floor * j / 10 for j, g in enumerate(genes)}  # all short of it
-    holders = {genes[2].half.tobytes(), genes[6].half.tobytes()}
-    calls: Counter = Counter()
-
-    def fake(gs, seed, tasks):  # lowering held on a holder: 1 m; tilt always within 1 deg
-        out = []
-        for g in gs:
-            key, seq = g.half.tobytes(), g.sequences[0]
-            calls[key, tasks[0]] += 1
-            held = bool((seq == seq[0]).all())
-            out.append({"forward": float(seq.sum()), "tilt": -1.0,
-                        "lower": 1.0 if held and key in holders else own[key]}[tasks[0]])  # fmt: skip
-        return np.array(out, dtype=np.float64)[:, None]
-
-    F = np.array([[float(g.half.tobytes() == genes[0].half.tobytes()), own[g.half.tobytes()], -1.0]
-                  for g in genes])  # fmt: skip
-    ga.archive = Pool(genes, F)
-    chosen, log = evolve_cmd._refine(ga, fake, "worst-rank", 3, 2, np.inf)  # two candidates
-    n_held = 2**SMALL.n_channels
-    screened = [r["candidate"] for r in log if "held_state" in r and r["held_state"] == "lower"]
-    assert len(screened) == 8  # no time limit: the whole front
-    for g in genes:
-        key = g.half.tobytes()
-        if key not in holders:  # lowering is the scarce posture: tilt is never tried
-            assert (calls[key, "lower"], calls[key, "tilt"], calls[key, "forward"]) == (
-                n_held,
-                0,
-                0,
-            )
-        else:
-            assert calls[key, "tilt"] >= n_held and calls[key, "forward"] >= evolve_cmd.RESTARTS
-    assert ga.archive.genes[chosen].half.tobytes() in holders and ga.archive.F[chosen, 1] == 1.0
-
-
-def test_nearest_orders_designs_short_of_a_floor_by_how_short() -> None:
-    tasks = ("a", "b")
-    floor = np.array([0.5, -10.0])
-    F = np.array([[2.0, -9.0], [1.0, -20.0], [0.1, -1.0], [0.9, -11.0], [0.95, -11.0]])
-    # shortfalls: 0 (meets both), 1 (b: 10 of 10), 0.8 (a: 0.4 of 0.5), 0.1, 0.1
-    order = pick_order(F, tasks, floor=floor, nearest=True).tolist()
-    assert order == [0, 4, 3, 2, 1]  # 4 before 3: the rule's order (better on a)
-    # none reaching both: X is 0.05 short on b, Y 0.1 on a, Z 0.6 on a
-    G = np.array([[1.0, -10.5], [0.45, -1.0], [0.2, -2.0]])
-    assert pick_order(G, tasks, floor=floor).tolist() == [1, 0, 2]  # Y's worst rank is best
-    assert pick_order(G, tasks, floor=floor, nearest=True).tolist() == [0, 1, 2]
-    assert pick(G, tasks, floor=floor, nearest=True) == 0
-    assert pick_order(F, tasks, nearest=True).tolist() == pick_order(F, tasks).tolist()
-
-
-def test_improves_sees_objectives_as_the_pick_rules_do() -> None:
-    from codesign.ga import improves
-
-    res, enough = np.array([0.01, 1.0]), np.array([np.inf, -2.5])
-    cur = np.array([0.50, -6.0])
-    cands = np.array([
-        [0.52, -6.0],   # better forward, same turn: improves
-        [0.502, -6.0],  # forward better by less than its resolution: not
-        [0.60, -7.0],   # a trade: not
-        [0.50, -1.0],   # turn better: improves
-        [0.50, -6.0],   # equal: not
-    ])  # fmt: skip
-    assert improves(cands, cur, res, enough).tolist() == [True, False, False, True, False]
-    # past `enough` a better turn is no better
-    assert not improves(np.array([[0.5, -0.1]]), np.array([0.5, -2.0]), res, enough)[0]
-    # a floor the current reaches must stay reached, even where the rounded view cannot tell
-    floor = np.array([0.5, -10.0])
-    assert improves(np.array([[0.5, -5.0]]), cur, res, enough, floor)[0]
-    assert not improves(np.array([[0.498, -5.0]]), cur, res, enough, floor)[0]
-    # one the current misses need not be reached
-    assert improves(np.array([[0.6, -20.0]]), np.array([0.5, -20.0]), res, enough, floor)[0]
-
-
-def test_layout_refinement_moves_channels_and_its_objectives_are_real() -> None:
-    from codesign.commands.evolve import pick_scales
-    from codesign.gene import neighbour_layouts
-    from codesign.refine import refine_layout
-
-    tasks = TASK_NAMES
-    ga, ev = _ga(seed=4)
-    with ev:
-        _run(ga, 2)
-        i = int(np.argmax(ga.archive.F[:, 0]))
-        g, f = ga.archive.genes[i], ga.archive.F[i]
-        new, F, n, log = refine_layout(
-            g, f, tasks, ev, 0, 2, lambda h: neighbour_layouts(ga.hg, h),
-            pick_scales(SMALL, tasks), restarts=2,
-        )  # fmt: skip
-        again = ev([new], np.random.SeedSequence(9))[0]
-    assert np.allclose(again, F)  # the moved design's objectives are its own
-    assert n >= len(tasks) * log[0]["neighbours"] and 1 <= len(log) <= 2
-    moves = sum("objectives" in r for r in log)
-    assert int((new.half != g.half).sum()) <= moves
-    if moves == 0:
-        assert np.array_equal(F, f) and np.array_equal(new.half, g.half)
-
-
-def _layout_fake(orig: np.ndarray, lure: int):
-    """forward: orbits on channel 0 + the first sequence bit, +10 for moving orbit `lure`;
-    lower: 1 while orbit `lure` keeps its channel, else 0."""
-
-    def fake(genes, seed, tasks):
-        out = []
-        for g in genes:
-            lured = g.half[lure] != orig[lure]
-            if tasks[0] == "forward":
-                out.append((g.half == 0).sum() + float(g.sequences[0][0, 0]) + 10.0 * lured)
-            else:
-                out.append(0.0 if lured else 1.0)
-        return np.array(out, dtype=np.float64)[:, None]
-
-    return fake
-
-
-def test_layout_refinement_keeps_posture_floors_and_verifies_by_refining() -> None:
-    from codesign.gene import neighbour_layouts
-    from codesign.refine import refine_layout
-
-    hg = half_graph(SMALL)
-    spec = GeneSpec(tasks=("forward", "lower"), n_steps=2)
-    gene = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)._random(1)[0]
-    gene.sequences[:, 0, 0] = False
-    nbs = neighbour_layouts(hg, gene.half)
-    lure = int(np.flatnonzero(nbs[0] != gene.half)[0])  # a move the fake rewards on forward
-    fake = _layout_fake(gene.half.copy(), lure)
-    f = np.array([fake([Gene(gene.half, gene.sequences[k : k + 1])], None, (t,))[0, 0]
-                  for k, t in enumerate(spec.tasks)])  # fmt: skip
-    scales = (np.zeros(2), np.full(2, np.inf), np.array([-np.inf, 0.5]))  # lowering's floor
-    new, F, n, log = refine_layout(
-        gene, f, spec.tasks, fake, 0, 4, lambda h: neighbour_layouts(hg, h), scales,
-        verify=1, restarts=4,
-    )  # fmt: skip
-    assert new.half[lure] == gene.half[lure]  # the lure (+10 forward, no lowering) is refused
-    assert F[1] == 1.0 and F[0] > f[0]
-    assert new.sequences[0][0, 0]  # the verification's refinement set the bit
-    for k, t in enumerate(spec.tasks):  # each kept sequence gives the kept objective
-        assert F[k] == fake([Gene(new.half, new.sequences[k : k + 1])], None, (t,))[0, 0]
-    assert log[0]["neighbours"] == len(nbs) and len(log[0]["verified"]) == 1
-    assert log[0]["kept_floors"] == sum(h[lure] == gene.half[lure] for h in nbs)  # the rest
-    # were never screened on forward, so the lure's +10 there was not even seen
-    assert all(len(r["verified"]) <= 1 for r in log)
-    assert int((new.half != gene.half).sum()) <= sum("objectives" in r for r in log)
-    assert n > 2 * len(nbs)  # the screen, then the refinement
-    # a layout no neighbour beats on any task ends the climb at once, unmoved
-    top = Gene(new.half, new.sequences, None)
-    best = np.array([fake([Gene(top.half, top.sequences[k : k + 1])], None, (t,))[0, 0]
-                     for k, t in enumerate(spec.tasks)])  # fmt: skip
-    nb_f = [fake([Gene(h, top.sequences[:1])], None, ("forward",))[0, 0] for h in
-            neighbour_layouts(hg, top.half) if h[lure] == top.half[lure]]  # fmt: skip
-    assert max(nb_f, default=-np.inf) <= best[0]  # the climb above ended at such a layout
-    _, F2, _, log2 = refine_layout(
-        top, best, spec.tasks, fake, 0, 4, lambda h: neighbour_layouts(hg, h), scales, verify=1
-    )
-    assert np.array_equal(F2, best) and log2[-1]["verified"] == []
-
-
 def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) -> None:
     from bench.ga_vs_random import compare
 
@@ -745,64 +483,3 @@ def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) ->
         compare(ga_dir, rnd)
 
 
-def test_floor_shortfall_by_hand() -> None:
-    """The largest of the tasks' shortfalls below their floors, each as a fraction of the
-    floor's size, capped at 1."""
-    floor = np.array([0.2, -10.0, -np.inf, 0.0])
-    F = np.array([
-        [0.3, -5.0, -99.0, 1.0],     # every floor reached (the third task has none)
-        [0.1, -15.0, 0.0, -0.5],     # half of forward's floor, half again of turn's, 0.5 below 0
-        [-5.0, -1000.0, 0.0, -9.0],  # a fall: capped at 1 per task
-        [np.nan, -10.0, 0.0, 0.0],   # unknown objectives add nothing; at the floor is enough
-    ])  # fmt: skip
-    np.testing.assert_allclose(floor_shortfall(F, floor), [0.0, 0.5, 1.0, 0.0])
-
-
-def _floored_objectives(genes, seed, tasks=TASK_NAMES) -> np.ndarray:
-    """Fake objectives straddling the short tasks' floors (forward 0.2 m: 0.5 m/min over the
-    table's 24 s; turn and tilt within 10 and 5 deg)."""
-    u = _fake_objectives(genes, seed, ("x", "y"))
-    lo = np.array([0.0, -20.0, -10.0])
-    hi = np.array([0.4, 0.0, 0.0])
-    out = np.empty((len(genes), 3))
-    out[:, :2] = u
-    out[:, 2] = (u[:, 0] * 7.0) % 1.0
-    out = lo + out * (hi - lo)
-    return out[:, [TASK_NAMES.index(t) for t in tasks]]
-
-
-@pytest.mark.parametrize("feasible_first", [True, False])
-def test_feasible_first_keeps_designs_that_reach_every_floor(feasible_first: bool) -> None:
-    """With constrained domination the archive holds only designs reaching every task's floor
-    once any evaluated design does, and survivors that do come before those that do not;
-    with plain domination designs that fail a floor stay on the front."""
-    seen = []
-
-    def ev(genes, seed, tasks=TASK_NAMES):
-        F = _floored_objectives(genes, seed, tasks)
-        seen.append(F)
-        return F
-
-    spec = GeneSpec(tasks=TASK_NAMES, n_steps=2)
-    cfg = GAConfig(population=8, generations=6, loop_generations=3, reuse=False,
-                   feasible_first=feasible_first)  # fmt: skip
-    ga = GA(SMALL, spec, cfg, 3, ev)
-    floor = np.array([0.2, -10.0, -5.0])
-    if feasible_first:
-        np.testing.assert_array_equal(ga.floor, floor)
-    else:
-        assert ga.floor is None
-    _run(ga, 6)
-    everything = np.concatenate(seen)
-    assert (everything >= floor).all(axis=1).any()
-    meets = (ga.archive.F >= floor).all(axis=1)
-    if feasible_first:
-        assert meets.all()
-        pool = Pool([random_gene(ga.hg, spec, ga.rng) for _ in range(len(everything))],
-                    everything)  # fmt: skip
-        kept = ga._survive(pool, 10)
-        v, v_all = ga.violation(kept.F), ga.violation(everything)
-        assert v.max() <= np.sort(v_all)[9]  # the 10 least short of the floors
-        assert (v == 0).sum() == min(10, (v_all == 0).sum())
-    else:
-        assert not meets.all()

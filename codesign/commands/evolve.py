@@ -24,7 +24,6 @@ import click
 from codesign.cluster import ClusterLost, open_evaluator, parse_scheduler
 from codesign.evaluate import DEFAULT_CHUNK_SIZE
 from codesign.search import SearchConfig, format_measures, run_search
-from export.design_files import save_design_truss
 from sim.truss import load_truss
 
 D = SearchConfig()  # the defaults, defined once
@@ -129,7 +128,6 @@ def evolve(truss_path, tasks, budget, worlds, population, generations, specialis
     t0 = time.monotonic()
     with open_evaluator(truss, cfg.eval_config(seed), workers, scheduler, chunk_size,
                         echo=click.echo) as ev:  # fmt: skip
-        save_design_truss(out, truss)  # the folder is self-contained: later commands find it
         ga, outcome = run_search(truss, truss_path, cfg, seed, ev, out, resume, not no_rrd,
                                  echo=click.echo, warn=lambda s: click.echo(s, err=True),
                                  interrupts=(ClusterLost,))  # fmt: skip

@@ -1,0 +1,227 @@
+"""The search around the GA (`codesign.search`): the budget in rollouts, robust objectives
+over perturbed worlds, the refinement's triage and the pick."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codesign.evaluate import EvalConfig, Evaluator, evaluate_batch
+from codesign.ga import GA, GAConfig, Pool
+from codesign.gene import Gene, GeneSpec, random_gene
+from codesign.search import Counting, SearchConfig, Stops, refine_front, run_search
+from codesign.symmetry import half_graph
+from codesign.tasks import TASKS, get_task, register_task, turn_task
+from codesign.worlds import NOMINAL, draw_worlds
+from sim.truss import load_truss
+
+SMALL_PATH = "examples/small.json"
+SMALL = load_truss(SMALL_PATH)
+TASK_NAMES = ("_se_forward", "_se_turn")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def short_tasks():
+    """Short versions of the table's walking tasks, so a run takes seconds."""
+    fwd = get_task("forward")
+    register_task(type(fwd)(**{**fwd.__dict__, "name": "_se_forward", "seconds": 3.0}))
+    register_task(turn_task(90.0, name="_se_turn", seconds=3.0))
+    yield
+    for n in TASK_NAMES:
+        TASKS.pop(n, None)
+
+
+def _distinct_layouts(ga: GA, n: int) -> list[Gene]:
+    genes, seen = [], set()
+    while len(genes) < n:  # n layouts, no two alike
+        g = ga._random(1)[0]
+        if g.half.tobytes() not in seen:
+            seen.add(g.half.tobytes())
+            genes.append(g)
+    return genes
+
+
+def _refine(ga: GA, fake, candidates: int):
+    """The refinement with a budget that never runs out (the GA 'spent' a lot)."""
+    ga.rollouts = 10**9
+    cfg = SearchConfig(tasks=ga.spec.tasks, refine_rounds=3, refine_candidates=candidates)
+    return refine_front(ga, Counting(fake, len(ga.spec.tasks)), cfg, Stops(), lambda s: None)
+
+
+def test_only_candidates_that_hold_the_postures_are_refined_further() -> None:
+    from collections import Counter
+
+    spec = GeneSpec(tasks=("forward", "lower"), n_steps=2)
+    ga = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)
+    genes = _distinct_layouts(ga, 6)
+    holders = {genes[1].half.tobytes(), genes[4].half.tobytes()}  # only they can lower
+    calls: Counter = Counter()
+
+    def fake(gs, seed, tasks):  # forward: bits set; lower: 1 m when held on a holder layout
+        out = []
+        for g in gs:
+            calls[g.half.tobytes(), tasks[0]] += 1
+            seq = g.sequences[0]
+            if tasks[0] == "forward":
+                out.append(float(seq.sum()))
+            else:
+                out.append(float((seq == seq[0]).all() and g.half.tobytes() in holders))
+        return np.array(out, dtype=np.float64)[:, None]
+
+    for g in genes:  # none lowers with the sequence it came with
+        g.sequences[1] = False
+        g.sequences[1][0, 0] = True
+    F = np.array([[fake([Gene(g.half, g.sequences[k : k + 1])], None, (t,))[0, 0]
+                   for k, t in enumerate(spec.tasks)] for g in genes])  # fmt: skip
+    assert (F[:, 1] == 0).all() and get_task("lower").floor_for(SMALL) < 1.0
+    ga.archive = Pool(genes, F)
+    before, used = dict(calls), ga.evaluations
+    chosen, log = _refine(ga, fake, candidates=6)
+    n_held = 2**SMALL.n_channels
+    for g in genes:
+        key = g.half.tobytes()
+        new_calls = {t: calls[key, t] - before.get((key, t), 0) for t in spec.tasks}
+        if key in holders:  # held states, then restarts and climbing
+            assert new_calls["forward"] >= SearchConfig().restarts
+        else:  # the held states alone
+            assert new_calls == {"forward": 0, "lower": n_held}
+    assert ga.archive.genes[chosen].half.tobytes() in holders
+    assert ga.archive.F[chosen, 1] == 1.0
+    assert [r["candidate"] for r in log if "held_state" in r] == list(range(1, 7))
+    assert ga.evaluations - used == sum(calls.values()) - sum(before.values())
+
+
+def test_the_triage_screens_the_rest_of_the_front_scarcest_posture_first() -> None:
+    from collections import Counter
+
+    spec = GeneSpec(tasks=("forward", "lower", "tilt"), n_steps=2)
+    ga = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)
+    genes = _distinct_layouts(ga, 8)
+    floor = get_task("lower").floor_for(SMALL)
+    own = {g.half.tobytes(): floor * j / 10 for j, g in enumerate(genes)}  # all short of it
+    holders = {genes[2].half.tobytes(), genes[6].half.tobytes()}
+    calls: Counter = Counter()
+
+    def fake(gs, seed, tasks):  # lowering held on a holder: 1 m; tilt always within 1 deg
+        out = []
+        for g in gs:
+            key, seq = g.half.tobytes(), g.sequences[0]
+            calls[key, tasks[0]] += 1
+            held = bool((seq == seq[0]).all())
+            out.append({"forward": float(seq.sum()), "tilt": -1.0,
+                        "lower": 1.0 if held and key in holders else own[key]}[tasks[0]])  # fmt: skip
+        return np.array(out, dtype=np.float64)[:, None]
+
+    F = np.array([[float(g.half.tobytes() == genes[0].half.tobytes()), own[g.half.tobytes()], -1.0]
+                  for g in genes])  # fmt: skip
+    ga.archive = Pool(genes, F)
+    chosen, log = _refine(ga, fake, candidates=2)  # two candidates
+    n_held = 2**SMALL.n_channels
+    screened = [r["candidate"] for r in log if "held_state" in r and r["held_state"] == "lower"]
+    assert len(screened) == 8  # no time limit: the whole front
+    for g in genes:
+        key = g.half.tobytes()
+        if key not in holders:  # lowering is the scarce posture: tilt is never tried
+            assert (calls[key, "lower"], calls[key, "tilt"], calls[key, "forward"]) == (
+                n_held,
+                0,
+                0,
+            )
+        else:
+            assert calls[key, "tilt"] >= n_held and calls[key, "forward"] >= SearchConfig().restarts
+    assert ga.archive.genes[chosen].half.tobytes() in holders and ga.archive.F[chosen, 1] == 1.0
+
+
+def _search(out: Path, workers: int, budget: int = 400, **kw) -> tuple[GA, object]:
+    cfg = SearchConfig(tasks=TASK_NAMES, population=6, loop_generations=2, n_steps=2,
+                       budget=budget, worlds=2, refine_rounds=2, refine_candidates=1,
+                       specialist_generations=1, **kw)  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    with Evaluator(SMALL, cfg.eval_config(3), workers=workers) as ev:
+        return run_search(SMALL, SMALL_PATH, cfg, 3, ev, out, rrd=False, echo=lambda s: None)
+
+
+def test_the_budget_gives_the_same_run_with_one_or_two_workers(tmp_path: Path) -> None:
+    ga1, o1 = _search(tmp_path / "one", workers=1)
+    ga2, o2 = _search(tmp_path / "two", workers=2)
+    h1 = (tmp_path / "one" / "history.jsonl").read_text()
+    assert h1 == (tmp_path / "two" / "history.jsonl").read_text() and h1
+    p1, p2 = (json.loads((tmp_path / d / "pareto.json").read_text()) for d in ("one", "two"))
+    assert p1["members"] == p2["members"] and p1["chosen"] == p2["chosen"]
+    assert p1["refinement"] == p2["refinement"]
+    assert not o1.stopped and o1.measures is not None
+    # The GA stops at the first generation end past its share (0.6 x 400 rollouts).
+    hist = [json.loads(ln) for ln in h1.splitlines()]
+    assert hist[-1]["rollouts"] >= 240 > hist[-2]["rollouts"]
+
+
+def test_a_bigger_budget_runs_longer_and_a_generation_cap_stops_it(tmp_path: Path) -> None:
+    small, _ = _search(tmp_path / "a", workers=1, budget=200)
+    big, _ = _search(tmp_path / "b", workers=1, budget=800)
+    assert big.generation > small.generation and big.rollouts > small.rollouts
+    capped, _ = _search(tmp_path / "c", workers=1, budget=10**6, generations=4)
+    assert capped.generation == 4  # 2 specialist generations (1 per task), 2 multi-task
+
+
+def test_the_refinement_spends_its_share_of_what_the_ga_spent() -> None:
+    cfg = SearchConfig(ga_share=0.6)
+    assert cfg.refine_budget(600) == 400
+    assert SearchConfig(refine_rounds=0).refine_budget(600) == 0
+    assert SearchConfig(random_search=True).refine_budget(600) == 0
+    assert SearchConfig(random_search=True, budget=900).ga_budget == 900
+    # A short run is mostly multi-task: --generations 2 on four tasks has no specialists.
+    assert SearchConfig(generations=2).schedule() == (0, 2)
+    assert SearchConfig(generations=128).schedule() == (16, 64)
+    assert SearchConfig().schedule()[0] == 16
+
+
+def test_settings_out_of_range_are_refused_by_name() -> None:
+    for kw, name in (({"population": 3}, "population"), ({"budget": 0}, "budget"),
+                     ({"worlds": -1}, "worlds"), ({"rule": "best:fly"}, "fly")):  # fmt: skip
+        with pytest.raises(ValueError, match=name):
+            SearchConfig(**kw).validate()
+
+
+def test_worlds_are_fixed_by_the_seed_and_start_with_the_nominal_one() -> None:
+    a, b = draw_worlds(5, 4), draw_worlds(5, 4)
+    assert a == b and a[0] == NOMINAL and len(a) == 5
+    assert draw_worlds(6, 4) != a
+    assert all(0.7 <= w.friction <= 1.3 and 0.8 <= w.speed <= 1.2 for w in a[1:])
+
+
+def test_robust_objectives_are_the_worst_world_and_a_fall_anywhere_is_a_fall() -> None:
+    rng = np.random.default_rng(1)
+    spec = GeneSpec(tasks=TASK_NAMES, n_steps=2)
+    genes = [random_gene(half_graph(SMALL), spec, rng) for _ in range(12)]
+    worlds = draw_worlds(2, 3)
+    robust = evaluate_batch(SMALL, genes, EvalConfig(TASK_NAMES, worlds=worlds))
+    each = np.stack([evaluate_batch(SMALL, genes, EvalConfig(TASK_NAMES, worlds=(w,)))
+                     for w in worlds])  # fmt: skip
+    assert np.array_equal(each[0], evaluate_batch(SMALL, genes, EvalConfig(TASK_NAMES)))
+    for k, t in enumerate(TASK_NAMES):
+        pen = -get_task(t).fall_penalty
+        fell_any = (each[:, :, k] == pen).any(axis=0)
+        honest = np.where(each[:, :, k] == pen, np.inf, each[:, :, k]).min(axis=0)
+        np.testing.assert_array_equal(robust[:, k], np.where(fell_any, pen, honest))
+    assert (each[1:] != each[:1]).any()  # the perturbed worlds do change the outcome
+
+
+def test_resume_after_the_budget_ran_out_changes_nothing(tmp_path: Path) -> None:
+    ga, _ = _search(tmp_path / "r", workers=1)
+    before = (tmp_path / "r" / "pareto.json").read_text()
+    cfg = SearchConfig(tasks=TASK_NAMES, population=6, loop_generations=2, n_steps=2,
+                       budget=400, worlds=2, refine_rounds=2, refine_candidates=1,
+                       specialist_generations=1)  # fmt: skip
+    with Evaluator(SMALL, cfg.eval_config(3), workers=1) as ev:
+        again, _ = run_search(SMALL, SMALL_PATH, cfg, 3, ev, tmp_path / "r", resume=True,
+                              rrd=False, echo=lambda s: None)  # fmt: skip
+    assert again.generation == ga.generation
+    assert json.loads((tmp_path / "r" / "pareto.json").read_text()) == json.loads(before)
+    other = SearchConfig(**{**cfg.__dict__, "worlds": 3})
+    with pytest.raises(ValueError, match="other search settings"), \
+            Evaluator(SMALL, other.eval_config(3)) as ev:  # fmt: skip
+        run_search(SMALL, SMALL_PATH, other, 3, ev, tmp_path / "r", resume=True, rrd=False,
+                   echo=lambda s: None)  # fmt: skip
