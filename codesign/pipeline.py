@@ -1,6 +1,6 @@
 """The whole journey, as a user would type it: evolve -> train -> export -> SIL emulator ->
 `truss-host run`, then one table of measures and the design's build sheet. `make demo` runs it
-on the table with a budget of minutes; the end-to-end test runs it on the small truss with a
+on the table with the default search; the end-to-end test runs it on the small truss with a
 budget of seconds.
 
 Every stage is the real command line in a subprocess, so the pipeline proves the commands, the
@@ -31,33 +31,24 @@ BIN = Path(sys.executable).parent
 class Budget:
     """How much search and learning the pipeline may spend."""
 
-    population: int
-    generations: int
-    evolve_minutes: float
+    evolve: tuple[str, ...]  # evolve's options beyond the task list (() = its default search)
     updates: int | None  # PPO updates per task (None: the train command's budget)
     sil_speed: float  # emulator speed, x real time
     workers: int = 2
-    extra_evolve: tuple[str, ...] = field(default=())
     extra_train: tuple[str, ...] = field(default=())
 
+    def describe(self) -> str:
+        return " ".join(self.evolve) or "the default search budget"
 
-DEMO = Budget(
-    population=32,
-    generations=30,
-    evolve_minutes=4.0,
-    updates=6,
-    sil_speed=5.0,
-    extra_evolve=("--specialists", "4"),
-)
+
+DEMO = Budget(evolve=(), updates=6, sil_speed=5.0)
 TINY = Budget(
-    population=8,
-    generations=2,
-    evolve_minutes=1.0,
+    evolve=("--population", "8", "--generations", "2", "--worlds", "1", "--refine", "2",
+            "--refine-candidates", "1"),
     updates=2,
     sil_speed=5.0,
     workers=1,
-    extra_evolve=("--refine", "2", "--refine-candidates", "1"),
-)
+)  # fmt: skip
 
 
 @dataclass
@@ -153,13 +144,10 @@ def run_pipeline(
     design = out / "design"
     policies = out / "policies"
     stage(
-        f"evolving channels and sequences for {', '.join(tasks)} "
-        f"(population {budget.population}, up to {budget.generations} generations or "
-        f"{budget.evolve_minutes:g} min)",
+        f"evolving channels and sequences for {', '.join(tasks)} ({budget.describe()})",
         [tool("truss-codesign"), "evolve", truss_path, "--tasks", ",".join(tasks),
-         "--population", str(budget.population), "--generations", str(budget.generations),
-         "--max-minutes", str(budget.evolve_minutes), "--seed", str(seed),
-         "--workers", str(budget.workers), "--out", str(design), *budget.extra_evolve],
+         "--seed", str(seed), "--workers", str(budget.workers), "--out", str(design),
+         *budget.evolve],
     )  # fmt: skip
     for task in tasks:
         upd = [] if budget.updates is None else ["--updates", str(budget.updates)]

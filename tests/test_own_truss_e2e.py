@@ -22,13 +22,10 @@ from sim.truss import load_truss
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = Budget(
-    population=16,
-    generations=6,
-    evolve_minutes=0.0,  # bounded by generations alone, so the run is the same on any machine
+    evolve=("--population", "16", "--generations", "6", "--worlds", "1", "--refine", "0"),
     updates=1,
     sil_speed=5.0,
     workers=1,
-    extra_evolve=("--refine", "0"),
     extra_train=("--no-warm-start",),
 )
 
