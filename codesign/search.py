@@ -81,7 +81,7 @@ class SearchConfig:
     """Valve pattern rows per task sequence."""
     contraction: bool = False
     """Also evolve each beam's contraction setting."""
-    budget: int = 16000
+    budget: int = 8000
     """Task rollouts in all (one design on one task, in all its worlds)."""
     worlds: int = 4
     """Perturbed worlds each rollout also runs in (0 = the nominal world only)."""
