@@ -53,7 +53,9 @@ TINY = Budget(
 
 @dataclass
 class Row:
-    """One task's line of the final table; measures are the task objective in its units."""
+    """One task's line of the final table: the task objective in its units and whether the
+    task's goal (`Task.goal`) is met, open loop and by the policy in the simulator, and by the
+    policy on the emulator."""
 
     task: str
     units: str
@@ -61,6 +63,7 @@ class Row:
     policy_sim: float
     policy_emulator: float
     recording: Path
+    met: tuple[bool, bool, bool] = (False, False, False)
 
 
 def say(text: str) -> None:
@@ -79,8 +82,11 @@ def tool(name: str) -> str:
     return str(BIN / name)
 
 
-def emulator_measure(truss_path: str, task_name: str, rrd: Path, period_s: float) -> float:
-    """The task objective of the plant's motion as the host run recorded it (`plant/joints`)."""
+def emulator_measure(
+    truss_path: str, task_name: str, rrd: Path, period_s: float
+) -> tuple[float, bool]:
+    """The task objective of the plant's motion as the host run recorded it (`plant/joints`),
+    and whether it meets the task's goal."""
     truss = load_truss(truss_path)
     steps, frames = read_points(rrd, "plant/joints", "step")
     traj = Trajectory(
@@ -89,12 +95,14 @@ def emulator_measure(truss_path: str, task_name: str, rrd: Path, period_s: float
         valves=np.zeros((len(steps), 1, truss.n_channels), dtype=bool),
         z_min=frames[:, :, 2].min(axis=0)[None],
     )
-    return float(get_task(task_name).objective(truss, traj)[0])
+    task = get_task(task_name)
+    m = task.measure(truss, traj)
+    return float(task.objective(truss, traj)[0]), bool(task.met(m)[0])
 
 
-def simulator_measures(design_dir: Path, task_name: str) -> tuple[float, float, float]:
-    """Nominal objective of the open-loop sequence and of the trained policy, and the policy's
-    control period (s)."""
+def simulator_measures(design_dir: Path, task_name: str) -> tuple[float, float, float, bool, bool]:
+    """Nominal objective of the open-loop sequence and of the trained policy, the policy's
+    control period (s), and whether each meets the task's goal."""
     from codesign.training import evaluation, load_design, load_policy_file
 
     design = load_design(design_dir)
@@ -102,11 +110,9 @@ def simulator_measures(design_dir: Path, task_name: str) -> tuple[float, float, 
     agent, meta = load_policy_file(design_dir / f"policy_{task.name}.pt", design, task.name)
     period = float(meta["control_period_s"])
     res = evaluation(design, task, agent, period, episodes=1)
-    return (
-        float(res["open-loop nominal"]["objective"][0]),
-        float(res["policy nominal"]["objective"][0]),
-        period,
-    )
+    ol, po = res["open-loop nominal"], res["policy nominal"]
+    return (float(ol["objective"][0]), float(po["objective"][0]), period,
+            bool(task.met(ol)[0]), bool(task.met(po)[0]))  # fmt: skip
 
 
 class Emulator:
@@ -165,7 +171,7 @@ def run_pipeline(
     rows = []
     for task in tasks:
         say(f"\n==> measuring {task} in the simulator")
-        open_loop, policy_sim, period = simulator_measures(design, task)
+        open_loop, policy_sim, period, ol_met, po_met = simulator_measures(design, task)
         say(f"\n==> running {task} on the SIL emulator at {budget.sil_speed:g}x real time")
         sock = out / f"plant_{task}.sock"
         if sock.exists():
@@ -178,8 +184,9 @@ def run_pipeline(
                    "--link", str(sock), "--rrd", str(rrd)])  # fmt: skip
         finally:
             emu.stop()
-        rows.append(Row(task, get_task(task).units, open_loop, policy_sim,
-                        emulator_measure(truss_path, task, rrd, period), rrd))  # fmt: skip
+        emu_obj, emu_met = emulator_measure(truss_path, task, rrd, period)
+        rows.append(Row(task, get_task(task).units, open_loop, policy_sim, emu_obj, rrd,
+                        (ol_met, po_met, emu_met)))  # fmt: skip
     stage("writing the build sheet of the design (joints, ports, air paths, wiring, parts)",
           [tool("truss-codesign"), "build-sheet", str(design), "--truss", truss_path,
            "--out", str(build_sheet_dir(out))])  # fmt: skip
@@ -192,12 +199,22 @@ def build_sheet_dir(out: Path) -> Path:
 
 
 def format_rows(rows: list[Row]) -> str:
-    head = f"{'task':<12}{'units':<7}{'open-loop (sim)':>17}{'policy (sim)':>15}{'policy (emulator)':>19}"
+    """The closing table: per task its goal and, open loop and by the policy in the simulator
+    and by the policy on the emulator, the objective and met or MISSED; then one verdict."""
+
+    def cell(v: float, ok: bool) -> str:
+        return f"{v:.3f} {'met' if ok else 'MISSED'}"
+
+    head = (f"{'task':<11}{'units':<6}{'open-loop (sim)':>18}{'policy (sim)':>18}"
+            f"{'policy (emulator)':>19}  goal")  # fmt: skip
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(
-            f"{r.task:<12}{r.units:<7}{r.open_loop:>17.3f}{r.policy_sim:>15.3f}{r.policy_emulator:>19.3f}"
-        )
+        lines.append(f"{r.task:<11}{r.units:<6}{cell(r.open_loop, r.met[0]):>18}"
+                     f"{cell(r.policy_sim, r.met[1]):>18}{cell(r.policy_emulator, r.met[2]):>19}"
+                     f"  {get_task(r.task).goal}")  # fmt: skip
+    missed = [r.task for r in rows if not r.met[2]]
+    lines.append("every target is met on the emulator" if not missed
+                 else f"missed on the emulator: {', '.join(missed)}")  # fmt: skip
     return "\n".join(lines)
 
 

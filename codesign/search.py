@@ -255,7 +255,9 @@ def refine_front(
 
     def refine(i: int, n: int, until: float, label: str, how=refine_sequences, **kw) -> None:
         if "restarts" in kw:  # restarts are one batch per task: no more than half the share
-            kw["restarts"] = int(min(kw["restarts"], max(2, (until - ev.count) // (2 * len(tasks)))))
+            kw["restarts"] = int(
+                min(kw["restarts"], max(2, (until - ev.count) // (2 * len(tasks))))
+            )
         before = ga.archive.F[i].copy()
         gene, F, used, log = how(
             ga.archive.genes[i], before, tasks, ev, ga.seed + n,

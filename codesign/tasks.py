@@ -156,7 +156,9 @@ class Task:
     (walk 0.5 m/min, turn or tilt within the tolerance, lower 20 % of the standing height):
     pick rules prefer designs that reach every task's floor. `pose` marks a
     task that asks for a posture rather than a gait (lower, tilt): refinement then also tries
-    holding every constant valve state.
+    holding every constant valve state. `goal` states the task's target in words and
+    `target(measures) -> (B,) bool` checks it on physical measures (`met` adds: not fallen),
+    for reports that say met or missed.
     """
 
     name: str
@@ -171,6 +173,14 @@ class Task:
     enough: float = np.inf  # objective beyond which a user gains nothing, for picking
     floor: Callable[[Truss], float] | None = None  # objective that does the task at all
     hold_s: float = 0.0  # the held_* measures span the last hold_s seconds
+    goal: str = ""  # the target in words
+    target: Callable[[Measures], np.ndarray] | None = None  # which designs reach the goal
+
+    def met(self, m: Measures) -> np.ndarray:
+        """Which designs (B,) of measures `m` reach the goal without falling (all that did
+        not fall when the task states no target)."""
+        ok = ~np.asarray(m["fallen"], dtype=bool)
+        return ok if self.target is None else ok & np.asarray(self.target(m), dtype=bool)
 
     def floor_for(self, truss: Truss) -> float:
         """This task's floor on `truss` (-inf when the task names none)."""
@@ -231,6 +241,8 @@ FORWARD_FLOOR_M_PER_MIN = 0.5  # a walk slower than this does not count as walki
 LOWER_FLOOR_FRAC = 0.2  # lowering less than this fraction of the standing height does not count
 HOLD_SECONDS = 2.0  # a posture (lower, tilt) counts only when held over the rollout's last 2 s
 WALK_LEVEL_LIMIT_DEG = 10.0  # forward and turn_left keep the tabletop this close to level
+WALK_HEADING_LIMIT_DEG = 10.0  # forward's goal: the heading never drifts further
+LOWER_LEVEL_LIMIT_DEG = 5.0  # lower's goal: the tabletop stays this close to level
 WALK_LEVEL_MARGIN_DEG = 2.0  # their tilt cost starts this far below the limit
 FORWARD_LEVEL_COST_M_PER_DEG = 0.05  # forward score lost per degree of tilt beyond the slack
 TURN_LEVEL_COST_DEG_PER_DEG = 1.0  # turn score lost per degree of tilt beyond the slack
@@ -296,6 +308,13 @@ def forward_task(
         floor=lambda truss: floor_m,
         fall_penalty=fall_penalty,
         extra=lambda m: {"forward_m_per_min": m["forward_m"] * 60.0 / m["duration_s"]},
+        goal=f">= {FORWARD_FLOOR_M_PER_MIN:g} m/min, heading within {WALK_HEADING_LIMIT_DEG:g} "
+        f"deg, tabletop within {level_limit_deg:g} deg of level",
+        target=lambda m: (
+            (m["forward_m_per_min"] >= FORWARD_FLOOR_M_PER_MIN)
+            & (m["max_abs_heading_deg"] <= WALK_HEADING_LIMIT_DEG)
+            & (m["max_tilt_deg"] <= level_limit_deg)
+        ),
     )
 
 
@@ -328,6 +347,11 @@ def turn_task(
         resolution=resolution,
         fall_penalty=fall_penalty,
         extra=lambda m: {"turn_error_deg": np.abs(m["heading_deg"] - target_deg)},
+        goal=f"{target_deg:g} +- {tolerance_deg:g} deg in {seconds:g} s, tabletop within "
+        f"{level_limit_deg:g} deg of level",
+        target=lambda m: (
+            (m["turn_error_deg"] <= tolerance_deg) & (m["max_tilt_deg"] <= level_limit_deg)
+        ),
     )
 
 
@@ -357,6 +381,8 @@ def tilt_task(
         },
         pose=True,
         hold_s=hold_s,
+        goal=f"{target_deg:g} +- {tolerance_deg:g} deg, held {hold_s:g} s",
+        target=lambda m: m["tilt_error_deg"] <= tolerance_deg,
     )
 
 
@@ -376,6 +402,12 @@ register_task(
         fall_penalty=1.0,
         pose=True,
         hold_s=HOLD_SECONDS,
+        goal=f">= {LOWER_FLOOR_FRAC:.0%} of the standing height, held {HOLD_SECONDS:g} s, "
+        f"within {LOWER_LEVEL_LIMIT_DEG:g} deg of level",
+        target=lambda m: (
+            (m["held_drop_m"] >= LOWER_FLOOR_FRAC * m["start_height_m"])
+            & (m["max_tilt_deg"] <= LOWER_LEVEL_LIMIT_DEG)
+        ),
     )
 )
 register_task(tilt_task())

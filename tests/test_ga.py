@@ -481,5 +481,3 @@ def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) ->
     (rnd / "history.jsonl").write_text(json.dumps(lines[0]) + "\n")
     with pytest.raises(SystemExit, match="fewer than 150 random designs"):
         compare(ga_dir, rnd)
-
-

@@ -225,3 +225,17 @@ def test_resume_after_the_budget_ran_out_changes_nothing(tmp_path: Path) -> None
             Evaluator(SMALL, other.eval_config(3)) as ev:  # fmt: skip
         run_search(SMALL, SMALL_PATH, other, 3, ev, tmp_path / "r", resume=True, rrd=False,
                    echo=lambda s: None)  # fmt: skip
+
+
+def test_the_nominal_replay_equals_what_the_search_saw_in_the_nominal_world() -> None:
+    from codesign.evaluate import replay
+    from codesign.search import design_files
+
+    rng = np.random.default_rng(4)
+    spec = GeneSpec(tasks=TASK_NAMES, n_steps=2)
+    genes = [random_gene(half_graph(SMALL), spec, rng) for _ in range(3)]
+    nominal = evaluate_batch(SMALL, genes, EvalConfig(TASK_NAMES))  # float64, as the search
+    for g, f in zip(genes, nominal, strict=True):
+        cmap, seqs = design_files(SMALL, g, TASK_NAMES)
+        for k, t in enumerate(TASK_NAMES):
+            assert replay(SMALL, cmap.channels, seqs[t].pattern, t)[1]["objective"] == f[k]

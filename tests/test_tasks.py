@@ -301,3 +301,30 @@ def test_rollout_records_its_pattern_cycle() -> None:
     sim.reset(START)
     pat = np.zeros((1, 4, TABLE.n_channels), dtype=bool)
     assert rollout(sim, pat, 2.0, step_seconds=0.5).cycle_s == pytest.approx(2.0)
+
+
+def test_goals_are_checked_on_physical_measures_and_a_fall_misses_every_one() -> None:
+    walk = {
+        "forward_m_per_min": np.array([0.6, 0.6, 0.4, 0.6, 0.6]),
+        "max_abs_heading_deg": np.array([3.0, 12.0, 3.0, 3.0, 3.0]),
+        "max_tilt_deg": np.array([9.0, 9.0, 9.0, 11.0, 9.0]),
+        "fallen": np.array([False, False, False, False, True]),
+    }
+    assert get_task("forward").met(walk).tolist() == [True, False, False, False, False]
+    turn = {
+        "turn_error_deg": np.array([9.0, 11.0, 2.0]),
+        "max_tilt_deg": np.array([5.0, 5.0, 10.5]),
+        "fallen": np.zeros(3, dtype=bool),
+    }
+    assert get_task("turn_left").met(turn).tolist() == [True, False, False]
+    low = {
+        "held_drop_m": np.array([0.05, 0.03, 0.05]),
+        "start_height_m": np.full(3, 0.2),
+        "max_tilt_deg": np.array([4.0, 4.0, 6.0]),
+        "fallen": np.zeros(3, dtype=bool),
+    }
+    assert get_task("lower").met(low).tolist() == [True, False, False]
+    tilt = {"tilt_error_deg": np.array([4.9, 5.1]), "fallen": np.zeros(2, dtype=bool)}
+    assert get_task("tilt").met(tilt).tolist() == [True, False]
+    for t in ("forward", "turn_left", "lower", "tilt"):
+        assert get_task(t).goal
