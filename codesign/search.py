@@ -308,6 +308,7 @@ def refine_front(
                mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
         ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)
         chosen = pick(ga.archive.F, tasks, cfg.rule, *scales)
+    records.append({"refinement_rollouts": ev.count - start})
     return chosen, records
 
 
@@ -443,6 +444,8 @@ def write_results(
             "budget": cfg.budget,
             "generations": ga.generation,
             "evaluations": ga.evaluations,
+            "rollouts": ga.rollouts
+            + sum(r.get("refinement_rollouts", 0) for r in refinement or []),
             "pick_rule": cfg.rule,
             "chosen": i,
             "chosen_replay": measures,
