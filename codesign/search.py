@@ -341,14 +341,15 @@ def fall_warning(truss: Truss, path: str, generation: int) -> str:
     )
 
 
-def generation_line(h: dict, total: str, dt: float) -> str:
-    """One progress line of a generation's history record."""
+def generation_line(h: dict, cap: int | None, dt: float) -> str:
+    """One progress line of a generation's history record (`cap`: the generations cap)."""
     best = "  ".join(
         f"{t} {show_objective(t, v)}" for t, v in h["best_ever"].items() if v is not None
     )
     phase = "" if h.get("phase", "multi-task") == "multi-task" else f" [{h['phase']}]"
+    gen = f"{h['generation']:4d}" + ("" if cap is None else f"/{cap}")
     return (
-        f"gen {h['generation']:4d}/{total}{phase}  rollouts {h.get('rollouts', 0):6d}  "
+        f"gen {gen}{phase}  rollouts {h['rollouts']:5d}/{h['budget']}  "
         f"best: {best}  front {h['front']}  {dt:.1f} s"
     )
 
@@ -366,8 +367,7 @@ def run_ga(
     generations are done, "max-minutes" when the safety stop cut it. KeyboardInterrupt
     propagates (the last checkpoint is intact)."""
     hist, ckpt = out / "history.jsonl", out / "checkpoint.json"
-    S, multi = cfg.schedule()
-    cap = "" if cfg.generations is None else str(ga.total_generations)
+    cap = None if cfg.generations is None else ga.total_generations
     while ga.generation < ga.total_generations:
         if ga.rollouts >= cfg.ga_budget and len(ga.archive):
             return ""
@@ -379,7 +379,7 @@ def run_ga(
         with hist.open("a") as f:
             f.write(json.dumps(h) + "\n")
         atomic_write_json(ckpt, {**ga.state(), "search": cfg.checked()}, indent=None)
-        echo(generation_line(h, cap or f"{cfg.ga_budget} rollouts", time.monotonic() - g0))
+        echo(generation_line(h, cap, time.monotonic() - g0))
         on_generation(h)
     return ""
 

@@ -239,3 +239,25 @@ def test_the_nominal_replay_equals_what_the_search_saw_in_the_nominal_world() ->
         cmap, seqs = design_files(SMALL, g, TASK_NAMES)
         for k, t in enumerate(TASK_NAMES):
             assert replay(SMALL, cmap.channels, seqs[t].pattern, t)[1]["objective"] == f[k]
+
+
+def test_held_out_worlds_are_evaluates_and_the_nominal_one_is_the_replay() -> None:
+    from codesign.evaluate import replay
+    from codesign.heldout import held_out, held_out_worlds
+    from codesign.search import design_files
+    from codesign.worlds import EVALUATION_RANGES, draw_episode
+
+    # The evaluate command's draws: one generator per episode spawned from the seed.
+    spawned = np.random.SeedSequence(2026).spawn(3)
+    assert held_out_worlds(3) == tuple(
+        draw_episode(np.random.default_rng(s), EVALUATION_RANGES) for s in spawned
+    )
+    gene = random_gene(half_graph(SMALL), GeneSpec(tasks=TASK_NAMES, n_steps=2),
+                       np.random.default_rng(8))  # fmt: skip
+    cmap, seqs = design_files(SMALL, gene, TASK_NAMES)
+    rows = held_out(SMALL, cmap, seqs, n=6)
+    assert [r.task for r in rows] == list(TASK_NAMES)
+    for r in rows:
+        assert r.worlds == 6 and 0 <= r.falls <= 6 and 0 <= r.met <= 6
+        assert r.nominal_objective == replay(SMALL, cmap.channels, seqs[r.task].pattern,
+                                             r.task)[1]["objective"]  # fmt: skip

@@ -1,0 +1,71 @@
+"""Held-out robustness of a design's open-loop sequences: every task in worlds the search
+never saw.
+
+The worlds are those of `truss-codesign evaluate` (`codesign.worlds.EVALUATION_RANGES`, one
+generator per episode spawned from `seed`, 2026 by default, as `training.run_episodes` draws
+them), so the figures here and the evaluate command's open-loop column describe the same
+worlds. A search draws its own worlds from another stream (`worlds.draw_worlds`), never these.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from codesign.evaluate import RECORD_EVERY_S, simulate_task
+from codesign.tasks import get_task
+from codesign.worlds import EVALUATION_RANGES, NOMINAL, draw_episode
+from export.design_files import ChannelMap, Sequence
+from sim.truss import Truss
+
+HELD_OUT_SEED = 2026
+HELD_OUT_WORLDS = 50
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    """One task's open-loop outcome over the held-out worlds and in the nominal one."""
+
+    task: str
+    worlds: int
+    falls: int
+    met: int  # worlds in which the task's goal (`Task.met`) is reached
+    nominal_met: bool
+    nominal_objective: float
+    mean_objective: float  # over the worlds, falls included at their penalty
+    forward_mean_m: float  # the walk's travel (forward only; nan otherwise)
+    forward_nominal_m: float
+
+
+def held_out_worlds(n: int = HELD_OUT_WORLDS, seed: int = HELD_OUT_SEED):
+    """The n worlds of `evaluate` for `seed`."""
+    seqs = np.random.SeedSequence(seed).spawn(n)
+    return tuple(draw_episode(np.random.default_rng(s), EVALUATION_RANGES) for s in seqs)
+
+
+def held_out(
+    truss: Truss,
+    cmap: ChannelMap,
+    sequences: dict[str, Sequence],
+    n: int = HELD_OUT_WORLDS,
+    seed: int = HELD_OUT_SEED,
+) -> list[HeldOut]:
+    """Each task of `sequences` played open loop in the nominal world and in n held-out
+    worlds, all in one simulator call per task (float64)."""
+    worlds = held_out_worlds(n, seed)
+    out = []
+    con = None if cmap.contraction is None else cmap.contraction[None]
+    for name, seq in sequences.items():
+        task = get_task(name)
+        traj = simulate_task(truss, cmap.channels[None], seq.pattern[None], task.seconds, con,
+                             dtype=np.float64, record_every_s=RECORD_EVERY_S,
+                             worlds=(NOMINAL, *worlds))  # fmt: skip
+        m = task.measure(truss, traj)
+        obj = np.where(m["fallen"], -task.fall_penalty, m["score"])
+        met = task.met(m)
+        fwd = np.asarray(m["forward_m"]) if name == "forward" else np.full(n + 1, np.nan)
+        out.append(HeldOut(name, n, int(np.asarray(m["fallen"])[1:].sum()), int(met[1:].sum()),
+                           bool(met[0]), float(obj[0]), float(obj[1:].mean()),
+                           float(fwd[1:].mean()), float(fwd[0])))  # fmt: skip
+    return out
