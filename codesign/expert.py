@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,10 +63,11 @@ def rollout_expert(
     decide_every: int,
     contraction: np.ndarray | None = None,
     margin: float = 0.0,
+    progress: Callable[[int, int], None] = lambda t, t_max: None,
 ) -> ExpertEpisodes:
     """Play the rollout expert over the open-loop actions `base` (T,) in one world per
     generator of `rngs` (drawn as an env with `config` would), deciding every `decide_every`
-    steps. See the module docstring."""
+    steps; `progress(t, T)` is called before each decision. See the module docstring."""
     if decide_every < 1:
         raise ValueError(f"decide_every must be >= 1, got {decide_every}")
     k = 2  # candidates per decision: the sequence's row, then the held state
@@ -82,6 +84,7 @@ def rollout_expert(
     deviations = 0
     for t in range(t_max):
         if t % decide_every == 0:
+            progress(t, t_max)
             cand = np.stack([np.full(w, base[t]), current], axis=1)
             trial = copy.deepcopy(core)
             end = min(t + decide_every, t_max)

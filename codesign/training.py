@@ -44,6 +44,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -219,8 +220,10 @@ def nominal_anchor(
 def warm_start(
     trainer: Trainer, env: TrussVecEnv, seq: Sequence, design: Design, task: Task,
     expert: str = "sequence",
+    echo: Callable[[str], None] = lambda line: None,
 ) -> dict:  # fmt: skip
-    """Fit the actor to an expert and the critic to its returns (module docstring).
+    """Fit the actor to an expert and the critic to its returns (module docstring); `echo`
+    gets a progress line per expert decision and per 100 fitting steps.
 
     With `expert="rollout"` the fit's data are the rollout expert's episodes (weighted
     `EXPERT_REPEAT`), the noisy batches below and the nominal episode (module docstring).
@@ -244,7 +247,8 @@ def warm_start(
     out: dict[str, Any] = {"expert": expert}
     obs, _ = env.reset()
     if expert == "rollout":
-        ex = _rollout_expert_episodes(design, task, env, seq, acts, trainer.config.seed)
+        ex = _rollout_expert_episodes(design, task, env, seq, acts, trainer.config.seed,
+                                      echo)  # fmt: skip
         r = EXPERT_REPEAT
         xs.append(np.repeat(ex.obs.reshape(-1, ex.obs.shape[-1]), r, axis=0))
         ys.append(np.repeat(ex.actions.reshape(-1), r))
@@ -276,6 +280,7 @@ def warm_start(
     xn = agent.obs_norm(x)
     opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
     ce = torch.nn.CrossEntropyLoss(label_smoothing=0.1)
+    echo(f"warm start: fitting actor and critic to {len(y)} transitions")
     for it in range(WARM_MAX_ITERATIONS):
         value_loss = ((agent.value(xn[mask]) - g[mask]) ** 2).mean()
         logits = agent.policy_logits(xn)
@@ -283,6 +288,8 @@ def warm_start(
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if it % 100 == 99:
+            echo(f"warm start: fit step {it + 1}/{WARM_MAX_ITERATIONS}, loss {loss.item():.4f}")
         if it >= 299 and it % 100 == 99 and bool((logits.argmax(-1) == y).all()):
             break
     with torch.no_grad():
@@ -297,8 +304,9 @@ def warm_start(
 
 
 def _rollout_expert_episodes(
-    design: Design, task: Task, env: TrussVecEnv, seq: Sequence, acts: np.ndarray, seed: int
-) -> ExpertEpisodes:
+    design: Design, task: Task, env: TrussVecEnv, seq: Sequence, acts: np.ndarray, seed: int,
+    echo: Callable[[str], None] = lambda line: None,
+) -> ExpertEpisodes:  # fmt: skip
     """The rollout expert (`codesign.expert`) in `EXPERT_WORLDS` training worlds of `env`'s
     config (one, the nominal world, without randomisation), drawn from their own seed stream,
     deciding once per sequence step."""
@@ -309,7 +317,9 @@ def _rollout_expert_episodes(
             for s in np.random.SeedSequence([seed, 6]).spawn(worlds)]  # fmt: skip
     return rollout_expert(design.truss, design.channel_map.channels, task, core.config, rngs,
                           acts, per_row, design.channel_map.contraction,
-                          margin=EXPERT_MARGIN * core.return_scale)  # fmt: skip
+                          margin=EXPERT_MARGIN * core.return_scale,
+                          progress=lambda t, n: echo(f"warm start: rollout expert in {worlds} "
+                                                     f"worlds, step {t + 1}/{n}"))  # fmt: skip
 
 
 class Validator:

@@ -182,9 +182,9 @@ def train(
         if not no_warm_start:
             record["validation"].append(validator.validate_plan(trainer))
             record["warm_start"] = warm_start(
-                trainer, env, design.sequence(task.name), design, task, expert
+                trainer, env, design.sequence(task.name), design, task, expert, echo=click.echo
             )
-            click.echo(f"warm start ({expert} expert): {record['warm_start']}")
+            click.echo(format_warm_start(record["warm_start"], task.units))
         record["validation"].append(validator(trainer.agent, 0, "warm start"))
         record["seconds"] += time.perf_counter() - t0
 
@@ -273,3 +273,16 @@ def _write_rrd(
         log_trajectory(rec, design.truss, core.fine_trajectory(), design.channel_map.channels,
                        entity=f"eval/{who}")  # fmt: skip
     rec.flush()
+
+
+def format_warm_start(w: dict, units: str) -> str:
+    """One line of what the warm start did (its record in train_<task>.json)."""
+    parts = [f"warm start ({w['expert']} expert): imitates it on {w['accuracy']:.0%} of "
+             f"{w['transitions']} transitions ({w['nominal_accuracy']:.0%} from the nominal "
+             f"start) after {w['iterations']} fit steps"]  # fmt: skip
+    ex = w.get("rollout_expert")
+    if ex:
+        parts.append(f"the expert scores {ex['objective']:.4g} {units} against the sequence's "
+                     f"{ex['sequence_objective']:.4g} in {ex['worlds']} worlds "
+                     f"({ex['deviations']} deviations)")  # fmt: skip
+    return "; ".join(parts)

@@ -1,0 +1,111 @@
+"""Which stages after the GA earn their rollouts: the refinement's variants from the same GA.
+
+    python -m bench.search_ablation RUN_DIR... [--variants a,b,...]
+
+Each RUN_DIR is a finished default `evolve` run (its checkpoint.json holds the GA's last
+generation). For every variant the GA's final state is loaded and the refinement runs again
+with that variant's settings and the same budget (`SearchConfig.refine_budget`), then its
+pick is scored: how many tasks its robust objectives (worst over the run's worlds) reach the
+floor of, how many goals its nominal float64 replay meets, and the held-out worlds' share
+that meet each goal (`codesign.heldout`). Variants:
+
+- `default`: triage, candidates, pick, polish (the search as it runs);
+- `no-triage`: no screening by held postures (`screen_share` 0): the first candidates are refined;
+- `no-candidates`: the pick is polished with the whole refinement budget;
+- `no-polish`: the candidates get the whole budget (`candidate_share` 1);
+- `ga-pick`: no refinement at all, the pick rule on the GA's front (half the rollouts unspent);
+- `rank-sum`: the default stages with the rank-sum pick rule.
+
+Prints one row per run and variant and writes RUN_DIR/ablation.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from codesign.evaluate import Evaluator, replay
+from codesign.ga import GA, pick
+from codesign.heldout import held_out
+from codesign.search import Counting, SearchConfig, Stops, design_files, pick_scales, refine_front
+from codesign.tasks import get_task
+from sim.jsonio import atomic_write_json, read_json
+from sim.truss import load_truss
+
+VARIANTS = {
+    "default": {},
+    "no-triage": {"screen_share": 0.0},
+    "no-candidates": {"refine_candidates": 0},
+    "no-polish": {"candidate_share": 1.0},
+    "ga-pick": {"refine_rounds": 0},
+    "rank-sum": {"rule": "rank-sum"},
+}
+
+
+def score_pick(truss, ga: GA, i: int) -> dict:
+    """Floors reached (robust), nominal goals met and held-out goal shares of member i."""
+    tasks = ga.spec.tasks
+    floor = pick_scales(truss, tasks)[2]
+    F = ga.archive.F[i]
+    cmap, seqs = design_files(truss, ga.archive.genes[i], tasks)
+    nominal = {}
+    for t in tasks:
+        m = replay(truss, cmap.channels, seqs[t].pattern, t, contraction=cmap.contraction)[1]
+        nominal[t] = bool(get_task(t).met({k: np.array([v]) for k, v in m.items()})[0])
+    held = {h.task: h.met / h.worlds for h in held_out(truss, cmap, seqs)}
+    return {
+        "objectives": dict(zip(tasks, F.tolist(), strict=True)),
+        "floors": int((F >= floor).sum()),
+        "nominal_met": int(sum(nominal.values())),
+        "held_out_met": held,
+    }
+
+
+def ablate(run: Path, names: list[str]) -> dict:
+    ck = read_json(run / "checkpoint.json")
+    truss = load_truss(run / "truss.json")
+    base = SearchConfig(tasks=tuple(ck["spec"]["tasks"]))
+    out = {}
+    with Evaluator(truss, base.eval_config(ck["seed"]), workers=2) as ev:
+        for name in names:
+            cfg = dataclasses.replace(base, **VARIANTS[name])
+            ga = GA(truss, cfg.gene_spec(), base.ga_config(), ck["seed"], ev)
+            ga.load_state(ck)
+            counting = Counting(ev, len(cfg.tasks))
+            t0 = time.perf_counter()
+            if cfg.refine_budget(ga.rollouts):
+                chosen, _ = refine_front(ga, counting, cfg, Stops(), lambda s: None)
+            else:
+                chosen = pick(ga.archive.F, cfg.tasks, cfg.rule, *pick_scales(truss, cfg.tasks))
+            out[name] = {**score_pick(truss, ga, chosen), "rollouts": counting.count,
+                         "seconds": time.perf_counter() - t0}  # fmt: skip
+            r = out[name]
+            held = " ".join(f"{t} {v:.0%}" for t, v in r["held_out_met"].items())
+            print(f"{run.name:8s} {name:14s} floors {r['floors']}/{len(cfg.tasks)}  nominal "
+                  f"goals {r['nominal_met']}/{len(cfg.tasks)}  held-out met: {held}  "
+                  f"({r['rollouts']} rollouts, {r['seconds']:.0f} s)", flush=True)  # fmt: skip
+    atomic_write_json(run / "ablation.json", out)
+    return out
+
+
+def main(argv: list[str]) -> int:
+    names = list(VARIANTS)
+    if "--variants" in argv:
+        i = argv.index("--variants")
+        names = argv[i + 1].split(",")
+        argv = argv[:i] + argv[i + 2 :]
+    unknown = [n for n in names if n not in VARIANTS]
+    if not argv or unknown:
+        print(__doc__ if not unknown else f"unknown variants {unknown}; known: {list(VARIANTS)}")
+        return 2
+    for run in argv:
+        ablate(Path(run), names)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
