@@ -36,7 +36,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from codesign.evaluate import DEFAULT_CHUNK_SIZE, EvalConfig, Evaluator, evaluate_chunks
+from codesign.evaluate import (
+    DEFAULT_CHUNK_SIZE,
+    EvalConfig,
+    Evaluator,
+    Job,
+    evaluate_chunks,
+)
 from codesign.gene import Gene
 from codesign.tasks import Task, get_task
 from sim import compiled
@@ -278,16 +284,10 @@ class DaskEvaluator(Evaluator):
                                  project_version())  # fmt: skip
         self._ctx = client.scatter(self._context, broadcast=True, hash=False)
 
-    def _run(
-        self,
-        genes: list[Gene],
-        cfg: EvalConfig,
-        parts: list[tuple[int, int]],
-        seeds: list[np.random.SeedSequence],
-    ) -> list[np.ndarray]:
+    def _run(self, jobs: list[Job]) -> list[list[np.ndarray]]:
         for attempt in range(RESCATTERS + 1):
             try:
-                return self._submit(genes, cfg, parts, seeds)
+                return self._submit(jobs)
             except _ContextLost:  # every worker holding it died: scatter it again
                 if attempt == RESCATTERS:
                     raise ClusterError("the workers holding the run's truss kept dying "
@@ -295,21 +295,16 @@ class DaskEvaluator(Evaluator):
                 self._ctx = self.client.scatter(self._context, broadcast=True, hash=False)
         raise AssertionError("unreachable")
 
-    def _submit(
-        self,
-        genes: list[Gene],
-        cfg: EvalConfig,
-        parts: list[tuple[int, int]],
-        seeds: list[np.random.SeedSequence],
-    ) -> list[np.ndarray]:
+    def _submit(self, jobs: list[Job]) -> list[list[np.ndarray]]:
         from distributed import wait
 
         futs = []
         try:
             self._connected()
-            for (a, b), s in zip(parts, seeds, strict=True):
-                futs.append(self.client.submit(evaluate_chunk, self._ctx, genes[a:b], cfg.tasks,
-                                               s, pure=False))  # fmt: skip
+            for genes, cfg, parts, seeds in jobs:
+                for (a, b), s in zip(parts, seeds, strict=True):
+                    futs.append(self.client.submit(evaluate_chunk, self._ctx, genes[a:b],
+                                                   cfg.tasks, s, pure=False))  # fmt: skip
             while True:  # wait, noticing a lost scheduler at once (Dask would keep trying)
                 try:
                     with self.client.as_current():
@@ -317,7 +312,8 @@ class DaskEvaluator(Evaluator):
                     break
                 except TimeoutError:
                     self._connected()
-            return self.client.gather(futs)
+            flat = iter(self.client.gather(futs))
+            return [[next(flat) for _ in parts] for _, _, parts, _ in jobs]
         except BaseException as e:  # Ctrl-C or a failure: the cluster drops this evaluation
             lost = self.client.status != "running" or "connection-lost" in str(e)
             if futs and not lost:

@@ -34,6 +34,8 @@ from sim import compiled
 from sim.engine import Simulator, Trajectory, Variation, rollout, settled_start, warm_up
 from sim.truss import Truss
 
+Request = tuple[list[Gene], np.random.SeedSequence, "tuple[str, ...] | None"]
+Job = tuple[list[Gene], "EvalConfig", list[tuple[int, int]], list[np.random.SeedSequence]]
 DEFAULT_CHUNK_SIZE = 4  # designs per chunk (docs/cluster.md: why 4)
 SETTLE_SECONDS = 3.0  # designs with their own contraction settle this long before a task
 RECORD_EVERY_S = 0.25  # frame interval of GA rollouts: tasks read the largest tilt and drift,
@@ -230,34 +232,47 @@ class Evaluator:
     ) -> np.ndarray:
         """Objectives (N, K) of `genes`; chunk i is seeded by `chunk_seeds(seed, ...)[i]`.
         With `tasks`, only those tasks are simulated (the genes' sequences must match them)."""
-        cfg = self.cfg if tasks is None else replace(self.cfg, tasks=tuple(tasks))
-        if not genes:
-            return np.zeros((0, len(cfg.tasks)))
-        parts = chunk_bounds(len(genes), self.chunk_size)
-        seeds = chunk_seeds(seed, len(parts))
-        return np.concatenate(self._run(genes, cfg, parts, seeds), axis=0)
+        return self.many([(genes, seed, tasks)])[0]
 
-    def _run(
-        self,
-        genes: list[Gene],
-        cfg: EvalConfig,
-        parts: list[tuple[int, int]],
-        seeds: list[np.random.SeedSequence],
-    ) -> list[np.ndarray]:
-        """Objectives of the chunks `parts` (with their seeds), in order."""
-        sizes = [b - a for a, b in parts]
+    def many(self, requests: list[Request]) -> list[np.ndarray]:
+        """The objectives of several requests (genes, seed, tasks), as `__call__` gives each,
+        with every chunk of all of them in flight at once: the workers never wait for one
+        request's slowest chunk before starting the next."""
+        jobs: list[Job] = []
+        for genes, seed, tasks in requests:
+            cfg = self.cfg if tasks is None else replace(self.cfg, tasks=tuple(tasks))
+            parts = chunk_bounds(len(genes), self.chunk_size)
+            jobs.append((genes, cfg, parts, chunk_seeds(seed, len(parts))))
+        todo = [j for j in jobs if j[0]]
+        done = iter(self._run(todo) if todo else [])
+        return [
+            np.concatenate(next(done), axis=0) if genes else np.zeros((0, len(cfg.tasks)))
+            for genes, cfg, _, _ in jobs
+        ]
+
+    def _run(self, jobs: list[Job]) -> list[list[np.ndarray]]:
+        """Per job (genes, config, chunk bounds, chunk seeds), the objectives of its chunks
+        in order; one contiguous group of a job's chunks per worker."""
         if self.executor is None:
-            return [evaluate_chunks(self.truss, genes, cfg, sizes, seeds)]
-        futs = []
-        for i, j in _groups(len(parts), self.workers):
-            a, b = parts[i][0], parts[j - 1][1]
-            futs.append(self.executor.submit(evaluate_chunks, self.truss, genes[a:b], cfg,
-                                             sizes[i:j], seeds[i:j]))  # fmt: skip
+            return [
+                [evaluate_chunks(self.truss, genes, cfg, [b - a for a, b in parts], seeds)]
+                for genes, cfg, parts, seeds in jobs
+            ]
+        futs: list[list[cf.Future]] = []
         try:
-            return [f.result() for f in futs]
+            for genes, cfg, parts, seeds in jobs:
+                sizes = [b - a for a, b in parts]
+                futs.append([])
+                for i, j in _groups(len(parts), self.workers):
+                    a, b = parts[i][0], parts[j - 1][1]
+                    futs[-1].append(self.executor.submit(evaluate_chunks, self.truss,
+                                                         genes[a:b], cfg, sizes[i:j],
+                                                         seeds[i:j]))  # fmt: skip
+            return [[f.result() for f in fs] for fs in futs]
         except BaseException:
-            for f in futs:
-                f.cancel()
+            for fs in futs:
+                for f in fs:
+                    f.cancel()
             raise
 
     def close(self) -> None:

@@ -226,14 +226,18 @@ class GA:
             for i, ks in enumerate(keys):
                 for k, key in enumerate(ks):
                     F[i, k] = self.memo.get(key, np.nan)
-            for k in range(K):  # one batch per task: every gene that task has not seen
+            asks, where = [], []  # one batch per task: every gene that task has not seen
+            for k in range(K):
                 rows = np.flatnonzero(np.isnan(F[:, k]))
                 if not len(rows):
                     continue
                 sub = [Gene(genes[i].half, genes[i].sequences[k : k + 1], genes[i].contraction)
                        for i in rows]  # fmt: skip
                 ss = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation, k + 1))
-                F[rows, k] = np.asarray(self.evaluate(sub, ss, (tasks[k],)))[:, 0]
+                asks.append((sub, ss, (tasks[k],)))
+                where.append((rows, k))
+            for (rows, k), got in zip(where, self._ask(asks), strict=True):
+                F[rows, k] = np.asarray(got)[:, 0]
                 self.rollouts += len(rows)
             for i, ks in enumerate(keys):
                 for k, key in enumerate(ks):
@@ -241,6 +245,14 @@ class GA:
         self.evaluations += len(genes)
         self.best_ever = np.maximum(self.best_ever, F.max(axis=0))
         return Pool(genes, F)
+
+    def _ask(self, requests: list) -> list[np.ndarray]:
+        """Several (genes, seed, tasks) evaluations at once when the evaluator takes them
+        together (`Evaluator.many`), else one after the other."""
+        many = getattr(self.evaluate, "many", None)
+        if many is not None:
+            return many(requests)
+        return [self.evaluate(*r) for r in requests]
 
     def _task_spec(self, only: int | None) -> GeneSpec:
         """The gene spec, or that of one-task genes for task `only`."""

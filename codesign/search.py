@@ -182,6 +182,13 @@ class Counting:
         self.count += len(genes) * (self.n_tasks if tasks is None else len(tasks))
         return self.evaluate(genes, seed, tasks)
 
+    def many(self, requests):
+        """Several requests at once (`Evaluator.many`), counted as they would be one by one."""
+        for genes, _, tasks in requests:
+            self.count += len(genes) * (self.n_tasks if tasks is None else len(tasks))
+        many = getattr(self.evaluate, "many", None)
+        return many(requests) if many else [self.evaluate(*r) for r in requests]
+
 
 def pick_scales(truss: Truss, tasks: tuple[str, ...]) -> tuple[np.ndarray, ...]:
     """Each task's objective resolution, `enough` value and floor on truss, for pick rules."""

@@ -1,0 +1,71 @@
+"""How many perturbed worlds the search needs: does a design's worst over K worlds predict
+how it does in worlds it never saw?
+
+    python -m bench.worlds_choice RUN_DIR [K...]
+
+Takes the final front of an `evolve` run (pareto.json), plays every member's sequences in
+the nominal world, in the first max(K) worlds of the run's own stream
+(`worlds.draw_worlds`) and in the 50 held-out worlds of `evaluate` (`codesign.heldout`), in
+one simulator call per task. For each K (default 0 1 2 4 8) and task it counts the members
+whose worst over the nominal world and the first K worlds reaches the task's floor
+("passed") and how many of those meet the task's goal in >= 90 % of the held-out worlds
+("held"). A K whose passed members hold is enough; a smaller K that passes members that do
+not hold lets the search fit the nominal world.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from codesign.evaluate import RECORD_EVERY_S, simulate_task
+from codesign.heldout import held_out_worlds
+from codesign.tasks import get_task
+from codesign.worlds import draw_worlds
+from export.design_files import channel_map
+from sim.jsonio import read_json
+from sim.truss import load_truss
+
+SHARE = 0.9
+
+
+def main(argv: list[str]) -> int:
+    if not argv:
+        print(__doc__)
+        return 2
+    run = Path(argv[0])
+    ks = [int(k) for k in argv[1:]] or [0, 1, 2, 4, 8]
+    truss = load_truss(run / "truss.json")
+    pareto = read_json(run / "pareto.json")
+    seed = read_json(run / "checkpoint.json")["seed"]
+    members = pareto["members"]
+    own = draw_worlds(seed, max(ks))  # nominal first
+    held = held_out_worlds()
+    worlds = (*own, *held)
+    W = len(worlds)
+    chans = np.stack([channel_map(truss, np.array(m["channels"])).channels for m in members])
+    print(f"{run}: {len(members)} front members, worlds: nominal + {max(ks)} own + "
+          f"{len(held)} held out")  # fmt: skip
+    print(f"{'task':10s} " + "  ".join(f"K={k}: passed/held" for k in ks))
+    for t in pareto["tasks"]:
+        task = get_task(t)
+        pats = np.stack([np.array(m["sequences"][t], dtype=bool) for m in members])
+        traj = simulate_task(truss, chans, pats, task.seconds, dtype=np.float64,
+                             record_every_s=RECORD_EVERY_S, worlds=worlds)  # fmt: skip
+        m = task.measure(truss, traj)
+        obj = np.where(m["fallen"], -task.fall_penalty, m["score"]).reshape(len(members), W)
+        met = task.met(m).reshape(len(members), W)[:, len(own) :]
+        holds = met.mean(axis=1) >= SHARE
+        floor = task.floor_for(truss)
+        cells = []
+        for k in ks:
+            passed = obj[:, : k + 1].min(axis=1) >= floor
+            cells.append(f"{int(passed.sum()):>9d}/{int((passed & holds).sum()):<4d}")
+        print(f"{t:10s} " + "  ".join(f"{c:>18s}" for c in cells), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
