@@ -25,8 +25,9 @@ measures (`body_measures`) so reports and the RL reward read the same numbers:
 
 The walking tasks (forward, turn_left) walk like a table: the tabletop stays within
 `WALK_LEVEL_LIMIT_DEG` of level at every frame (`max_tilt_deg`). Tilt costs per degree from
-`WALK_LEVEL_MARGIN_DEG` below the limit (a gradient and a margin for a search); beyond the limit
-the score drops below the task's floor, so pick rules and floors see no walk (`_level_kept`).
+`WALK_LEVEL_MARGIN_DEG` below the limit (a gradient and a margin for a search), four times as
+much beyond it (`_level_kept`), as `lower` pays for its tilt; the goal (`Task.met`) checks the
+limit itself.
 
 Register a new task with `register_task(Task(...))`; the GA looks tasks up by name only.
 """
@@ -244,6 +245,7 @@ WALK_LEVEL_LIMIT_DEG = 10.0  # forward and turn_left keep the tabletop this clos
 WALK_HEADING_LIMIT_DEG = 10.0  # forward's goal: the heading never drifts further
 LOWER_LEVEL_LIMIT_DEG = 5.0  # lower's goal: the tabletop stays this close to level
 WALK_LEVEL_MARGIN_DEG = 2.0  # their tilt cost starts this far below the limit
+WALK_LEVEL_STEEPER = 3.0  # beyond the limit the cost per degree is 1 + this times as large
 FORWARD_LEVEL_COST_M_PER_DEG = 0.05  # forward score lost per degree of tilt beyond the slack
 TURN_LEVEL_COST_DEG_PER_DEG = 1.0  # turn score lost per degree of tilt beyond the slack
 
@@ -254,18 +256,18 @@ def standing_height(truss: Truss) -> float:
 
 
 def _level_kept(
-    score: np.ndarray, max_tilt: np.ndarray, limit: float, cost: float, floor: float,
-    resolution: float, fall_penalty: float,
-) -> np.ndarray:  # fmt: skip
-    """A walk's `score` (B,) with its tabletop kept level: less `cost` per degree of the
-    largest tilt beyond `limit - WALK_LEVEL_MARGIN_DEG`; a walk tilting beyond `limit` does not
-    do the task, so its score is capped one `resolution` below `floor` and loses `cost` more
-    per degree beyond the limit. That never takes it below -fall_penalty / 2 (unless the
-    costed score already was), so `fell` never mistakes it for a fall."""
-    s = score - cost * np.maximum(max_tilt - (limit - WALK_LEVEL_MARGIN_DEG), 0.0)
-    over = np.minimum(s, floor - resolution) - cost * (max_tilt - limit)
-    over = np.maximum(over, np.minimum(s, -fall_penalty / 2))
-    return np.where(max_tilt > limit, over, s)
+    score: np.ndarray, max_tilt: np.ndarray, limit: float, cost: float, fall_penalty: float
+) -> np.ndarray:
+    """A walk's `score` (B,) with its tabletop kept level, scored the way `lower` scores its
+    level: less `cost` per degree of the largest tilt beyond `limit - WALK_LEVEL_MARGIN_DEG`,
+    and `WALK_LEVEL_STEEPER` times that more per degree beyond `limit`, so a search climbs
+    towards the limit from either side (a cliff at the limit measured worse; see
+    docs/experiments.md). Never below -fall_penalty / 2 (unless `score` already was), so a
+    tilted walk always ranks above a fall."""
+    over_slack = np.maximum(max_tilt - (limit - WALK_LEVEL_MARGIN_DEG), 0.0)
+    over_limit = np.maximum(max_tilt - limit, 0.0)
+    s = score - cost * (over_slack + WALK_LEVEL_STEEPER * over_limit)
+    return np.maximum(s, np.minimum(score, -fall_penalty / 2))
 
 
 def _forward_score(m: Measures) -> np.ndarray:
@@ -290,8 +292,7 @@ def forward_task(
 
     def score(m: Measures) -> np.ndarray:
         s = _forward_score(m)
-        return _level_kept(s, m["max_tilt_deg"], level_limit_deg, cost, floor_m, resolution,
-                           fall_penalty)  # fmt: skip
+        return _level_kept(s, m["max_tilt_deg"], level_limit_deg, cost, fall_penalty)
 
     return Task(
         name=name,
@@ -300,8 +301,8 @@ def forward_task(
         f"{level_limit_deg:g} degrees of level; score = metres forward (averaged over the last "
         f"cycle of a looped sequence) minus {HEADING_COST_M_PER_DEG} m per degree of the largest heading drift beyond "
         f"{HEADING_SLACK_DEG:g} and {cost} m per degree of the largest tabletop tilt beyond "
-        f"{level_limit_deg - WALK_LEVEL_MARGIN_DEG:g}; a tilt beyond {level_limit_deg:g} "
-        f"scores below the floor ({floor_m:g} m)",
+        f"{level_limit_deg - WALK_LEVEL_MARGIN_DEG:g}, {cost * (1 + WALK_LEVEL_STEEPER):g} m "
+        f"per degree beyond {level_limit_deg:g}",
         score=score,
         units="m",
         resolution=resolution,
@@ -330,7 +331,7 @@ def turn_task(
 
     def score(m: Measures) -> np.ndarray:
         return _level_kept(-m["turn_error_deg"], m["max_tilt_deg"], level_limit_deg, cost,
-                           -tolerance_deg, resolution, fall_penalty)  # fmt: skip
+                           fall_penalty)  # fmt: skip
 
     return Task(
         enough=-tolerance_deg / 2,
@@ -340,8 +341,8 @@ def turn_task(
         description=f"turn {target_deg:g} degrees {'left' if target_deg >= 0 else 'right'} "
         f"keeping the tabletop within {level_limit_deg:g} degrees of level; score = minus the "
         f"heading error minus {cost:g} degree per degree of the largest tabletop tilt beyond "
-        f"{level_limit_deg - WALK_LEVEL_MARGIN_DEG:g}; a tilt beyond {level_limit_deg:g} scores "
-        f"below the floor ({-tolerance_deg:g} deg)",
+        f"{level_limit_deg - WALK_LEVEL_MARGIN_DEG:g}, {cost * (1 + WALK_LEVEL_STEEPER):g} per "
+        f"degree beyond {level_limit_deg:g}",
         score=score,
         units="deg",
         resolution=resolution,
