@@ -8,13 +8,15 @@ import pytest
 
 from codesign.env import EnvConfig, TrussBatch
 from codesign.expert import rollout_expert
-from codesign.tasks import get_task
+from codesign.tasks import forward_task
 from sim.observation import encode_valves
 from sim.truss import load_truss
 
 SMALL = load_truss("examples/small.json")
 SMALL_CH = np.where(SMALL.passive, -1, np.arange(SMALL.n_beams) % SMALL.n_channels)
-FORWARD = get_task("forward")
+# The small truss tips its top far while it walks: a walk without the table's level limit,
+# so that the expert's choices show in the objective (the level cost is the tasks' tests').
+FORWARD = forward_task(level_limit_deg=90.0, name="_ex_forward")
 CFG = EnvConfig(control_period_s=0.5, episode_seconds=4.0, randomize=True)
 BASE = encode_valves(np.array([[1, 0, 1], [0, 1, 0], [1, 1, 0], [0, 0, 1]], dtype=bool))
 BASE = np.repeat(BASE, 2)  # a 1 s sequence step at 0.5 s control periods
