@@ -286,12 +286,27 @@ def test_ctrl_c_cancels_the_clusters_futures(local_cluster) -> None:
     with DaskEvaluator(SMALL, cfg, client, chunk_size=1) as ev:
         ev(genes[:2], np.random.SeedSequence(0))  # workers have compiled and settled
         before = set(lc.scheduler.tasks)  # the scattered context
-        t = _when_busy(lc.scheduler, lambda addr: os.kill(os.getpid(), signal.SIGINT))
+        stopped, lock = threading.Event(), threading.Lock()
+
+        def press(addr: str) -> None:
+            # CPython drops a KeyboardInterrupt raised inside a weakref callback ("Exception
+            # ignored in ..."); a user whose Ctrl-C went unanswered presses it again.
+            while not stopped.is_set():
+                with lock:
+                    if not stopped.is_set():
+                        os.kill(os.getpid(), signal.SIGINT)
+                stopped.wait(1.0)
+
+        t = _when_busy(lc.scheduler, press)
         finished = []
         with pytest.raises(KeyboardInterrupt):
-            ev(genes, np.random.SeedSequence(1))
-            finished.append(True)
-            time.sleep(5)  # a late signal lands here
+            try:
+                ev(genes, np.random.SeedSequence(1))
+                finished.append(True)
+                time.sleep(5)  # a late signal lands here
+            finally:
+                with lock:
+                    stopped.set()
         assert not finished, "the evaluation ended before Ctrl-C"
         t.join(5)
         end = time.monotonic() + 10
