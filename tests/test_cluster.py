@@ -156,7 +156,10 @@ def _when_busy(scheduler, action, timeout: float = 30.0) -> threading.Thread:
     def watch() -> None:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            busy = [ws.address for ws in list(scheduler.workers.values()) if ws.processing]
+            try:  # the scheduler's own thread changes these as we read them
+                busy = [ws.address for ws in list(scheduler.workers.values()) if ws.processing]
+            except RuntimeError:  # "changed size during iteration": look again
+                continue
             if busy:
                 action(busy[0])
                 return
