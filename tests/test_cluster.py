@@ -285,23 +285,26 @@ def test_a_lost_scheduler_stops_cleanly_and_resume_completes_without_it(
 def test_ctrl_c_cancels_the_clusters_futures(local_cluster) -> None:
     lc, client = local_cluster
     client.wait_for_workers(2, timeout=60)
-    genes, cfg = _genes(48, ("_cl_long",)), EvalConfig(("_cl_long",))
+    genes, cfg = _genes(200, ("_cl_long",)), EvalConfig(("_cl_long",))
     with DaskEvaluator(SMALL, cfg, client, chunk_size=1) as ev:
         ev(genes[:2], np.random.SeedSequence(0))  # workers have compiled and settled
         before = set(lc.scheduler.tasks)  # the scattered context
         stopped, lock = threading.Event(), threading.Lock()
 
-        def press(addr: str) -> None:
-            # CPython drops a KeyboardInterrupt raised inside a weakref callback ("Exception
-            # ignored in ..."); a user whose Ctrl-C went unanswered presses it again.
+        def press() -> None:
+            # Ctrl-C 0.3 s into the evaluation (its 200 chunks take several seconds), pressed
+            # again while unanswered: CPython drops a KeyboardInterrupt raised inside a weakref
+            # callback ("Exception ignored in ..."), and a user presses again.
+            stopped.wait(0.3)
             while not stopped.is_set():
                 with lock:
                     if not stopped.is_set():
                         os.kill(os.getpid(), signal.SIGINT)
                 stopped.wait(1.0)
 
-        t = _when_busy(lc.scheduler, press)
+        t = threading.Thread(target=press, daemon=True)
         finished = []
+        t.start()
         with pytest.raises(KeyboardInterrupt):
             try:
                 ev(genes, np.random.SeedSequence(1))
