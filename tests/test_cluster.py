@@ -282,7 +282,16 @@ def test_a_lost_scheduler_stops_cleanly_and_resume_completes_without_it(
     assert _outputs(out) == reference
 
 
-def test_ctrl_c_cancels_the_clusters_futures(local_cluster) -> None:
+@pytest.fixture
+def default_sigint():
+    """SIGINT raising KeyboardInterrupt, as under a terminal: a suite started in the
+    background by a non-interactive shell (`make test &`) inherits SIGINT ignored."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+def test_ctrl_c_cancels_the_clusters_futures(local_cluster, default_sigint) -> None:
     lc, client = local_cluster
     client.wait_for_workers(2, timeout=60)
     genes, cfg = _genes(200, ("_cl_long",)), EvalConfig(("_cl_long",))
