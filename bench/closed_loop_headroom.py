@@ -34,8 +34,14 @@ PERIOD_S = 1.0
 def _worlds(design: Design, task_name: str) -> TrussBatch:
     task = get_task(task_name)
     cfg = env_config(design, task, True, ranges=EVALUATION_RANGES, control_period_s=PERIOD_S)
-    core = TrussBatch(design.truss, design.channel_map.channels, task, cfg, EVAL_EPISODES,
-                      design.channel_map.contraction)  # fmt: skip
+    core = TrussBatch(
+        design.truss,
+        design.channel_map.channels,
+        task,
+        cfg,
+        EVAL_EPISODES,
+        design.channel_map.contraction,
+    )
     seeds = np.random.SeedSequence(EVAL_SEED).spawn(EVAL_EPISODES)
     core.reset([np.random.default_rng(s) for s in seeds])
     return core
@@ -91,9 +97,11 @@ def main(argv: list[str]) -> int:
     print(f"  best k per world   {_cell(best)}")
     friction = np.array([d.friction for d in core.draws])
     speed = np.array([d.speed for d in core.draws])
-    print(f"  correlation of the sequence's distance with friction "
-          f"{np.corrcoef(friction, runs[3])[0, 1]:.2f}, actuator speed "
-          f"{np.corrcoef(speed, runs[3])[0, 1]:.2f}")  # fmt: skip
+    print(
+        f"  correlation of the sequence's distance with friction "
+        f"{np.corrcoef(friction, runs[3])[0, 1]:.2f}, actuator speed "
+        f"{np.corrcoef(speed, runs[3])[0, 1]:.2f}"
+    )
     return 0
 
 

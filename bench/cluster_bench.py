@@ -83,8 +83,12 @@ def run() -> list[dict]:
                 dask = _measure(ev, truss, spec, genes)
                 with get_task_stream(client) as ts:
                     ev(genes, np.random.SeedSequence(7))
-                busy = sum(t["stop"] - t["start"] for r in ts.data for t in r["startstops"]
-                           if t["action"] == "compute")  # fmt: skip
+                busy = sum(
+                    t["stop"] - t["start"]
+                    for r in ts.data
+                    for t in r["startstops"]
+                    if t["action"] == "compute"
+                )
             trips = []
             for i in range(ROUND_TRIPS):
                 t0 = time.perf_counter()
@@ -98,33 +102,60 @@ def run() -> list[dict]:
     overhead = dask["loop_s"] - pool["loop_s"]
     rt = float(np.median(trips))
     model = dask["calls"] * rt + dask["chunks"] * per_task
-    detail = (f"{n_eval} designs x 4 tasks, chunks of {DEFAULT_CHUNK_SIZE}, median of "
-              f"{REPEATS}")  # fmt: skip
+    detail = f"{n_eval} designs x 4 tasks, chunks of {DEFAULT_CHUNK_SIZE}, median of {REPEATS}"
     return [
-        {"name": "cluster: designs/s, process pool, 2 workers", "value": pool["rate"],
-         "unit": "designs/s", "detail": detail},
-        {"name": "cluster: designs/s, LocalCluster, 2 workers", "value": dask["rate"],
-         "unit": "designs/s", "detail": detail},
-        {"name": "cluster: GA loop designs/s, process pool", "value": pool["loop_rate"],
-         "unit": "designs/s",
-         "detail": f"generations 2-{1 + LOOP_GENERATIONS} of seed 0, {pool['loop_s']:.2f} s "
-                   "each"},
-        {"name": "cluster: GA loop designs/s, LocalCluster", "value": dask["loop_rate"],
-         "unit": "designs/s",
-         "detail": f"the same generations (same archive), {dask['loop_s']:.2f} s each"},
-        {"name": "cluster: overhead per generation, measured", "value": overhead * 1e3,
-         "unit": "ms", "detail": "Dask loop minus pool loop, per generation (noisy)"},
-        {"name": "cluster: overhead per generation, modelled", "value": model * 1e3,
-         "unit": "ms",
-         "detail": f"{dask['calls']:.1f} evaluations x {rt * 1e3:.1f} ms round trip + "
-                   f"{dask['chunks']:.1f} chunks x {per_task * 1e3:.2f} ms per task"},
-        {"name": "cluster: compute per design on a worker", "value": busy / n_eval * 1e3,
-         "unit": "ms",
-         "detail": f"{n_eval / busy:.2f} designs/s per busy worker (task stream, 4 tasks)"},
-        {"name": "cluster: scheduler time per task", "value": per_task * 1e3, "unit": "ms",
-         "detail": f"{NOOP_TASKS} no-op tasks on {WORKERS} workers; one task's round trip "
-                   f"{rt * 1e3:.1f} ms (median of {ROUND_TRIPS})"},
-    ]  # fmt: skip
+        {
+            "name": "cluster: designs/s, process pool, 2 workers",
+            "value": pool["rate"],
+            "unit": "designs/s",
+            "detail": detail,
+        },
+        {
+            "name": "cluster: designs/s, LocalCluster, 2 workers",
+            "value": dask["rate"],
+            "unit": "designs/s",
+            "detail": detail,
+        },
+        {
+            "name": "cluster: GA loop designs/s, process pool",
+            "value": pool["loop_rate"],
+            "unit": "designs/s",
+            "detail": f"generations 2-{1 + LOOP_GENERATIONS} of seed 0, {pool['loop_s']:.2f} s "
+            "each",
+        },
+        {
+            "name": "cluster: GA loop designs/s, LocalCluster",
+            "value": dask["loop_rate"],
+            "unit": "designs/s",
+            "detail": f"the same generations (same archive), {dask['loop_s']:.2f} s each",
+        },
+        {
+            "name": "cluster: overhead per generation, measured",
+            "value": overhead * 1e3,
+            "unit": "ms",
+            "detail": "Dask loop minus pool loop, per generation (noisy)",
+        },
+        {
+            "name": "cluster: overhead per generation, modelled",
+            "value": model * 1e3,
+            "unit": "ms",
+            "detail": f"{dask['calls']:.1f} evaluations x {rt * 1e3:.1f} ms round trip + "
+            f"{dask['chunks']:.1f} chunks x {per_task * 1e3:.2f} ms per task",
+        },
+        {
+            "name": "cluster: compute per design on a worker",
+            "value": busy / n_eval * 1e3,
+            "unit": "ms",
+            "detail": f"{n_eval / busy:.2f} designs/s per busy worker (task stream, 4 tasks)",
+        },
+        {
+            "name": "cluster: scheduler time per task",
+            "value": per_task * 1e3,
+            "unit": "ms",
+            "detail": f"{NOOP_TASKS} no-op tasks on {WORKERS} workers; one task's round trip "
+            f"{rt * 1e3:.1f} ms (median of {ROUND_TRIPS})",
+        },
+    ]
 
 
 if __name__ == "__main__":

@@ -31,8 +31,13 @@ def run() -> list[dict]:
     n_eval = POPULATION - POPULATION // 2
     genes = [random_gene(hg, spec, rng) for _ in range(n_eval)]
     # GA bookkeeping per generation (mutation, tournament, survival) without simulation.
-    ga = GA(truss, spec, GAConfig(population=POPULATION), 0,
-            lambda g, s, tasks=TASKS: np.random.default_rng(len(g)).random((len(g), len(tasks))))  # fmt: skip
+    ga = GA(
+        truss,
+        spec,
+        GAConfig(population=POPULATION),
+        0,
+        lambda g, s, tasks=TASKS: np.random.default_rng(len(g)).random((len(g), len(tasks))),
+    )
     ga.step()
     t0 = time.perf_counter()
     for _ in range(3):
@@ -43,8 +48,13 @@ def run() -> list[dict]:
     rates: dict[tuple, float] = {}
     cores = os.cpu_count() or 1
     # (backend, worker processes, compiled threads per process)
-    setups = [("numpy", 1, None), ("numpy", 2, None), ("compiled", 1, 1), ("compiled", 1, cores),
-              ("compiled", 2, 1)]  # fmt: skip
+    setups = [
+        ("numpy", 1, None),
+        ("numpy", 2, None),
+        ("compiled", 1, 1),
+        ("compiled", 1, cores),
+        ("compiled", 2, 1),
+    ]
     for name, workers, threads in setups:
         with backend(name, threads), Evaluator(truss, EvalConfig(TASKS), workers=workers) as ev:
             ev(genes[: 2 * workers], np.random.SeedSequence(0))  # start the pool, settle poses
@@ -57,23 +67,27 @@ def run() -> list[dict]:
         rates[(name, workers, threads)] = n_eval / t
         setup = plural(workers, "worker")
         setup += "" if threads is None else f" x {plural(threads, 'thread')}"
-        out.append({
-            "name": f"ga table designs/s, {name}, {setup}",
-            "value": n_eval / t,
-            "unit": "designs/s",
-            "detail": f"{n_eval} designs x {sim_s:g} s simulated (4 tasks, float32), "
-                      f"median of {REPEATS}; {60.0 / (t + overhead):.1f} generations/min "
-                      f"with the GA's {overhead * 1e3:.0f} ms",
-        })  # fmt: skip
+        out.append(
+            {
+                "name": f"ga table designs/s, {name}, {setup}",
+                "value": n_eval / t,
+                "unit": "designs/s",
+                "detail": f"{n_eval} designs x {sim_s:g} s simulated (4 tasks, float32), "
+                f"median of {REPEATS}; {60.0 / (t + overhead):.1f} generations/min "
+                f"with the GA's {overhead * 1e3:.0f} ms",
+            }
+        )
     best = max(rates[("compiled", 2, 1)], rates[("compiled", 1, cores)])
-    out.append({
-        "name": "ga table designs/s, compiled / numpy, 2 workers",
-        "value": rates[("compiled", 2, 1)] / rates[("numpy", 2, None)],
-        "unit": "x",
-        "detail": f"2 processes x 1 thread {rates[('compiled', 2, 1)]:.1f} vs 1 process x "
-                  f"{cores} threads {rates[('compiled', 1, cores)]:.1f} designs/s "
-                  f"(best {best:.1f})",
-    })  # fmt: skip
+    out.append(
+        {
+            "name": "ga table designs/s, compiled / numpy, 2 workers",
+            "value": rates[("compiled", 2, 1)] / rates[("numpy", 2, None)],
+            "unit": "x",
+            "detail": f"2 processes x 1 thread {rates[('compiled', 2, 1)]:.1f} vs 1 process x "
+            f"{cores} threads {rates[('compiled', 1, cores)]:.1f} designs/s "
+            f"(best {best:.1f})",
+        }
+    )
     # The GA loop itself: children whose mutation changed one task's sequence reuse the
     # other tasks' remembered objectives, so a generation simulates fewer rollouts.
     loop = {}
@@ -87,16 +101,24 @@ def run() -> list[dict]:
             t = time.perf_counter() - t0
         n, r = ga.evaluations - n0, ga.rollouts - r0
         loop[name] = n / t
-        out.append({
-            "name": f"ga table designs/s in the GA loop, {name}, 2 workers",
-            "value": n / t,
-            "unit": "designs/s",
-            "detail": f"generations 2-{1 + LOOP_GENERATIONS} of a seed-0 run: {n} designs, "
-                      f"{r} task rollouts ({r / (4 * n):.0%} of 4 per design), "
-                      f"{60 * LOOP_GENERATIONS / t:.1f} generations/min",
-        })  # fmt: skip
-    out.append({"name": "ga table GA loop, compiled / numpy", "value": loop["compiled"] / loop["numpy"],
-                "unit": "x", "detail": "same population, seed and generations"})  # fmt: skip
+        out.append(
+            {
+                "name": f"ga table designs/s in the GA loop, {name}, 2 workers",
+                "value": n / t,
+                "unit": "designs/s",
+                "detail": f"generations 2-{1 + LOOP_GENERATIONS} of a seed-0 run: {n} designs, "
+                f"{r} task rollouts ({r / (4 * n):.0%} of 4 per design), "
+                f"{60 * LOOP_GENERATIONS / t:.1f} generations/min",
+            }
+        )
+    out.append(
+        {
+            "name": "ga table GA loop, compiled / numpy",
+            "value": loop["compiled"] / loop["numpy"],
+            "unit": "x",
+            "detail": "same population, seed and generations",
+        }
+    )
     return out
 
 

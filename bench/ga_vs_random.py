@@ -29,8 +29,9 @@ def random_best_at(random_dir: Path, n: int, tasks: list[str]) -> tuple[list[flo
         h = json.loads(line)
         if h["rollouts"] >= n:
             return [float(h["best_ever"][t]) for t in tasks], int(h["rollouts"])
-    raise SystemExit(f"{random_dir}: fewer than {n} random rollouts; rerun it with a larger "
-                     "--budget")  # fmt: skip
+    raise SystemExit(
+        f"{random_dir}: fewer than {n} random rollouts; rerun it with a larger --budget"
+    )
 
 
 def compare(ga_dir: Path, random_dir: Path) -> tuple[list[dict], int, int]:
@@ -56,8 +57,16 @@ def compare(ga_dir: Path, random_dir: Path) -> tuple[list[dict], int, int]:
         else:
             verdict = "loses"
         ratio = mine / best if best > 0 and mine > 0 else float("nan")
-        rows.append({"task": task, "units": t.units, "chosen": mine, "random_best": best,
-                     "ratio": ratio, "verdict": verdict})  # fmt: skip
+        rows.append(
+            {
+                "task": task,
+                "units": t.units,
+                "chosen": mine,
+                "random_best": best,
+                "ratio": ratio,
+                "verdict": verdict,
+            }
+        )
     return rows, pareto["rollouts"], n_rand
 
 
@@ -69,8 +78,10 @@ def main(argv: list[str]) -> int:
     print(f"search task rollouts {n_ga}, random search {n_rand}")
     print(f"{'task':10s} {'chosen':>10s} {'random best':>12s} {'ratio':>6s}  verdict")
     for r in rows:
-        print(f"{r['task']:10s} {r['chosen']:>10.4g} {r['random_best']:>12.4g} "
-              f"{r['ratio']:>6.2f}  {r['verdict']} ({r['units']})")  # fmt: skip
+        print(
+            f"{r['task']:10s} {r['chosen']:>10.4g} {r['random_best']:>12.4g} "
+            f"{r['ratio']:>6.2f}  {r['verdict']} ({r['units']})"
+        )
     return 0
 
 

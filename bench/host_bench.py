@@ -37,8 +37,9 @@ def _median_ms(fn, n: int) -> float:
 
 
 def _start(cmd: list[str]) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
     assert proc.stdout is not None
     port = proc.stdout.readline().strip()
     # Keep the report lines drained so the emulator never blocks on a full pipe.
@@ -95,15 +96,22 @@ def emulator_flat_out(seconds: float = 4.0) -> dict:
 
     proc = subprocess.Popen(
         [*_truss_host(), "sil", "--truss", "examples/table.json", "--speed", "1000"],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(seconds)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=10)
     m = re.search(r"at ([\d.]+)x real time", err)
-    return {"name": "SIL emulator flat out (table)", "value": float(m.group(1)) if m else 0.0,
-            "unit": "x real time", "detail": f"truss-host sil --speed 1000 for {seconds:g} s, "
-            "speed achieved including startup"}  # fmt: skip
+    return {
+        "name": "SIL emulator flat out (table)",
+        "value": float(m.group(1)) if m else 0.0,
+        "unit": "x real time",
+        "detail": f"truss-host sil --speed 1000 for {seconds:g} s, "
+        "speed achieved including startup",
+    }
 
 
 def run() -> list[dict]:
@@ -113,14 +121,30 @@ def run() -> list[dict]:
     policy = load_policy(POLICY)
     twin = Twin(policy.truss, policy.channels)
     obs = twin.observation(0.0)
-    out.append({"name": "host policy inference (small)", "value": _median_ms(lambda: policy(obs), 500),
-                "unit": "ms/step", "detail": "onnxruntime CPU, one observation, median of 500"})  # fmt: skip
-    out.append({"name": "host observation build (small)",
-                "value": _median_ms(lambda: twin.observation(0.5), 500), "unit": "ms/step",
-                "detail": "sim.observation.build_observation from the twin, median of 500"})  # fmt: skip
-    out.append({"name": "host twin step (small, 1 s period)",
-                "value": _median_ms(lambda: twin.step(0b011, policy.control_period), REPEATS * 4),
-                "unit": "ms/step", "detail": f"B=1 simulator, {policy.control_period:g} s simulated"})  # fmt: skip
+    out.append(
+        {
+            "name": "host policy inference (small)",
+            "value": _median_ms(lambda: policy(obs), 500),
+            "unit": "ms/step",
+            "detail": "onnxruntime CPU, one observation, median of 500",
+        }
+    )
+    out.append(
+        {
+            "name": "host observation build (small)",
+            "value": _median_ms(lambda: twin.observation(0.5), 500),
+            "unit": "ms/step",
+            "detail": "sim.observation.build_observation from the twin, median of 500",
+        }
+    )
+    out.append(
+        {
+            "name": "host twin step (small, 1 s period)",
+            "value": _median_ms(lambda: twin.step(0b011, policy.control_period), REPEATS * 4),
+            "unit": "ms/step",
+            "detail": f"B=1 simulator, {policy.control_period:g} s simulated",
+        }
+    )
     table = load_truss(ROOT / "examples" / "table.json")
     twin_ms = {}
     for name in ("numpy", "compiled"):
@@ -129,39 +153,77 @@ def run() -> list[dict]:
             twin_ms[name] = _median_ms(
                 lambda t=ttwin: t.step(0b010101, table.step_seconds), REPEATS
             )
-        out.append({"name": f"host twin step (table, 3 s period, {name})", "value": twin_ms[name],
-                    "unit": "ms/step", "detail": "B=1 simulator, 3 s simulated (the table's step)"})  # fmt: skip
-    out.append({"name": "host twin step compiled speed-up (table)",
-                "value": twin_ms["numpy"] / twin_ms["compiled"], "unit": "x", "detail": "same run"})  # fmt: skip
+        out.append(
+            {
+                "name": f"host twin step (table, 3 s period, {name})",
+                "value": twin_ms[name],
+                "unit": "ms/step",
+                "detail": "B=1 simulator, 3 s simulated (the table's step)",
+            }
+        )
+    out.append(
+        {
+            "name": "host twin step compiled speed-up (table)",
+            "value": twin_ms["numpy"] / twin_ms["compiled"],
+            "unit": "x",
+            "detail": "same run",
+        }
+    )
 
-    proc, port = _start([*_truss_host(), "sil", "--truss", "examples/small.json", "--policy",
-                         str(POLICY), "--speed", "1"])  # fmt: skip
+    proc, port = _start(
+        [
+            *_truss_host(),
+            "sil",
+            "--truss",
+            "examples/small.json",
+            "--policy",
+            str(POLICY),
+            "--speed",
+            "1",
+        ]
+    )
     try:
-        out.append({"name": "host link round trip (SIL emulator)", "value": _round_trip(port),
-                    "unit": "ms", "detail": "SET_VALVES -> ACK over a pty, median of 200"})  # fmt: skip
+        out.append(
+            {
+                "name": "host link round trip (SIL emulator)",
+                "value": _round_trip(port),
+                "unit": "ms",
+                "detail": "SET_VALVES -> ACK over a pty, median of 200",
+            }
+        )
         link = DeviceLink(port, reconnect_s=0, on_note=lambda msg: None)  # it runs late
         link.connect(channels=policy.n_channels)
         link.take_control()
         link.start_keepalive()
         try:
             # speed 1000: no waiting between steps, so every step costs only the loop itself.
-            res = run_policy(link, policy, steps=40, speed=1000.0,
-                             status=StatusLine(io.StringIO()))  # fmt: skip
+            res = run_policy(link, policy, steps=40, speed=1000.0, status=StatusLine(io.StringIO()))
         finally:
             link.close()
         med = res.timing_medians()
         parts = ", ".join(f"{k} {v:.2f}" for k, v in med.items() if k != "loop")
-        out.append({"name": "host loop overhead per step (small, SIL)", "value": med["loop"],
-                    "unit": "ms/step", "detail": f"median of 40 steps: {parts} ms"})  # fmt: skip
+        out.append(
+            {
+                "name": "host loop overhead per step (small, SIL)",
+                "value": med["loop"],
+                "unit": "ms/step",
+                "detail": f"median of 40 steps: {parts} ms",
+            }
+        )
     finally:
         _stop(proc)
 
     if HARNESS.exists() and ELF.exists():
         proc, port = _start([str(HARNESS), str(ELF)])
         try:
-            out.append({"name": "host link round trip (firmware in simavr)",
-                        "value": _round_trip(port, 100), "unit": "ms",
-                        "detail": "SET_VALVES -> ACK, simulated 115200 baud, median of 100"})  # fmt: skip
+            out.append(
+                {
+                    "name": "host link round trip (firmware in simavr)",
+                    "value": _round_trip(port, 100),
+                    "unit": "ms",
+                    "detail": "SET_VALVES -> ACK, simulated 115200 baud, median of 100",
+                }
+            )
         finally:
             _stop(proc)
 
@@ -170,9 +232,15 @@ def run() -> list[dict]:
         for be in ("numpy", "compiled"):
             with backend(be):
                 rtf, us = plant_rtf(f"examples/{name}.json")
-            out.append({"name": f"SIL plant real-time factor ({name}, {be})", "value": rtf,
-                        "unit": "x real time", "detail": f"{us:.1f} µs per 1 ms step, B=1, "
-                        f"median of {REPEATS} x 5 s simulated"})  # fmt: skip
+            out.append(
+                {
+                    "name": f"SIL plant real-time factor ({name}, {be})",
+                    "value": rtf,
+                    "unit": "x real time",
+                    "detail": f"{us:.1f} µs per 1 ms step, B=1, "
+                    f"median of {REPEATS} x 5 s simulated",
+                }
+            )
     return out
 
 

@@ -49,25 +49,47 @@ def run() -> list[dict]:
                 env.reset(seed=0)
                 rate = _rate(lambda env=env: env.step(int(rng.integers(64))), 1)
                 rates[(name, "single", dtype)] = rate
-                rows.append({"name": f"env steps/s, single TrussEnv ({dtype}, {name})",
-                             "value": rate, "unit": "steps/s", "detail": f"table, "
-                             f"{cfg.control_period_s or 3.0:g} s per step, median of "
-                             f"{REPEATS}x{STEPS}"})  # fmt: skip
+                rows.append(
+                    {
+                        "name": f"env steps/s, single TrussEnv ({dtype}, {name})",
+                        "value": rate,
+                        "unit": "steps/s",
+                        "detail": f"table, "
+                        f"{cfg.control_period_s or 3.0:g} s per step, median of "
+                        f"{REPEATS}x{STEPS}",
+                    }
+                )
             for n in (8, 32):
-                vec = TrussVecEnv(truss, _channels(truss), task, n, EnvConfig(dtype="float32",
-                                  randomize=True))  # fmt: skip
+                vec = TrussVecEnv(
+                    truss, _channels(truss), task, n, EnvConfig(dtype="float32", randomize=True)
+                )
                 vec.reset(seed=0)
                 rate = _rate(lambda vec=vec, n=n: vec.step(rng.integers(0, 64, n)), n)
                 rates[(name, n, "float32")] = rate
-                rows.append({"name": f"env steps/s, TrussVecEnv N={n} (float32, {name})",
-                             "value": rate, "unit": "steps/s",
-                             "detail": "one batched simulator call per period"})  # fmt: skip
+                rows.append(
+                    {
+                        "name": f"env steps/s, TrussVecEnv N={n} (float32, {name})",
+                        "value": rate,
+                        "unit": "steps/s",
+                        "detail": "one batched simulator call per period",
+                    }
+                )
     for key in (("single", "float64"), ("single", "float32"), (32, "float32")):
         what = "single TrussEnv" if key[0] == "single" else f"TrussVecEnv N={key[0]}"
-        rows.append({"name": f"env steps/s compiled / numpy, {what} ({key[1]})",
-                     "value": rates[("compiled", *key)] / rates[("numpy", *key)], "unit": "x",
-                     "detail": "same run"})  # fmt: skip
-    rows.append({"name": "vectorised speed-up (N=32 vs single, float32, compiled)",
-                 "value": rates[("compiled", 32, "float32")] / rates[("compiled", "single", "float32")],
-                 "unit": "x", "detail": "same run"})  # fmt: skip
+        rows.append(
+            {
+                "name": f"env steps/s compiled / numpy, {what} ({key[1]})",
+                "value": rates[("compiled", *key)] / rates[("numpy", *key)],
+                "unit": "x",
+                "detail": "same run",
+            }
+        )
+    rows.append(
+        {
+            "name": "vectorised speed-up (N=32 vs single, float32, compiled)",
+            "value": rates[("compiled", 32, "float32")] / rates[("compiled", "single", "float32")],
+            "unit": "x",
+            "detail": "same run",
+        }
+    )
     return rows

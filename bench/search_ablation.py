@@ -81,13 +81,19 @@ def ablate(run: Path, names: list[str]) -> dict:
                 chosen, _ = refine_front(ga, counting, cfg, Stops(), lambda s: None)
             else:
                 chosen = pick(ga.archive.F, cfg.tasks, cfg.rule, *pick_scales(truss, cfg.tasks))
-            out[name] = {**score_pick(truss, ga, chosen), "rollouts": counting.count,
-                         "seconds": time.perf_counter() - t0}  # fmt: skip
+            out[name] = {
+                **score_pick(truss, ga, chosen),
+                "rollouts": counting.count,
+                "seconds": time.perf_counter() - t0,
+            }
             r = out[name]
             held = " ".join(f"{t} {v:.0%}" for t, v in r["held_out_met"].items())
-            print(f"{run.name:8s} {name:14s} floors {r['floors']}/{len(cfg.tasks)}  nominal "
-                  f"goals {r['nominal_met']}/{len(cfg.tasks)}  held-out met: {held}  "
-                  f"({r['rollouts']} rollouts, {r['seconds']:.0f} s)", flush=True)  # fmt: skip
+            print(
+                f"{run.name:8s} {name:14s} floors {r['floors']}/{len(cfg.tasks)}  nominal "
+                f"goals {r['nominal_met']}/{len(cfg.tasks)}  held-out met: {held}  "
+                f"({r['rollouts']} rollouts, {r['seconds']:.0f} s)",
+                flush=True,
+            )
     atomic_write_json(run / "ablation.json", out)
     return out
 

@@ -29,8 +29,17 @@ BIN = Path(sys.executable).parent
 
 def run_seed(truss: str, seed: int, out: Path, extra: list[str]) -> float:
     """One evolve run into `out`; its wall time in seconds."""
-    args = [str(BIN / "truss-codesign"), "evolve", truss, "--seed", str(seed), "--out",
-            str(out), "--no-rrd", *extra]  # fmt: skip
+    args = [
+        str(BIN / "truss-codesign"),
+        "evolve",
+        truss,
+        "--seed",
+        str(seed),
+        "--out",
+        str(out),
+        "--no-rrd",
+        *extra,
+    ]
     t0 = time.perf_counter()
     with (out.parent / f"{out.name}.log").open("w") as log:
         subprocess.run(args, check=True, stdout=log, stderr=subprocess.STDOUT)
@@ -60,8 +69,10 @@ def summarize(folder: Path) -> dict:
 
 def table(results: dict[int, dict]) -> str:
     """Markdown rows: per seed and task, nominal and held-out figures."""
-    lines = ["| seed | wall | task | nominal | met | largest tilt | held-out falls | held-out met |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| seed | wall | task | nominal | met | largest tilt | held-out falls | held-out met |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for seed, r in sorted(results.items()):
         for t, x in r["tasks"].items():
             extra = ""
@@ -70,10 +81,12 @@ def table(results: dict[int, dict]) -> str:
                     x["forward_mean_m"] / x["forward_nominal_m"] if x["forward_nominal_m"] else 0
                 )
                 extra = f" (mean {x['forward_mean_m']:.3f} m = {ratio:.0%} of nominal)"
-            lines.append(f"| {seed} | {r.get('wall_s', float('nan')) / 60:.1f} min | {t} | "
-                         f"{x['nominal_objective']:.3f} | {'met' if x['nominal_met'] else 'MISSED'} | "
-                         f"{x['max_tilt_deg']:.1f} deg | {x['held_out_falls']} | "
-                         f"{x['held_out_met']:.0%}{extra} |")  # fmt: skip
+            lines.append(
+                f"| {seed} | {r.get('wall_s', float('nan')) / 60:.1f} min | {t} | "
+                f"{x['nominal_objective']:.3f} | {'met' if x['nominal_met'] else 'MISSED'} | "
+                f"{x['max_tilt_deg']:.1f} deg | {x['held_out_falls']} | "
+                f"{x['held_out_met']:.0%}{extra} |"
+            )
     return "\n".join(lines)
 
 

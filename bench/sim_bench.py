@@ -59,15 +59,23 @@ def start_up() -> list[dict]:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         for label in ("first compile", "second process"):
             t0 = time.perf_counter()
-            out = subprocess.run([sys.executable, "-c", _FIRST_STEP], cwd=ROOT, env=env,
-                                 capture_output=True, text=True, check=True)  # fmt: skip
+            out = subprocess.run(
+                [sys.executable, "-c", _FIRST_STEP],
+                cwd=ROOT,
+                env=env,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             wall = time.perf_counter() - t0
-            rows.append({
-                "name": f"compiled start-up, {label}",
-                "value": float(out.stdout.strip()),
-                "unit": "s to the first step",
-                "detail": f"import + load + one float32 step; {wall:.2f} s with the interpreter",
-            })  # fmt: skip
+            rows.append(
+                {
+                    "name": f"compiled start-up, {label}",
+                    "value": float(out.stdout.strip()),
+                    "unit": "s to the first step",
+                    "detail": f"import + load + one float32 step; {wall:.2f} s with the interpreter",
+                }
+            )
     return rows
 
 
@@ -91,36 +99,44 @@ def run() -> list[dict]:
                 rates[(name, B, backend, threads)] = rate
                 label = backend if backend == "numpy" else f"compiled, {threads} thread"
                 label += "s" if threads > 1 else ""
-                out.append({
-                    "name": f"sim table B={B} {name} {label}",
-                    "value": rate / 1e6,
-                    "unit": "M spring updates/s",
-                    "detail": f"{us:.1f} µs per step, median of {REPEATS} x {n} steps",
-                })  # fmt: skip
+                out.append(
+                    {
+                        "name": f"sim table B={B} {name} {label}",
+                        "value": rate / 1e6,
+                        "unit": "M spring updates/s",
+                        "detail": f"{us:.1f} µs per step, median of {REPEATS} x {n} steps",
+                    }
+                )
     compiled.set_threads(cores)
     for name in ("float64", "float32"):
         for B in SIZES:
-            out.append({
-                "name": f"compiled / numpy, table B={B} {name}, 1 thread",
-                "value": rates[(name, B, "compiled", 1)] / rates[(name, B, "numpy", 1)],
-                "unit": "x",
-                "detail": "same run",
-            })  # fmt: skip
+            out.append(
+                {
+                    "name": f"compiled / numpy, table B={B} {name}, 1 thread",
+                    "value": rates[(name, B, "compiled", 1)] / rates[(name, B, "numpy", 1)],
+                    "unit": "x",
+                    "detail": "same run",
+                }
+            )
     if cores > 1:
         for B in SIZES[1:]:
-            out.append({
-                "name": f"compiled {cores} threads / 1 thread, table B={B} float64",
-                "value": rates[("float64", B, "compiled", cores)]
-                / rates[("float64", B, "compiled", 1)],
-                "unit": "x",
-                "detail": "same run",
-            })  # fmt: skip
-    out.append({
-        "name": "compiled float32 / float64, table B=64, 1 thread",
-        "value": rates[("float32", 64, "compiled", 1)] / rates[("float64", 64, "compiled", 1)],
-        "unit": "x",
-        "detail": "same run",
-    })  # fmt: skip
+            out.append(
+                {
+                    "name": f"compiled {cores} threads / 1 thread, table B={B} float64",
+                    "value": rates[("float64", B, "compiled", cores)]
+                    / rates[("float64", B, "compiled", 1)],
+                    "unit": "x",
+                    "detail": "same run",
+                }
+            )
+    out.append(
+        {
+            "name": "compiled float32 / float64, table B=64, 1 thread",
+            "value": rates[("float32", 64, "compiled", 1)] / rates[("float64", 64, "compiled", 1)],
+            "unit": "x",
+            "detail": "same run",
+        }
+    )
     return out + start_up()
 
 

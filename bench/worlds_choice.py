@@ -46,14 +46,23 @@ def main(argv: list[str]) -> int:
     worlds = (*own, *held)
     W = len(worlds)
     chans = np.stack([channel_map(truss, np.array(m["channels"])).channels for m in members])
-    print(f"{run}: {len(members)} front members, worlds: nominal + {max(ks)} own + "
-          f"{len(held)} held out")  # fmt: skip
+    print(
+        f"{run}: {len(members)} front members, worlds: nominal + {max(ks)} own + "
+        f"{len(held)} held out"
+    )
     print(f"{'task':10s} " + "  ".join(f"K={k}: passed/held" for k in ks))
     for t in pareto["tasks"]:
         task = get_task(t)
         pats = np.stack([np.array(m["sequences"][t], dtype=bool) for m in members])
-        traj = simulate_task(truss, chans, pats, task.seconds, dtype=np.float64,
-                             record_every_s=RECORD_EVERY_S, worlds=worlds)  # fmt: skip
+        traj = simulate_task(
+            truss,
+            chans,
+            pats,
+            task.seconds,
+            dtype=np.float64,
+            record_every_s=RECORD_EVERY_S,
+            worlds=worlds,
+        )
         m = task.measure(truss, traj)
         obj = np.where(m["fallen"], -task.fall_penalty, m["score"]).reshape(len(members), W)
         met = task.met(m).reshape(len(members), W)[:, len(own) :]

@@ -171,10 +171,16 @@ def joint_ports(truss: Truss, channels: np.ndarray, joint: int) -> tuple[Port, .
     az, el = _directions(truss, joint, others)
     order = sorted(range(len(beams)), key=lambda i: (az[i], el[i], beams[i]))
     return tuple(
-        Port(n + 1, int(beams[i]), int(others[i]), int(channels[beams[i]]), float(az[i]),
-             float(el[i]))
+        Port(
+            n + 1,
+            int(beams[i]),
+            int(others[i]),
+            int(channels[beams[i]]),
+            float(az[i]),
+            float(el[i]),
+        )
         for n, i in enumerate(order)
-    )  # fmt: skip
+    )
 
 
 def build_sheet(truss: Truss, cmap: ChannelMap, board: np.ndarray | None = None) -> BuildSheet:
@@ -209,8 +215,15 @@ def build_sheet(truss: Truss, cmap: ChannelMap, board: np.ndarray | None = None)
         groups = tuple(g for g, members in truss.groups.items() if j in members)
         pos = tuple(float(x) for x in truss.nodes[j])
         joints.append(JointSheet(j, pos, groups, ports, paths))
-    sheet = BuildSheet(truss, cmap, board, tuple(joints), beam_ports, tuple(valves),
-                       _parts(truss, cmap, joints, valves))  # fmt: skip
+    sheet = BuildSheet(
+        truss,
+        cmap,
+        board,
+        tuple(joints),
+        beam_ports,
+        tuple(valves),
+        _parts(truss, cmap, joints, valves),
+    )
     problems = sheet_problems(sheet)
     if problems:
         raise BuildSheetError(problems[0])
@@ -228,20 +241,26 @@ def sheet_problems(sheet: BuildSheet) -> list[str]:
         for path in js.paths:
             found = sorted({by_number[n].channel for n in path.ports if n in by_number})
             if found != [path.channel] or any(n not in by_number for n in path.ports):
-                out.append(f"joint {js.index}: its air path of channel {path.channel} joins ports "
-                           f"{'+'.join(map(str, path.ports))} of channels "
-                           f"{', '.join('passive' if c < 0 else str(c) for c in found)}")  # fmt: skip
+                out.append(
+                    f"joint {js.index}: its air path of channel {path.channel} joins ports "
+                    f"{'+'.join(map(str, path.ports))} of channels "
+                    f"{', '.join('passive' if c < 0 else str(c) for c in found)}"
+                )
             seen.update(path.ports)
         for p in js.ports:
             if p.channel >= 0 and seen[p.number] != 1:
-                out.append(f"joint {js.index}: port {p.number} (beam {p.beam}, channel "
-                           f"{p.channel}) is on {seen[p.number]} air paths, not one")  # fmt: skip
+                out.append(
+                    f"joint {js.index}: port {p.number} (beam {p.beam}, channel "
+                    f"{p.channel}) is on {seen[p.number]} air paths, not one"
+                )
     for v in sheet.valves:
         if v.inlet_joint is not None:
             js = sheet.joints[v.inlet_joint]
             if v.channel not in js.inlets:
-                out.append(f"channel {v.channel}: its inlet joint {v.inlet_joint} has no path "
-                           "of that channel for the tube")  # fmt: skip
+                out.append(
+                    f"channel {v.channel}: its inlet joint {v.inlet_joint} has no path "
+                    "of that channel for the tube"
+                )
     return out
 
 
@@ -250,8 +269,11 @@ def _parts(truss: Truss, cmap: ChannelMap, joints: list[JointSheet], valves: lis
     kinds = Counter((len(js.ports), len(js.paths), len(js.inlets)) for js in joints)
     for (n_ports, n_ch, n_in), count in sorted(kinds.items()):
         inlets = f", {n_in} tube inlet{'s' * (n_in > 1)}" if n_in else ""
-        parts.append(Part("joint", f"{n_ports} ports, {n_ch} channel{'s' * (n_ch != 1)}{inlets}",
-                          count, "pcs"))  # fmt: skip
+        parts.append(
+            Part(
+                "joint", f"{n_ports} ports, {n_ch} channel{'s' * (n_ch != 1)}{inlets}", count, "pcs"
+            )
+        )
     mm = np.floor(truss.build_lengths * 1000.0 + 0.5).astype(int)  # half a mm rounds up
     con = cmap.contraction
     active = Counter(
@@ -262,15 +284,17 @@ def _parts(truss: Truss, cmap: ChannelMap, joints: list[JointSheet], valves: lis
         active.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0)
     ):
         stop = "" if setting is None else f", contraction setting {setting}"
-        parts.append(Part("active beam", f"{length} mm built, extends to {ext} mm{stop}", count,
-                          "pcs"))  # fmt: skip
+        parts.append(
+            Part("active beam", f"{length} mm built, extends to {ext} mm{stop}", count, "pcs")
+        )
     for length, count in sorted(Counter(int(mm[k]) for k in np.flatnonzero(truss.passive)).items()):
         parts.append(Part("passive beam", f"{length} mm", count, "pcs"))
     used = [v for v in valves if v.tube_m is not None]
     parts.append(Part("valve", "normally closed 3/2-way, one per channel", len(used), "pcs"))
     tube = sum(v.tube_m for v in used) * 1000.0
-    parts.append(Part("tube", "valve to inlet joint, straight distances (add slack)",
-                      round(tube), "mm"))  # fmt: skip
+    parts.append(
+        Part("tube", "valve to inlet joint, straight distances (add slack)", round(tube), "mm")
+    )
     return tuple(parts)
 
 
@@ -301,15 +325,31 @@ def beams_csv(sheet: BuildSheet) -> bytes:
     """beam, joint_a, port_a, joint_b, port_b, channel (or passive), build and extended length
     (mm) and, when the design has them, contraction settings."""
     t, cmap = sheet.truss, sheet.channel_map
-    header = ["beam", "joint_a", "port_a", "joint_b", "port_b", "channel", "build_length_mm",
-              "extended_length_mm"]  # fmt: skip
+    header = [
+        "beam",
+        "joint_a",
+        "port_a",
+        "joint_b",
+        "port_b",
+        "channel",
+        "build_length_mm",
+        "extended_length_mm",
+    ]
     if cmap.contraction is not None:
         header.append("contraction")
     rows = []
     for k, (a, b) in enumerate(t.beams.tolist()):
         ext = t.build_lengths[k] if t.passive[k] else t.actuator.extended_length_m
-        row = [k, a, int(sheet.beam_ports[k, 0]), b, int(sheet.beam_ports[k, 1]),
-               _channel_name(int(cmap.channels[k])), _mm(t.build_lengths[k]), _mm(ext)]  # fmt: skip
+        row = [
+            k,
+            a,
+            int(sheet.beam_ports[k, 0]),
+            b,
+            int(sheet.beam_ports[k, 1]),
+            _channel_name(int(cmap.channels[k])),
+            _mm(t.build_lengths[k]),
+            _mm(ext),
+        ]
         if cmap.contraction is not None:
             row.append("" if t.passive[k] else int(cmap.contraction[k]))
         rows.append(row)
@@ -320,17 +360,33 @@ def joints_csv(sheet: BuildSheet) -> bytes:
     """joint, position (mm), groups, port count, the beams and their channels in port order,
     the channels through the joint, air paths (`channel:port+port`, `+tube` at an inlet) and
     the channels whose tube enters there."""
-    header = ["joint", "x_mm", "y_mm", "z_mm", "groups", "port_count", "port_beams",
-              "port_channels", "channels", "air_paths", "inlets"]  # fmt: skip
+    header = [
+        "joint",
+        "x_mm",
+        "y_mm",
+        "z_mm",
+        "groups",
+        "port_count",
+        "port_beams",
+        "port_channels",
+        "channels",
+        "air_paths",
+        "inlets",
+    ]
     rows = [
-        [js.index, *(_mm(x) for x in js.position), " ".join(js.groups), len(js.ports),
-         " ".join(str(p.beam) for p in js.ports),
-         " ".join(_channel_name(p.channel) for p in js.ports),
-         " ".join(map(str, js.channels)),
-         " ".join(f"{p.channel}:{_path_text(p)}" for p in js.paths),
-         " ".join(map(str, js.inlets))]
+        [
+            js.index,
+            *(_mm(x) for x in js.position),
+            " ".join(js.groups),
+            len(js.ports),
+            " ".join(str(p.beam) for p in js.ports),
+            " ".join(_channel_name(p.channel) for p in js.ports),
+            " ".join(map(str, js.channels)),
+            " ".join(f"{p.channel}:{_path_text(p)}" for p in js.paths),
+            " ".join(map(str, js.inlets)),
+        ]
         for js in sheet.joints
-    ]  # fmt: skip
+    ]
     return _csv(header, rows)
 
 
@@ -339,19 +395,43 @@ def wiring_csv(sheet: BuildSheet) -> bytes:
     board position it is measured from."""
     bx, by, bz = (_mm(x) for x in sheet.board)
     rows = [
-        [v.channel, v.uno_pin, v.avr_pin, channel_color(v.channel), v.beams,
-         "" if v.inlet_joint is None else v.inlet_joint,
-         "" if v.tube_m is None else _mm(v.tube_m), bx, by, bz]
+        [
+            v.channel,
+            v.uno_pin,
+            v.avr_pin,
+            channel_color(v.channel),
+            v.beams,
+            "" if v.inlet_joint is None else v.inlet_joint,
+            "" if v.tube_m is None else _mm(v.tube_m),
+            bx,
+            by,
+            bz,
+        ]
         for v in sheet.valves
-    ]  # fmt: skip
-    return _csv(["channel", "uno_pin", "avr_pin", "color", "beams", "inlet_joint", "tube_mm",
-                 "board_x_mm", "board_y_mm", "board_z_mm"], rows)  # fmt: skip
+    ]
+    return _csv(
+        [
+            "channel",
+            "uno_pin",
+            "avr_pin",
+            "color",
+            "beams",
+            "inlet_joint",
+            "tube_mm",
+            "board_x_mm",
+            "board_y_mm",
+            "board_z_mm",
+        ],
+        rows,
+    )
 
 
 def parts_csv(sheet: BuildSheet) -> bytes:
     """part, description, quantity, unit."""
-    return _csv(["part", "description", "quantity", "unit"],
-                [[p.part, p.description, p.quantity, p.unit] for p in sheet.parts])  # fmt: skip
+    return _csv(
+        ["part", "description", "quantity", "unit"],
+        [[p.part, p.description, p.quantity, p.unit] for p in sheet.parts],
+    )
 
 
 def sheet_files(sheet: BuildSheet, source: str = "") -> dict[str, bytes]:

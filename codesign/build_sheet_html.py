@@ -122,28 +122,36 @@ def _view(sheet: BuildSheet, kind: str, scale: float, lo: np.ndarray, size: np.n
     height = int(np.ceil(2 * MARGIN + size[1] * scale + FOOTER))
     ch = np.asarray(sheet.channel_map.channels)
     pts = xy(t.nodes)
-    out = [f'<svg xmlns="{SVG_NS}" class="view" data-view="{kind}" width="{width}" '
-           f'height="{height}" viewBox="0 0 {width} {height}">']  # fmt: skip
+    out = [
+        f'<svg xmlns="{SVG_NS}" class="view" data-view="{kind}" width="{width}" '
+        f'height="{height}" viewBox="0 0 {width} {height}">'
+    ]
     if kind == "side":  # the ground
         gy = MARGIN + (hi_v - 0.0) * scale
-        out.append(f'<path d="M{MARGIN / 2:.1f},{gy:.1f} H{width - MARGIN / 2:.1f}" '
-                   'stroke="#8a7" stroke-width="2"/>')  # fmt: skip
+        out.append(
+            f'<path d="M{MARGIN / 2:.1f},{gy:.1f} H{width - MARGIN / 2:.1f}" '
+            'stroke="#8a7" stroke-width="2"/>'
+        )
     board = xy(sheet.board)[0]
     for v in sheet.valves:
         if v.inlet_joint is not None:
             a = pts[v.inlet_joint]
-            out.append(f'<path d="M{board[0]:.1f},{board[1]:.1f} L{a[0]:.1f},{a[1]:.1f}" '
-                       f'stroke="{channel_color(v.channel)}" stroke-width="1.5" '
-                       'stroke-dasharray="5 3" fill="none" opacity="0.9"/>')  # fmt: skip
+            out.append(
+                f'<path d="M{board[0]:.1f},{board[1]:.1f} L{a[0]:.1f},{a[1]:.1f}" '
+                f'stroke="{channel_color(v.channel)}" stroke-width="1.5" '
+                'stroke-dasharray="5 3" fill="none" opacity="0.9"/>'
+            )
     beam_depth = depth[t.beams].mean(axis=1)
     for k in np.argsort(beam_depth, kind="stable"):
         a, b = pts[t.beams[k, 0]], pts[t.beams[k, 1]]
         passive = bool(t.passive[k])
         w = 2.0 if passive else 3.2
-        out.append(f'<line data-beam="{k}" data-channel="{ch[k]}" x1="{a[0]:.1f}" '
-                   f'y1="{a[1]:.1f}" x2="{b[0]:.1f}" y2="{b[1]:.1f}" '
-                   f'stroke="{channel_color(int(ch[k]))}" stroke-width="{w}" '
-                   'stroke-linecap="round"/>')  # fmt: skip
+        out.append(
+            f'<line data-beam="{k}" data-channel="{ch[k]}" x1="{a[0]:.1f}" '
+            f'y1="{a[1]:.1f}" x2="{b[0]:.1f}" y2="{b[1]:.1f}" '
+            f'stroke="{channel_color(int(ch[k]))}" stroke-width="{w}" '
+            'stroke-linecap="round"/>'
+        )
     # Labels: joint numbers stay where they are, beam numbers sit at their midpoints; one
     # label per spot, moved apart where they would overlap.
     labels: list[tuple[str, str]] = []  # (kind, text)
@@ -157,18 +165,23 @@ def _view(sheet: BuildSheet, kind: str, scale: float, lo: np.ndarray, size: np.n
         labels.append(("beam", "/".join(map(str, members))))
         centres.append(spot)
     fixed = np.array([what != "beam" for what, _ in labels])
-    half = np.array([[_label_width(text, what != "beam") / 2, FONT * 0.62]
-                     for what, text in labels])  # fmt: skip
+    half = np.array(
+        [[_label_width(text, what != "beam") / 2, FONT * 0.62] for what, text in labels]
+    )
     placed = _spread(np.array(centres, dtype=np.float64), half, fixed)
     bx, by = board
-    out.append(f'<rect x="{bx - 12:.1f}" y="{by - 12:.1f}" width="24" height="24" fill="none" '
-               'stroke="#222" stroke-width="2.5"/>')  # fmt: skip
+    out.append(
+        f'<rect x="{bx - 12:.1f}" y="{by - 12:.1f}" width="24" height="24" fill="none" '
+        'stroke="#222" stroke-width="2.5"/>'
+    )
     for (what, text), (x, y), (hw, hh) in zip(labels, placed, half, strict=True):
         base = f'x="{x:.1f}" y="{y + FONT * 0.36:.1f}" font-size="{FONT}" text-anchor="middle"'
         if what == "joint":
-            out.append(f'<rect x="{x - hw:.1f}" y="{y - hh:.1f}" width="{2 * hw:.1f}" '
-                       f'height="{2 * hh:.1f}" rx="3" fill="#fff" stroke="#222" stroke-width="1"/>'
-                       f'<text {base} font-weight="700" stroke-width="0">{text}</text>')  # fmt: skip
+            out.append(
+                f'<rect x="{x - hw:.1f}" y="{y - hh:.1f}" width="{2 * hw:.1f}" '
+                f'height="{2 * hh:.1f}" rx="3" fill="#fff" stroke="#222" stroke-width="1"/>'
+                f'<text {base} font-weight="700" stroke-width="0">{text}</text>'
+            )
         else:
             out.append(f'<text {base} fill="#333">{text}</text>')
     out.append(_axes(kind, width, height, scale))
@@ -194,14 +207,16 @@ def _axes(kind: str, width: int, height: int, scale: float) -> str:
     up = "left" if kind == "top" else "up"
     w = 0.1 * scale
     x1 = width - 14.0 - w
-    return (f'<path d="M{x0},{y0} h30 m-5,-4 l5,4 l-5,4 M{x0},{y0} v-22 m-4,5 l4,-5 l4,5" '
-            'stroke="#555" stroke-width="1.3" fill="none"/>'
-            f'<text x="{x0 + 34}" y="{y0 + 4}" font-size="10" fill="#555">front</text>'
-            f'<text x="{x0 + 8}" y="{y0 - 14}" font-size="10" fill="#555">{up}</text>'
-            f'<path d="M{x1:.1f},{y0 - 4} h{w:.1f} M{x1:.1f},{y0 - 9} v10 M{x1 + w:.1f},{y0 - 9} '
-            'v10" stroke="#333" stroke-width="1.5" fill="none"/>'
-            f'<text x="{x1 + w / 2:.1f}" y="{y0 - 12}" font-size="10" fill="#333" '
-            'text-anchor="middle">100 mm</text>')  # fmt: skip
+    return (
+        f'<path d="M{x0},{y0} h30 m-5,-4 l5,4 l-5,4 M{x0},{y0} v-22 m-4,5 l4,-5 l4,5" '
+        'stroke="#555" stroke-width="1.3" fill="none"/>'
+        f'<text x="{x0 + 34}" y="{y0 + 4}" font-size="10" fill="#555">front</text>'
+        f'<text x="{x0 + 8}" y="{y0 - 14}" font-size="10" fill="#555">{up}</text>'
+        f'<path d="M{x1:.1f},{y0 - 4} h{w:.1f} M{x1:.1f},{y0 - 9} v10 M{x1 + w:.1f},{y0 - 9} '
+        'v10" stroke="#333" stroke-width="1.5" fill="none"/>'
+        f'<text x="{x1 + w / 2:.1f}" y="{y0 - 12}" font-size="10" fill="#333" '
+        'text-anchor="middle">100 mm</text>'
+    )
 
 
 def _views(sheet: BuildSheet) -> tuple[str, str]:
@@ -214,10 +229,14 @@ def _views(sheet: BuildSheet) -> tuple[str, str]:
     span_u = max(np.ptp(u), 1e-6)
     spans = [max(np.ptp(top_v), 1e-6), max(np.ptp(side_v), 1e-6)]
     scale = min((VIEW_WIDTH - 2 * MARGIN) / span_u, (VIEW_MAX_HEIGHT - 2 * MARGIN) / max(spans))
-    top = _view(sheet, "top", scale, np.array([u.min(), top_v.min()]),
-                np.array([span_u, spans[0]]))  # fmt: skip
-    side = _view(sheet, "side", scale, np.array([u.min(), min(side_v.min(), 0.0)]),
-                 np.array([span_u, max(side_v.max(), 0.0) - min(side_v.min(), 0.0)]))  # fmt: skip
+    top = _view(sheet, "top", scale, np.array([u.min(), top_v.min()]), np.array([span_u, spans[0]]))
+    side = _view(
+        sheet,
+        "side",
+        scale,
+        np.array([u.min(), min(side_v.min(), 0.0)]),
+        np.array([span_u, max(side_v.max(), 0.0) - min(side_v.min(), 0.0)]),
+    )
     return top, side
 
 
@@ -226,12 +245,15 @@ def _wiring_table(sheet: BuildSheet) -> str:
     for v in sheet.valves:
         inlet = "unused" if v.inlet_joint is None else str(v.inlet_joint)
         tube = "" if v.tube_m is None else _fmt(v.tube_m * 1000.0)
-        rows.append(f'<tr data-channel="{v.channel}"><td class="l">{_channel_cell(v.channel)}</td>'
-                    f"<td>{v.uno_pin}</td><td>{v.avr_pin}</td><td>{v.beams}</td>"
-                    f"<td>{inlet}</td><td>{tube}</td></tr>")  # fmt: skip
-    return ('<table class="wiring"><tr><th class="l">channel</th><th>Uno pin</th><th>AVR</th>'
-            "<th>beams</th><th>inlet joint</th><th>tube mm</th></tr>" + "".join(rows)
-            + "</table>")  # fmt: skip
+        rows.append(
+            f'<tr data-channel="{v.channel}"><td class="l">{_channel_cell(v.channel)}</td>'
+            f"<td>{v.uno_pin}</td><td>{v.avr_pin}</td><td>{v.beams}</td>"
+            f"<td>{inlet}</td><td>{tube}</td></tr>"
+        )
+    return (
+        '<table class="wiring"><tr><th class="l">channel</th><th>Uno pin</th><th>AVR</th>'
+        "<th>beams</th><th>inlet joint</th><th>tube mm</th></tr>" + "".join(rows) + "</table>"
+    )
 
 
 def _parts_table(sheet: BuildSheet) -> str:
@@ -240,8 +262,10 @@ def _parts_table(sheet: BuildSheet) -> str:
         f"<td>{p.quantity:g} {p.unit}</td></tr>"
         for p in sheet.parts
     )
-    return ('<table class="parts"><tr><th class="l">part</th><th class="l">kind</th>'
-            f"<th>quantity</th></tr>{rows}</table>")  # fmt: skip
+    return (
+        '<table class="parts"><tr><th class="l">part</th><th class="l">kind</th>'
+        f"<th>quantity</th></tr>{rows}</table>"
+    )
 
 
 def _port_list(ports: list[int]) -> str:
@@ -278,43 +302,55 @@ def _joint_card(sheet: BuildSheet, js: JointSheet) -> str:
             if path.inlet:
                 parts.append(f"tube {sheet.valves[path.channel].uno_pin}")
             air = "with " + ", ".join(parts)
-        rows.append(f'<tr data-joint="{js.index}" data-port="{port.number}" '
-                    f'data-beam="{port.beam}" data-channel="{port.channel}">'
-                    f"<td>{port.number}</td><td>{port.beam}</td><td>{port.other}</td>"
-                    f'<td class="l">{_channel_cell(port.channel)}</td>'
-                    f"<td>{port.azimuth_deg:.1f}</td><td>{port.elevation_deg:.1f}</td>"
-                    f'<td class="l w">{air}</td></tr>')  # fmt: skip
+        rows.append(
+            f'<tr data-joint="{js.index}" data-port="{port.number}" '
+            f'data-beam="{port.beam}" data-channel="{port.channel}">'
+            f"<td>{port.number}</td><td>{port.beam}</td><td>{port.other}</td>"
+            f'<td class="l">{_channel_cell(port.channel)}</td>'
+            f"<td>{port.azimuth_deg:.1f}</td><td>{port.elevation_deg:.1f}</td>"
+            f'<td class="l w">{air}</td></tr>'
+        )
     x, y, z = (c * 1000.0 for c in js.position)
     groups = f", {escape(' '.join(js.groups))}" if js.groups else ""
     inlet = "".join(f"; tube inlet of channel {c} ({sheet.valves[c].uno_pin})" for c in js.inlets)
     counts = f"{_plural(len(js.ports), 'port')}, {_plural(len(js.paths), 'channel')}"
-    return (f'<div class="card" data-joint="{js.index}"><h3>Joint {js.index} '
-            f'<span class="pos">({x:.0f}, {y:.0f}, {z:.0f}) mm{groups}; {counts}{inlet}</span></h3>'
-            '<table><tr><th>port</th><th>beam</th><th>to joint</th><th class="l">channel</th>'
-            '<th>az°</th><th>el°</th><th class="l">joined inside</th></tr>'
-            + "".join(rows) + "</table></div>")  # fmt: skip
+    return (
+        f'<div class="card" data-joint="{js.index}"><h3>Joint {js.index} '
+        f'<span class="pos">({x:.0f}, {y:.0f}, {z:.0f}) mm{groups}; {counts}{inlet}</span></h3>'
+        '<table><tr><th>port</th><th>beam</th><th>to joint</th><th class="l">channel</th>'
+        '<th>az°</th><th>el°</th><th class="l">joined inside</th></tr>'
+        + "".join(rows)
+        + "</table></div>"
+    )
 
 
 def _beam_tables(sheet: BuildSheet) -> str:
     t, cmap = sheet.truss, sheet.channel_map
     con = cmap.contraction
-    head = ('<tr><th>beam</th><th>ends, joint:port</th><th class="l">channel</th>'
-            "<th>built mm</th><th>extended mm</th>"
-            + ("<th>setting</th>" if con is not None else "") + "</tr>")  # fmt: skip
+    head = (
+        '<tr><th>beam</th><th>ends, joint:port</th><th class="l">channel</th>'
+        "<th>built mm</th><th>extended mm</th>"
+        + ("<th>setting</th>" if con is not None else "")
+        + "</tr>"
+    )
     rows = []
     for k, (a, b) in enumerate(t.beams.tolist()):
         ext = t.build_lengths[k] if t.passive[k] else t.actuator.extended_length_m
         setting = "" if con is None else f"<td>{'' if t.passive[k] else int(con[k])}</td>"
-        rows.append(f'<tr data-beam="{k}"><td>{k}</td><td>{a}:{sheet.beam_ports[k, 0]} \u2013 '
-                    f"{b}:{sheet.beam_ports[k, 1]}</td>"
-                    f'<td class="l">{_channel_cell(int(cmap.channels[k]))}</td>'
-                    f"<td>{t.build_lengths[k] * 1000:.1f}</td><td>{ext * 1000:.1f}</td>"
-                    f"{setting}</tr>")  # fmt: skip
+        rows.append(
+            f'<tr data-beam="{k}"><td>{k}</td><td>{a}:{sheet.beam_ports[k, 0]} \u2013 '
+            f"{b}:{sheet.beam_ports[k, 1]}</td>"
+            f'<td class="l">{_channel_cell(int(cmap.channels[k]))}</td>'
+            f"<td>{t.build_lengths[k] * 1000:.1f}</td><td>{ext * 1000:.1f}</td>"
+            f"{setting}</tr>"
+        )
     per = -(-len(rows) // 3)
     chunks = [rows[i : i + per] for i in range(0, len(rows), per)]
-    return '<div class="cols">' + "".join(
-        f"<table>{head}{''.join(c)}</table>" for c in chunks
-    ) + "</div>"  # fmt: skip
+    return (
+        '<div class="cols">'
+        + "".join(f"<table>{head}{''.join(c)}</table>" for c in chunks)
+        + "</div>"
+    )
 
 
 def render_html(sheet: BuildSheet, source: str = "") -> str:
@@ -323,10 +359,13 @@ def render_html(sheet: BuildSheet, source: str = "") -> str:
     top, side = _views(sheet)
     n_active = int((~t.passive).sum())
     bx, by, bz = (c * 1000.0 for c in sheet.board)
-    legend = " ".join(
-        f'<span class="key">{_swatch(v.channel)}channel {v.channel} ({v.uno_pin})</span>'
-        for v in sheet.valves
-    ) + f' <span class="key">{_swatch(-1)}passive</span>'  # fmt: skip
+    legend = (
+        " ".join(
+            f'<span class="key">{_swatch(v.channel)}channel {v.channel} ({v.uno_pin})</span>'
+            for v in sheet.valves
+        )
+        + f' <span class="key">{_swatch(-1)}passive</span>'
+    )
     src = f" from {escape(source)}" if source else ""
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">

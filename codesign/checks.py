@@ -61,10 +61,14 @@ class Settle:
 
     def problem(self) -> str | None:
         """The collapse in one line, or None when the truss stands."""
-        sag = (f"sag {self.sag_m:.3f} m at joint {self.sag_joint} = {100 * self.sag_frac:.1f} % "
-               f"of the {self.height_m:.3f} m height (limit {100 * SAG_LIMIT_FRAC:g} %)")  # fmt: skip
-        down = (f"joints {joints(self.grounded_non_leg)}, in no leg group, rest on the ground "
-                "after settling, so every design would start fallen")  # fmt: skip
+        sag = (
+            f"sag {self.sag_m:.3f} m at joint {self.sag_joint} = {100 * self.sag_frac:.1f} % "
+            f"of the {self.height_m:.3f} m height (limit {100 * SAG_LIMIT_FRAC:g} %)"
+        )
+        down = (
+            f"joints {joints(self.grounded_non_leg)}, in no leg group, rest on the ground "
+            "after settling, so every design would start fallen"
+        )
         if self.sag_frac > SAG_LIMIT_FRAC:
             return "the truss collapses under its own weight: " + (
                 f"{sag}; {down}" if self.grounded_non_leg else sag
@@ -77,9 +81,11 @@ class Settle:
         low = "none (no leg groups)"
         if self.lowest_non_leg is not None:
             low = f"{self.lowest_non_leg[0]} at {self.lowest_non_leg[1]:.3f} m"
-        return (f"sag {self.sag_m:.4f} m ({100 * self.sag_frac:.1f} % of {self.height_m:.3f} m, "
-                f"limit {100 * SAG_LIMIT_FRAC:g} %), lowest non-leg joint {low}, on the ground: "
-                f"joints {joints(self.grounded) or 'none'}")  # fmt: skip
+        return (
+            f"sag {self.sag_m:.4f} m ({100 * self.sag_frac:.1f} % of {self.height_m:.3f} m, "
+            f"limit {100 * SAG_LIMIT_FRAC:g} %), lowest non-leg joint {low}, on the ground: "
+            f"joints {joints(self.grounded) or 'none'}"
+        )
 
 
 @dataclass
@@ -97,8 +103,10 @@ class Rigidity:
     def summary(self) -> str:
         if self.dof <= 0:
             return f"rank {self.rank} = 3V - 6: rigid"
-        return (f"rank {self.rank} of 3V - 6 = {self.rigid_rank}: a mechanism with {self.dof} "
-                f"degree{'s' * (self.dof > 1)} of freedom moving joints {joints(self.moving)}")  # fmt: skip
+        return (
+            f"rank {self.rank} of 3V - 6 = {self.rigid_rank}: a mechanism with {self.dof} "
+            f"degree{'s' * (self.dof > 1)} of freedom moving joints {joints(self.moving)}"
+        )
 
 
 @dataclass
@@ -193,8 +201,10 @@ def check_truss(truss: Truss) -> Report:
     rep.errors += layout_problems(truss)
     if not rep.errors:
         hg = half_graph(truss)
-        rep.layout = (f"{hg.n_orbits} gene slots ({int(hg.self_orbit.sum())} self-mirrored "
-                      "beams); channel growing finds a buildable map")  # fmt: skip
+        rep.layout = (
+            f"{hg.n_orbits} gene slots ({int(hg.self_orbit.sum())} self-mirrored "
+            "beams); channel growing finds a buildable map"
+        )
     if not len(truss.leg_nodes):
         rep.warnings.append(
             "groups: no leg group (a group named leg*): every joint may touch the ground, so a "

@@ -136,11 +136,13 @@ class Cluster:
             with warnings.catch_warnings():  # 8787 taken: Dask takes another port, describe() says
                 warnings.simplefilter("ignore", UserWarning)
                 self.local = distributed.LocalCluster(
-                    n_workers=self.scheduler.local_workers, processes=True,
-                    threads_per_worker=1, host=LOCAL_HOST,
+                    n_workers=self.scheduler.local_workers,
+                    processes=True,
+                    threads_per_worker=1,
+                    host=LOCAL_HOST,
                     dashboard_address=LOCAL_DASHBOARD if board else None,
                     silence_logs=logging.ERROR,
-                )  # fmt: skip
+                )
             self.address = self.local.scheduler_address
         else:
             self.address = self.scheduler.address
@@ -153,11 +155,15 @@ class Cluster:
         except (OSError, TimeoutError) as e:
             self.close()
             if self.client is None:
-                raise ClusterError(f"--scheduler {self.address}: no Dask scheduler answers "
-                                   f"there ({' '.join(str(e).split())})") from None  # fmt: skip
-            raise ClusterError(f"--scheduler {self.address}: no worker connected within "
-                               f"{self.timeout:g} s (start one with: dask worker "
-                               f"{self.address})") from None  # fmt: skip
+                raise ClusterError(
+                    f"--scheduler {self.address}: no Dask scheduler answers "
+                    f"there ({' '.join(str(e).split())})"
+                ) from None
+            raise ClusterError(
+                f"--scheduler {self.address}: no worker connected within "
+                f"{self.timeout:g} s (start one with: dask worker "
+                f"{self.address})"
+            ) from None
 
     @property
     def workers(self) -> list[str]:
@@ -176,8 +182,10 @@ class Cluster:
         kind = "local Dask cluster" if self.local is not None else "Dask scheduler"
         n = len(self.workers)
         board = self.dashboard
-        return (f"evaluating on the {kind} {self.address} ({n} worker{'s' * (n != 1)}"
-                f"{f'; dashboard {board}' if board else ''})")  # fmt: skip
+        return (
+            f"evaluating on the {kind} {self.address} ({n} worker{'s' * (n != 1)}"
+            f"{f'; dashboard {board}' if board else ''})"
+        )
 
     def close(self) -> None:
         """Close the client and the local cluster (if this made one)."""
@@ -214,13 +222,17 @@ def check_workers(client, truss: Truss) -> int:
     bad = []
     for addr, r in sorted(got.items()):
         if isinstance(r, BaseException):
-            bad.append(f"{addr} cannot run the truss toolkit ({type(r).__name__}: {r}; "
-                       "pip install '.[cluster]' there)")  # fmt: skip
+            bad.append(
+                f"{addr} cannot run the truss toolkit ({type(r).__name__}: {r}; "
+                "pip install '.[cluster]' there)"
+            )
         elif r["version"] != want["version"]:
             bad.append(f"{addr} runs truss-toolkit {r['version']}, this run {want['version']}")
         elif r["truss_hash"] != want["truss_hash"]:
-            bad.append(f"{addr} hashes the truss {r['truss_hash']}, this run "
-                       f"{want['truss_hash']} (another version of the truss code)")  # fmt: skip
+            bad.append(
+                f"{addr} hashes the truss {r['truss_hash']}, this run "
+                f"{want['truss_hash']} (another version of the truss code)"
+            )
     if bad:
         raise WorkerMismatch("refusing worker " + "; worker ".join(bad))
     return len(got)
@@ -248,9 +260,11 @@ def _verify_here(ctx: _Context) -> None:
     if mine != {"version": ctx.version, "truss_hash": ctx.truss_hash}:
         from distributed import get_worker
 
-        raise WorkerMismatch(f"refusing worker {get_worker().address}: it runs truss-toolkit "
-                             f"{mine['version']} and hashes the truss {mine['truss_hash']}, "
-                             f"this run {ctx.version} and {ctx.truss_hash}")  # fmt: skip
+        raise WorkerMismatch(
+            f"refusing worker {get_worker().address}: it runs truss-toolkit "
+            f"{mine['version']} and hashes the truss {mine['truss_hash']}, "
+            f"this run {ctx.version} and {ctx.truss_hash}"
+        )
     _VERIFIED.add(key)
 
 
@@ -280,8 +294,9 @@ class DaskEvaluator(Evaluator):
         self.address = client.scheduler.address
         self._ctx = None
         check_workers(client, truss)
-        self._context = _Context(truss, truss.hash, cfg, {t: get_task(t) for t in cfg.tasks},
-                                 project_version())  # fmt: skip
+        self._context = _Context(
+            truss, truss.hash, cfg, {t: get_task(t) for t in cfg.tasks}, project_version()
+        )
         self._ctx = client.scatter(self._context, broadcast=True, hash=False)
 
     def _run(self, jobs: list[Job]) -> list[list[np.ndarray]]:
@@ -290,8 +305,10 @@ class DaskEvaluator(Evaluator):
                 return self._submit(jobs)
             except _ContextLost:  # every worker holding it died: scatter it again
                 if attempt == RESCATTERS:
-                    raise ClusterError("the workers holding the run's truss kept dying "
-                                       f"({attempt + 1} in one evaluation)") from None  # fmt: skip
+                    raise ClusterError(
+                        "the workers holding the run's truss kept dying "
+                        f"({attempt + 1} in one evaluation)"
+                    ) from None
                 self._ctx = self.client.scatter(self._context, broadcast=True, hash=False)
         raise AssertionError("unreachable")
 
@@ -303,8 +320,11 @@ class DaskEvaluator(Evaluator):
             self._connected()
             for genes, cfg, parts, seeds in jobs:
                 for (a, b), s in zip(parts, seeds, strict=True):
-                    futs.append(self.client.submit(evaluate_chunk, self._ctx, genes[a:b],
-                                                   cfg.tasks, s, pure=False))  # fmt: skip
+                    futs.append(
+                        self.client.submit(
+                            evaluate_chunk, self._ctx, genes[a:b], cfg.tasks, s, pure=False
+                        )
+                    )
             while True:  # wait, noticing a lost scheduler at once (Dask would keep trying)
                 try:
                     with self.client.as_current():

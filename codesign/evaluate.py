@@ -95,17 +95,21 @@ def simulate_task(
         B = len(channels)
         var = variation or Variation()
         variation = Variation(
-            **{n: np.repeat(np.broadcast_to(np.asarray(getattr(var, n), dtype=np.float64),
-                                            (B // W,)), W)
-                  * np.tile([getattr(w, n) for w in worlds], B // W)
-               for n in ("friction", "stiffness", "speed", "mass")}
-        )  # fmt: skip
+            **{
+                n: np.repeat(
+                    np.broadcast_to(np.asarray(getattr(var, n), dtype=np.float64), (B // W,)), W
+                )
+                * np.tile([getattr(w, n) for w in worlds], B // W)
+                for n in ("friction", "stiffness", "speed", "mass")
+            }
+        )
     sim = Simulator(truss, channels, contraction=contraction, variation=variation, dtype=dtype)
     start = start_pose(truss, sim, contraction)
     if worlds is not None and any(w.yaw_deg or any(w.offset_m) for w in worlds):
         poses = np.broadcast_to(start, (len(channels), truss.n_nodes, 3))
-        start = np.stack([place(p, worlds[i % W].yaw_deg, worlds[i % W].offset_m)
-                          for i, p in enumerate(poses)])  # fmt: skip
+        start = np.stack(
+            [place(p, worlds[i % W].yaw_deg, worlds[i % W].offset_m) for i, p in enumerate(poses)]
+        )
     sim.reset(start)
     return rollout(sim, patterns, seconds, record_every_s=record_every_s)
 
@@ -144,9 +148,16 @@ def evaluate_chunks(
         task = task_defs[name] if task_defs and name in task_defs else get_task(name)
         patterns = np.stack([g.sequences[k] for g in genes])
         traj = simulate_task(
-            truss, channels, patterns, task.seconds, con, var,
-            dtype=np.dtype(cfg.dtype).type, record_every_s=RECORD_EVERY_S, worlds=cfg.worlds,
-        )  # fmt: skip
+            truss,
+            channels,
+            patterns,
+            task.seconds,
+            con,
+            var,
+            dtype=np.dtype(cfg.dtype).type,
+            record_every_s=RECORD_EVERY_S,
+            worlds=cfg.worlds,
+        )
         out[:, k] = worst_over_worlds(task, truss, traj, len(cfg.worlds))
     return out
 
@@ -178,8 +189,12 @@ def chunk_seeds(seed: np.random.SeedSequence, n: int) -> list[np.random.SeedSequ
     """The seeds of chunks 0..n-1: `seed` with the chunk index appended to its spawn key
     (what `seed.spawn(n)` gives a fresh seed, without spawn's counter: the same seed object
     gives the same chunk seeds every time)."""
-    return [np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, i),
-                                   pool_size=seed.pool_size) for i in range(n)]  # fmt: skip
+    return [
+        np.random.SeedSequence(
+            seed.entropy, spawn_key=(*seed.spawn_key, i), pool_size=seed.pool_size
+        )
+        for i in range(n)
+    ]
 
 
 def _groups(n_chunks: int, workers: int) -> list[tuple[int, int]]:
@@ -265,9 +280,11 @@ class Evaluator:
                 futs.append([])
                 for i, j in _groups(len(parts), self.workers):
                     a, b = parts[i][0], parts[j - 1][1]
-                    futs[-1].append(self.executor.submit(evaluate_chunks, self.truss,
-                                                         genes[a:b], cfg, sizes[i:j],
-                                                         seeds[i:j]))  # fmt: skip
+                    futs[-1].append(
+                        self.executor.submit(
+                            evaluate_chunks, self.truss, genes[a:b], cfg, sizes[i:j], seeds[i:j]
+                        )
+                    )
             return [[f.result() for f in fs] for fs in futs]
         except BaseException:
             for fs in futs:

@@ -177,8 +177,11 @@ class GA:
     @property
     def specialists_on(self) -> bool:
         """Whether the run has a specialist phase (not for one task, nor random search)."""
-        return (not self.cfg.random_search and len(self.spec.tasks) >= 2
-                and self.cfg.specialist_generations > 0)  # fmt: skip
+        return (
+            not self.cfg.random_search
+            and len(self.spec.tasks) >= 2
+            and self.cfg.specialist_generations > 0
+        )
 
     @property
     def in_specialists(self) -> bool:
@@ -231,8 +234,10 @@ class GA:
                 rows = np.flatnonzero(np.isnan(F[:, k]))
                 if not len(rows):
                     continue
-                sub = [Gene(genes[i].half, genes[i].sequences[k : k + 1], genes[i].contraction)
-                       for i in rows]  # fmt: skip
+                sub = [
+                    Gene(genes[i].half, genes[i].sequences[k : k + 1], genes[i].contraction)
+                    for i in rows
+                ]
                 ss = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation, k + 1))
                 asks.append((sub, ss, (tasks[k],)))
                 where.append((rows, k))
@@ -371,8 +376,10 @@ class GA:
             self.survivors = self._survive(pool, self.n_keep)
             self.archive = front_of(self.archive + new, self.cfg.archive_size, self.rng)
         self.generation += 1
-        best = {t: (None if np.isinf(v) else v)
-                for t, v in zip(self.spec.tasks, self.best_ever.tolist(), strict=True)}  # fmt: skip
+        best = {
+            t: (None if np.isinf(v) else v)
+            for t, v in zip(self.spec.tasks, self.best_ever.tolist(), strict=True)
+        }
         return {
             "generation": self.generation,
             "phase": phase,
@@ -401,7 +408,7 @@ class GA:
                 "task": self.spec_task,
                 "generation": self.spec_gen,
                 "used": self.spec_used,
-            },  # fmt: skip
+            },
             "rng": self.rng.bit_generator.state,
             "survivors": self.survivors.to_json(),
             "elites": self.elites.to_json(),
@@ -412,8 +419,9 @@ class GA:
     def load_state(self, d: dict) -> None:
         """Restore a checkpoint made by `state()` of a run with the same truss and settings."""
         if d.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint: format {d.get('format')!r}, expected "
-                             f"{CHECKPOINT_FORMAT!r}")  # fmt: skip
+            raise ValueError(
+                f"checkpoint: format {d.get('format')!r}, expected {CHECKPOINT_FORMAT!r}"
+            )
         if d["truss_hash"] != self.truss.hash:
             raise ValueError("checkpoint: made for another truss")
         mine = {**asdict(self.spec), "tasks": list(self.spec.tasks)}

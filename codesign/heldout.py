@@ -58,14 +58,31 @@ def held_out(
     con = None if cmap.contraction is None else cmap.contraction[None]
     for name, seq in sequences.items():
         task = get_task(name)
-        traj = simulate_task(truss, cmap.channels[None], seq.pattern[None], task.seconds, con,
-                             dtype=np.float64, record_every_s=RECORD_EVERY_S,
-                             worlds=(NOMINAL, *worlds))  # fmt: skip
+        traj = simulate_task(
+            truss,
+            cmap.channels[None],
+            seq.pattern[None],
+            task.seconds,
+            con,
+            dtype=np.float64,
+            record_every_s=RECORD_EVERY_S,
+            worlds=(NOMINAL, *worlds),
+        )
         m = task.measure(truss, traj)
         obj = np.where(m["fallen"], -task.fall_penalty, m["score"])
         met = task.met(m)
         fwd = np.asarray(m["forward_m"]) if name == "forward" else np.full(n + 1, np.nan)
-        out.append(HeldOut(name, n, int(np.asarray(m["fallen"])[1:].sum()), int(met[1:].sum()),
-                           bool(met[0]), float(obj[0]), float(obj[1:].mean()),
-                           float(fwd[1:].mean()), float(fwd[0])))  # fmt: skip
+        out.append(
+            HeldOut(
+                name,
+                n,
+                int(np.asarray(m["fallen"])[1:].sum()),
+                int(met[1:].sum()),
+                bool(met[0]),
+                float(obj[0]),
+                float(obj[1:].mean()),
+                float(fwd[1:].mean()),
+                float(fwd[0]),
+            )
+        )
     return out

@@ -43,12 +43,22 @@ class Budget:
 
 DEMO = Budget(evolve=(), updates=6, sil_speed=5.0)
 TINY = Budget(
-    evolve=("--population", "8", "--generations", "2", "--worlds", "1", "--refine", "2",
-            "--refine-candidates", "1"),
+    evolve=(
+        "--population",
+        "8",
+        "--generations",
+        "2",
+        "--worlds",
+        "1",
+        "--refine",
+        "2",
+        "--refine-candidates",
+        "1",
+    ),
     updates=2,
     sil_speed=5.0,
     workers=1,
-)  # fmt: skip
+)
 
 
 @dataclass
@@ -111,8 +121,13 @@ def simulator_measures(design_dir: Path, task_name: str) -> tuple[float, float, 
     period = float(meta["control_period_s"])
     res = evaluation(design, task, agent, period, episodes=1)
     ol, po = res["open-loop nominal"], res["policy nominal"]
-    return (float(ol["objective"][0]), float(po["objective"][0]), period,
-            bool(task.met(ol)[0]), bool(task.met(po)[0]))  # fmt: skip
+    return (
+        float(ol["objective"][0]),
+        float(po["objective"][0]),
+        period,
+        bool(task.met(ol)[0]),
+        bool(task.met(po)[0]),
+    )
 
 
 class Emulator:
@@ -120,8 +135,16 @@ class Emulator:
 
     def __init__(self, channels: Path, speed: float, sock: Path) -> None:
         # No --truss: the emulator finds the truss beside channels.json, as every command does.
-        args = [tool("truss-host"), "sil", "--channels", str(channels), "--speed", str(speed),
-                "--link", str(sock)]  # fmt: skip
+        args = [
+            tool("truss-host"),
+            "sil",
+            "--channels",
+            str(channels),
+            "--speed",
+            str(speed),
+            "--link",
+            str(sock),
+        ]
         say(f"    $ {' '.join(args)} &")
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
         line = self.proc.stdout.readline().strip()
@@ -151,10 +174,21 @@ def run_pipeline(
     policies = out / "policies"
     stage(
         f"evolving channels and sequences for {', '.join(tasks)} ({budget.describe()})",
-        [tool("truss-codesign"), "evolve", truss_path, "--tasks", ",".join(tasks),
-         "--seed", str(seed), "--workers", str(budget.workers), "--out", str(design),
-         *budget.evolve],
-    )  # fmt: skip
+        [
+            tool("truss-codesign"),
+            "evolve",
+            truss_path,
+            "--tasks",
+            ",".join(tasks),
+            "--seed",
+            str(seed),
+            "--workers",
+            str(budget.workers),
+            "--out",
+            str(design),
+            *budget.evolve,
+        ],
+    )
     for task in tasks:
         upd = [] if budget.updates is None else ["--updates", str(budget.updates)]
         start = "its rollout expert" if not get_task(task).pose else "the GA's sequence"
@@ -163,11 +197,24 @@ def run_pipeline(
             if "--no-warm-start" in budget.extra_train
             else f"warm-started from {start}"
         )
-        stage(f"training a closed-loop policy for {task} (PPO, {how})",
-              [tool("truss-codesign"), "train", str(design), "--task", task, "--seed", str(seed), *upd,
-               *budget.extra_train])  # fmt: skip
-    stage("exporting every policy to ONNX (and the sequences for playback)",
-          [tool("truss-codesign"), "export", str(design), "--all", "--out", str(policies)])  # fmt: skip
+        stage(
+            f"training a closed-loop policy for {task} (PPO, {how})",
+            [
+                tool("truss-codesign"),
+                "train",
+                str(design),
+                "--task",
+                task,
+                "--seed",
+                str(seed),
+                *upd,
+                *budget.extra_train,
+            ],
+        )
+    stage(
+        "exporting every policy to ONNX (and the sequences for playback)",
+        [tool("truss-codesign"), "export", str(design), "--all", "--out", str(policies)],
+    )
     rows = []
     for task in tasks:
         say(f"\n==> measuring {task} in the simulator")
@@ -179,17 +226,47 @@ def run_pipeline(
         emu = Emulator(design / "channels.json", budget.sil_speed, sock)
         rrd = out / f"run_{task}.rrd"
         try:
-            stage(f"truss-host run {task}",
-                  [tool("truss-host"), "run", "--port", emu.port, "--policy", str(policies / f"{task}.onnx"),
-                   "--link", str(sock), "--rrd", str(rrd)])  # fmt: skip
+            stage(
+                f"truss-host run {task}",
+                [
+                    tool("truss-host"),
+                    "run",
+                    "--port",
+                    emu.port,
+                    "--policy",
+                    str(policies / f"{task}.onnx"),
+                    "--link",
+                    str(sock),
+                    "--rrd",
+                    str(rrd),
+                ],
+            )
         finally:
             emu.stop()
         emu_obj, emu_met = emulator_measure(truss_path, task, rrd, period)
-        rows.append(Row(task, get_task(task).units, open_loop, policy_sim, emu_obj, rrd,
-                        (ol_met, po_met, emu_met)))  # fmt: skip
-    stage("writing the build sheet of the design (joints, ports, air paths, wiring, parts)",
-          [tool("truss-codesign"), "build-sheet", str(design), "--truss", truss_path,
-           "--out", str(build_sheet_dir(out))])  # fmt: skip
+        rows.append(
+            Row(
+                task,
+                get_task(task).units,
+                open_loop,
+                policy_sim,
+                emu_obj,
+                rrd,
+                (ol_met, po_met, emu_met),
+            )
+        )
+    stage(
+        "writing the build sheet of the design (joints, ports, air paths, wiring, parts)",
+        [
+            tool("truss-codesign"),
+            "build-sheet",
+            str(design),
+            "--truss",
+            truss_path,
+            "--out",
+            str(build_sheet_dir(out)),
+        ],
+    )
     return rows
 
 
@@ -205,16 +282,23 @@ def format_rows(rows: list[Row]) -> str:
     def cell(v: float, ok: bool) -> str:
         return f"{v:.3f} {'met' if ok else 'MISSED'}"
 
-    head = (f"{'task':<11}{'units':<6}{'open-loop (sim)':>18}{'policy (sim)':>18}"
-            f"{'policy (emulator)':>19}  goal")  # fmt: skip
+    head = (
+        f"{'task':<11}{'units':<6}{'open-loop (sim)':>18}{'policy (sim)':>18}"
+        f"{'policy (emulator)':>19}  goal"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r.task:<11}{r.units:<6}{cell(r.open_loop, r.met[0]):>18}"
-                     f"{cell(r.policy_sim, r.met[1]):>18}{cell(r.policy_emulator, r.met[2]):>19}"
-                     f"  {get_task(r.task).goal}")  # fmt: skip
+        lines.append(
+            f"{r.task:<11}{r.units:<6}{cell(r.open_loop, r.met[0]):>18}"
+            f"{cell(r.policy_sim, r.met[1]):>18}{cell(r.policy_emulator, r.met[2]):>19}"
+            f"  {get_task(r.task).goal}"
+        )
     missed = [r.task for r in rows if not r.met[2]]
-    lines.append("every target is met on the emulator" if not missed
-                 else f"missed on the emulator: {', '.join(missed)}")  # fmt: skip
+    lines.append(
+        "every target is met on the emulator"
+        if not missed
+        else f"missed on the emulator: {', '.join(missed)}"
+    )
     return "\n".join(lines)
 
 
@@ -225,9 +309,11 @@ def main() -> int:
     tasks = ("forward", "turn_left", "lower", "tilt")
     rows = run_pipeline("examples/table.json", out, DEMO, tasks)
     say("\n" + format_rows(rows))
-    say("\nMeasures are each task's objective: forward = metres along the front, turn_left = "
+    say(
+        "\nMeasures are each task's objective: forward = metres along the front, turn_left = "
         "minus the heading error in degrees, lower = metres the tabletop stays down over the "
-        "last 2 s, tilt = minus the largest tilt error over the last 2 s in degrees.")  # fmt: skip
+        "last 2 s, tilt = minus the largest tilt error over the last 2 s in degrees."
+    )
     say(f"\nrecordings (open with `.venv/bin/rerun FILE`):\n  {out / 'design' / 'evolve.rrd'}")
     for r in rows:
         say(f"  {out / 'design' / f'train_{r.task}.rrd'}\n  {r.recording}")

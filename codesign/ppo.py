@@ -235,8 +235,11 @@ class SequencePrior(nn.Module):
 
     def spec(self) -> dict[str, Any]:
         """What rebuilds this module before ``load_state_dict`` (JSON-able)."""
-        return {"actions": self.actions.tolist(), "index": self.index,
-                "weight": float(self.weight.detach())}  # fmt: skip
+        return {
+            "actions": self.actions.tolist(),
+            "index": self.index,
+            "weight": float(self.weight.detach()),
+        }
 
     @staticmethod
     def from_spec(spec: dict[str, Any] | None, num_actions: int) -> SequencePrior | None:
@@ -290,9 +293,13 @@ class NominalAnchor(nn.Module):
     """
 
     def __init__(
-        self, reference: Any, num_actions: int, index: int, eps: float = 1e-8,
+        self,
+        reference: Any,
+        num_actions: int,
+        index: int,
+        eps: float = 1e-8,
         fade: float | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         super().__init__()
         if fade is not None and not fade > 0:
             raise ValueError(f"NominalAnchor: fade must be > 0 or None, got {fade}")
@@ -339,8 +346,7 @@ class NominalAnchor(nn.Module):
     def from_spec(spec: dict[str, Any] | None, num_actions: int) -> NominalAnchor | None:
         if spec is None:
             return None
-        return NominalAnchor(spec["reference"], num_actions, spec["index"],
-                             fade=spec.get("fade"))  # fmt: skip
+        return NominalAnchor(spec["reference"], num_actions, spec["index"], fade=spec.get("fade"))
 
     def pull(self, dev: torch.Tensor) -> torch.Tensor:
         """How much (B, 1) of the pinning applies at scaled deviations dev (B, D): 1, or with a
@@ -365,8 +371,10 @@ class NominalAnchor(nn.Module):
         if plan is not None:
             plan = torch.as_tensor(np.asarray(plan), dtype=torch.int64).reshape(-1)
             if plan.shape[0] != logits.shape[0]:
-                raise ValueError(f"NominalAnchor.pin: plan has {plan.shape[0]} steps, "
-                                 f"the reference {logits.shape[0]}")  # fmt: skip
+                raise ValueError(
+                    f"NominalAnchor.pin: plan has {plan.shape[0]} steps, "
+                    f"the reference {logits.shape[0]}"
+                )
             wrong = torch.nonzero(logits.argmax(-1) != plan).reshape(-1)
             logits[wrong, plan[wrong]] = logits[wrong].max(-1).values + 1.0
             fixed = int(len(wrong))
@@ -390,17 +398,24 @@ def plan_agent(
 def agent_specs(agent: Agent) -> dict[str, Any]:
     """The specs of an agent's prior and anchor (None when absent): with ``agent_from_specs``,
     what rebuilds its shape before ``load_state_dict``."""
-    return {name: None if m is None else m.spec()
-            for name, m in (("prior", agent.prior), ("anchor", agent.anchor))}  # fmt: skip
+    return {
+        name: None if m is None else m.spec()
+        for name, m in (("prior", agent.prior), ("anchor", agent.anchor))
+    }
 
 
 def agent_from_specs(
     obs_dim: int, num_actions: int, hidden_size: int, clip_obs: float, specs: dict[str, Any]
 ) -> Agent:
     """An untrained agent of this shape with the prior and anchor of ``agent_specs``."""
-    return Agent(obs_dim, num_actions, hidden_size, clip_obs,
-                 prior=SequencePrior.from_spec(specs.get("prior"), num_actions),
-                 anchor=NominalAnchor.from_spec(specs.get("anchor"), num_actions))  # fmt: skip
+    return Agent(
+        obs_dim,
+        num_actions,
+        hidden_size,
+        clip_obs,
+        prior=SequencePrior.from_spec(specs.get("prior"), num_actions),
+        anchor=NominalAnchor.from_spec(specs.get("anchor"), num_actions),
+    )
 
 
 class NormalisedPolicy(nn.Module):
@@ -603,8 +618,14 @@ class Trainer:
         root = np.random.SeedSequence(config.seed)
         init_seed, sample_seed, shuffle_seed, env_seed = root.spawn(4)
         init_gen = torch_generator(init_seed)
-        self.agent = Agent(self.obs_dim, self.num_actions, config.hidden_size, config.clip_obs,
-                           init_gen, anchor=anchor)  # fmt: skip
+        self.agent = Agent(
+            self.obs_dim,
+            self.num_actions,
+            config.hidden_size,
+            config.clip_obs,
+            init_gen,
+            anchor=anchor,
+        )
         self.optimizer = torch.optim.Adam(
             self.agent.parameters(), lr=config.learning_rate, eps=config.adam_eps
         )

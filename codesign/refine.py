@@ -172,8 +172,13 @@ def refine_sequences(
         for k, seq, f_now in climbers:
             if f_now > F[k] + 1e-12:
                 gene.sequences[k], F[k] = seq, f_now
-        log.append({"round": r + 1, "improved": sorted(set(improved)),
-                    "objectives": dict(zip(tasks, F.tolist(), strict=True))})  # fmt: skip
+        log.append(
+            {
+                "round": r + 1,
+                "improved": sorted(set(improved)),
+                "objectives": dict(zip(tasks, F.tolist(), strict=True)),
+            }
+        )
     return gene, F, n_eval, log
 
 

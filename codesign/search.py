@@ -135,8 +135,11 @@ class SearchConfig:
         """(specialist generations per task, multi-task generations cap)."""
         K = len(self.tasks)
         if self.generations is None:
-            S = SPECIALIST_GENERATIONS if self.specialist_generations is None else \
-                self.specialist_generations  # fmt: skip
+            S = (
+                SPECIALIST_GENERATIONS
+                if self.specialist_generations is None
+                else self.specialist_generations
+            )
             return S, 10**9
         S = self.specialist_generations
         if S is None:
@@ -145,13 +148,16 @@ class SearchConfig:
 
     def ga_config(self) -> GAConfig:
         S, multi = self.schedule()
-        return GAConfig(population=self.population, generations=multi,
-                        loop_generations=self.loop_generations,
-                        random_search=self.random_search, specialist_generations=S)  # fmt: skip
+        return GAConfig(
+            population=self.population,
+            generations=multi,
+            loop_generations=self.loop_generations,
+            random_search=self.random_search,
+            specialist_generations=S,
+        )
 
     def gene_spec(self) -> GeneSpec:
-        return GeneSpec(tasks=self.tasks, n_steps=self.n_steps,
-                        evolve_contraction=self.contraction)  # fmt: skip
+        return GeneSpec(tasks=self.tasks, n_steps=self.n_steps, evolve_contraction=self.contraction)
 
     def eval_config(self, seed: int) -> EvalConfig:
         return EvalConfig(self.tasks, worlds=draw_worlds(seed, self.worlds))
@@ -267,9 +273,14 @@ def refine_front(
             )
         before = ga.archive.F[i].copy()
         gene, F, used, log = how(
-            ga.archive.genes[i], before, tasks, ev, ga.seed + n,
-            should_stop=lambda: ev.count >= until or stops.timed_out(), **kw,
-        )  # fmt: skip
+            ga.archive.genes[i],
+            before,
+            tasks,
+            ev,
+            ga.seed + n,
+            should_stop=lambda: ev.count >= until or stops.timed_out(),
+            **kw,
+        )
         ga.archive.genes[i], ga.archive.F[i] = gene, F
         ga.evaluations += used
         ga.best_ever = np.maximum(ga.best_ever, F)
@@ -285,34 +296,62 @@ def refine_front(
         if n >= n_cand and (not postures or ev.count >= screen_end):
             break
         if postures:
-            refine(i, n, share_end, f"held states of candidate {n + 1}", how=screen_held,
-                   floor=floor, order=postures)  # fmt: skip
+            refine(
+                i,
+                n,
+                share_end,
+                f"held states of candidate {n + 1}",
+                how=screen_held,
+                floor=floor,
+                order=postures,
+            )
         screened.append(i)
     holds = [n for n, i in enumerate(screened) if (ga.archive.F[i, pose] >= floor[pose]).all()]
     if postures and holds:
         names = ", ".join(str(n + 1) for n in holds)
         many = len(holds) > 1
-        echo(f"candidate{'s' * many} {names} of {len(screened)} reach{'es' * (not many)} every "
-             f"posture floor with a held state: only {'they are' if many else 'it is'} refined "
-             "further")  # fmt: skip
+        echo(
+            f"candidate{'s' * many} {names} of {len(screened)} reach{'es' * (not many)} every "
+            f"posture floor with a held state: only {'they are' if many else 'it is'} refined "
+            "further"
+        )
     else:
         if postures:
-            echo("no candidate reaches every posture floor with a held state: "
-                 f"the first {min(n_cand, len(screened))} are refined")  # fmt: skip
+            echo(
+                "no candidate reaches every posture floor with a held state: "
+                f"the first {min(n_cand, len(screened))} are refined"
+            )
         holds = list(range(min(n_cand, len(screened))))
     for m, n in enumerate(holds):
         until = ev.count + (share_end - ev.count) / (len(holds) - m)
-        refine(order[n], n, until, f"refined candidate {n + 1}", rounds=cfg.refine_rounds,
-               restarts=cfg.restarts, held=False, mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
+        refine(
+            order[n],
+            n,
+            until,
+            f"refined candidate {n + 1}",
+            rounds=cfg.refine_rounds,
+            restarts=cfg.restarts,
+            held=False,
+            mirror_pairs=ga.truss.mirror_pairs,
+        )
     refined = {ga.archive.genes[order[n]].key() for n in holds}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what the refined beat
     chosen = pick(ga.archive.F, tasks, cfg.rule, *scales)
     if ga.archive.genes[chosen].key() not in refined:
         echo("note: the pick is a front member that was not refined")
     if ev.count < total and not stops.timed_out():
-        refine(chosen, len(screened), total, "polished the pick", rounds=cfg.refine_rounds,
-               pairs=True, held=False, restarts=cfg.polish_restarts, starts=cfg.polish_starts,
-               mirror_pairs=ga.truss.mirror_pairs)  # fmt: skip
+        refine(
+            chosen,
+            len(screened),
+            total,
+            "polished the pick",
+            rounds=cfg.refine_rounds,
+            pairs=True,
+            held=False,
+            restarts=cfg.polish_restarts,
+            starts=cfg.polish_starts,
+            mirror_pairs=ga.truss.mirror_pairs,
+        )
         ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)
         chosen = pick(ga.archive.F, tasks, cfg.rule, *scales)
     records.append({"refinement_rollouts": ev.count - start})
@@ -396,8 +435,10 @@ def load_checkpoint(ga: GA, cfg: SearchConfig, out: Path) -> None:
     ckpt = out / "checkpoint.json"
     d = read_json(ckpt)
     if d.get("search", cfg.checked()) != cfg.checked():
-        raise ValueError(f"{ckpt}: made with other search settings {d['search']}; rerun "
-                         "without --resume or match them")  # fmt: skip
+        raise ValueError(
+            f"{ckpt}: made with other search settings {d['search']}; rerun "
+            "without --resume or match them"
+        )
     ga.load_state(d)
     hist = out / "history.jsonl"
     kept = history_lines(hist, ga.generation)
@@ -418,8 +459,11 @@ def write_results(
     measures per task."""
     tasks = ga.spec.tasks
     front = ga.archive
-    i = pick(front.F, tasks, cfg.rule, *pick_scales(ga.truss, tasks)) \
-        if chosen_index is None else chosen_index  # fmt: skip
+    i = (
+        pick(front.F, tasks, cfg.rule, *pick_scales(ga.truss, tasks))
+        if chosen_index is None
+        else chosen_index
+    )
     chosen = front.genes[i]
     cmap, seqs = design_files(truss, chosen, tasks)
     save_channels(out / "channels.json", truss, cmap)
@@ -491,8 +535,18 @@ def write_rrd(path: Path, truss: Truss, history: Path, cmap, trajs: dict) -> Non
 
 def format_measures(task: str, m: dict[str, float]) -> str:
     """One line of a task's physical measures."""
-    keys = ["objective", "forward_m", "heading_deg", "max_abs_heading_deg", "tilt_deg",
-            "max_tilt_deg", "drop_m", "held_drop_m", "drop_frac", "clearance_m"]  # fmt: skip
+    keys = [
+        "objective",
+        "forward_m",
+        "heading_deg",
+        "max_abs_heading_deg",
+        "tilt_deg",
+        "max_tilt_deg",
+        "drop_m",
+        "held_drop_m",
+        "drop_frac",
+        "clearance_m",
+    ]
     extra = [k for k in m if k.endswith("_error_deg") or k == "forward_m_per_min"]
     parts = [f"{k}={m[k]:.3f}" for k in keys + extra if k in m]
     if "objective" in m and fell(task, m["objective"]):
@@ -556,6 +610,5 @@ def run_search(
             outcome.interrupted = e
             ga.archive.genes, ga.archive.F, ga.evaluations = snapshot
             warn("refinement interrupted; writing the GA's pick")
-    outcome.measures = write_results(out, truss, ga, cfg, rrd, outcome.chosen,
-                                     outcome.refinement)  # fmt: skip
+    outcome.measures = write_results(out, truss, ga, cfg, rrd, outcome.chosen, outcome.refinement)
     return ga, outcome

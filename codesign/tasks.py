@@ -281,9 +281,10 @@ def _lower_score(m: Measures) -> np.ndarray:
 
 
 def forward_task(
-    level_limit_deg: float = WALK_LEVEL_LIMIT_DEG, name: str = "forward",
+    level_limit_deg: float = WALK_LEVEL_LIMIT_DEG,
+    name: str = "forward",
     seconds: float = FORWARD_SECONDS,
-) -> Task:  # fmt: skip
+) -> Task:
     """Walk along the truss's front keeping its heading and the tabletop within
     `level_limit_deg` of level; objective in metres (see `_forward_score`, `_level_kept`).
     The floor is `FORWARD_FLOOR_M_PER_MIN` over the rollout."""
@@ -320,9 +321,12 @@ def forward_task(
 
 
 def turn_task(
-    target_deg: float = 90.0, name: str = "turn_left", seconds: float = 36.0,
-    tolerance_deg: float = 10.0, level_limit_deg: float = WALK_LEVEL_LIMIT_DEG,
-) -> Task:  # fmt: skip
+    target_deg: float = 90.0,
+    name: str = "turn_left",
+    seconds: float = 36.0,
+    tolerance_deg: float = 10.0,
+    level_limit_deg: float = WALK_LEVEL_LIMIT_DEG,
+) -> Task:
     """Turn in place to `target_deg` (positive = left) keeping the tabletop within
     `level_limit_deg` of level; objective = -|heading error| in deg, less the tilt cost of
     `_level_kept`. Picking counts errors below half the tolerance as equally good (a margin
@@ -330,8 +334,9 @@ def turn_task(
     resolution, fall_penalty, cost = 1.0, 720.0, TURN_LEVEL_COST_DEG_PER_DEG
 
     def score(m: Measures) -> np.ndarray:
-        return _level_kept(-m["turn_error_deg"], m["max_tilt_deg"], level_limit_deg, cost,
-                           fall_penalty)  # fmt: skip
+        return _level_kept(
+            -m["turn_error_deg"], m["max_tilt_deg"], level_limit_deg, cost, fall_penalty
+        )
 
     return Task(
         enough=-tolerance_deg / 2,
@@ -357,9 +362,12 @@ def turn_task(
 
 
 def tilt_task(
-    target_deg: float = 45.0, name: str = "tilt", seconds: float = 12.0,
-    tolerance_deg: float = 5.0, hold_s: float = HOLD_SECONDS,
-) -> Task:  # fmt: skip
+    target_deg: float = 45.0,
+    name: str = "tilt",
+    seconds: float = 12.0,
+    tolerance_deg: float = 5.0,
+    hold_s: float = HOLD_SECONDS,
+) -> Task:
     """Tilt the tabletop to `target_deg` and hold it; objective = -(largest |tilt error| over
     the last `hold_s` seconds) in degrees. Picking counts errors below half the tolerance as
     equally good."""

@@ -111,8 +111,12 @@ def load_design(folder: str | Path, truss_path: str | None = None) -> Design:
 def env_config(design: Design, task: Task, randomize: bool, **overrides: Any) -> EnvConfig:
     """The env of a design's task: control period = the sequence's step, float32 physics."""
     seq = design.sequence(task.name)
-    base = dict(control_period_s=seq.step_seconds, episode_seconds=task.seconds,
-                randomize=randomize, dtype="float32")  # fmt: skip
+    base = dict(
+        control_period_s=seq.step_seconds,
+        episode_seconds=task.seconds,
+        randomize=randomize,
+        dtype="float32",
+    )
     return EnvConfig(**{**base, **overrides})
 
 
@@ -198,30 +202,44 @@ def nominal_episode(
     """The open-loop actions played from the nominal start in `cfg`'s world without
     randomisation, in one simulator of one env (as `run_episodes` plays a nominal episode):
     observations (T, 1, D) before each action and returns-to-go (T, 1)."""
-    nominal = TrussBatch(design.truss, design.channel_map.channels, task,
-                         dataclasses.replace(cfg, randomize=False), 1,
-                         design.channel_map.contraction)  # fmt: skip
+    nominal = TrussBatch(
+        design.truss,
+        design.channel_map.channels,
+        task,
+        dataclasses.replace(cfg, randomize=False),
+        1,
+        design.channel_map.contraction,
+    )
     start = nominal.reset([np.random.default_rng(0)])
     return _play_sequence(lambda a: nominal.step(a)[:2], start, acts)[:2]
 
 
 def nominal_anchor(
-    design: Design, task: Task, cfg: EnvConfig, n_steps: int, period: float,
+    design: Design,
+    task: Task,
+    cfg: EnvConfig,
+    n_steps: int,
+    period: float,
     fade: float | None = None,
-) -> NominalAnchor:  # fmt: skip
+) -> NominalAnchor:
     """An (unpinned) `NominalAnchor` on the path of the task's sequence from the nominal start
     of `cfg`'s world, for an env of n_steps control periods."""
     acts = open_loop_actions(design.sequence(task.name), n_steps, period)
     obs, _ = nominal_episode(design, task, cfg, acts)
-    return NominalAnchor(obs[:, 0], 2**design.truss.n_channels, progress_index(design.truss),
-                         fade=fade)  # fmt: skip
+    return NominalAnchor(
+        obs[:, 0], 2**design.truss.n_channels, progress_index(design.truss), fade=fade
+    )
 
 
 def warm_start(
-    trainer: Trainer, env: TrussVecEnv, seq: Sequence, design: Design, task: Task,
+    trainer: Trainer,
+    env: TrussVecEnv,
+    seq: Sequence,
+    design: Design,
+    task: Task,
     expert: str = "sequence",
     echo: Callable[[str], None] = lambda line: None,
-) -> dict:  # fmt: skip
+) -> dict:
     """Fit the actor to an expert and the critic to its returns (module docstring); `echo`
     gets a progress line per expert decision and per 100 fitting steps.
 
@@ -247,18 +265,18 @@ def warm_start(
     out: dict[str, Any] = {"expert": expert}
     obs, _ = env.reset()
     if expert == "rollout":
-        ex = _rollout_expert_episodes(design, task, env, seq, acts, trainer.config.seed,
-                                      echo)  # fmt: skip
+        ex = _rollout_expert_episodes(design, task, env, seq, acts, trainer.config.seed, echo)
         r = EXPERT_REPEAT
         xs.append(np.repeat(ex.obs.reshape(-1, ex.obs.shape[-1]), r, axis=0))
         ys.append(np.repeat(ex.actions.reshape(-1), r))
         gs.append(np.repeat(ex.returns_to_go.reshape(-1), r))
         clean.append(np.ones(ex.actions.size * r, dtype=bool))
         out["rollout_expert"] = {
-            "worlds": int(ex.actions.shape[1]), "deviations": ex.deviations,
+            "worlds": int(ex.actions.shape[1]),
+            "deviations": ex.deviations,
             "objective": float(ex.objective.mean()),
             "sequence_objective": float(ex.sequence_objective.mean()),
-        }  # fmt: skip
+        }
     for k in range(0 if expert == "sequence" else WARM_CLEAN, WARM_CLEAN + WARM_NOISY):
         eps = 0.0 if k < WARM_CLEAN else WARM_EPSILON
         step = lambda a: env.step(a)[:2]  # noqa: E731
@@ -295,31 +313,50 @@ def warm_start(
     with torch.no_grad():
         hit = agent.policy_logits(xn).argmax(-1) == y
     trainer.next_obs = trainer._observe(obs)
-    out.update({"accuracy": float(hit.float().mean()), "nominal_accuracy":
-                float(hit[-len(acts) * n :].float().mean()), "loss": loss.item(),
-                "transitions": int(len(y)), "iterations": it + 1})  # fmt: skip
+    out.update(
+        {
+            "accuracy": float(hit.float().mean()),
+            "nominal_accuracy": float(hit[-len(acts) * n :].float().mean()),
+            "loss": loss.item(),
+            "transitions": int(len(y)),
+            "iterations": it + 1,
+        }
+    )
     if agent.anchor is not None:
         out["anchor_fixed_steps"] = agent.anchor.pin(agent, acts)
     return out
 
 
 def _rollout_expert_episodes(
-    design: Design, task: Task, env: TrussVecEnv, seq: Sequence, acts: np.ndarray, seed: int,
+    design: Design,
+    task: Task,
+    env: TrussVecEnv,
+    seq: Sequence,
+    acts: np.ndarray,
+    seed: int,
     echo: Callable[[str], None] = lambda line: None,
-) -> ExpertEpisodes:  # fmt: skip
+) -> ExpertEpisodes:
     """The rollout expert (`codesign.expert`) in `EXPERT_WORLDS` training worlds of `env`'s
     config (one, the nominal world, without randomisation), drawn from their own seed stream,
     deciding once per sequence step."""
     core = env.core
     per_row = max(1, round(seq.step_seconds / core.period))
     worlds = EXPERT_WORLDS if core.config.randomize else 1
-    rngs = [np.random.default_rng(s)
-            for s in np.random.SeedSequence([seed, 6]).spawn(worlds)]  # fmt: skip
-    return rollout_expert(design.truss, design.channel_map.channels, task, core.config, rngs,
-                          acts, per_row, design.channel_map.contraction,
-                          margin=EXPERT_MARGIN * core.return_scale,
-                          progress=lambda t, n: echo(f"warm start: rollout expert in {worlds} "
-                                                     f"worlds, step {t + 1}/{n}"))  # fmt: skip
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([seed, 6]).spawn(worlds)]
+    return rollout_expert(
+        design.truss,
+        design.channel_map.channels,
+        task,
+        core.config,
+        rngs,
+        acts,
+        per_row,
+        design.channel_map.contraction,
+        margin=EXPERT_MARGIN * core.return_scale,
+        progress=lambda t, n: echo(
+            f"warm start: rollout expert in {worlds} worlds, step {t + 1}/{n}"
+        ),
+    )
 
 
 class Validator:
@@ -335,9 +372,14 @@ class Validator:
     """
 
     def __init__(
-        self, design: Design, task: Task, period: float, seed: int, path: Path,
+        self,
+        design: Design,
+        task: Task,
+        period: float,
+        seed: int,
+        path: Path,
         plan: SequencePrior | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.design, self.task, self.path = design, task, path
         self.seed = VALIDATION_SEED + seed
         self.nominal = env_config(design, task, False, control_period_s=period)
@@ -392,8 +434,9 @@ class Validator:
         """The best validated agent (a fresh module; the trainer's agent is left alone)."""
         saved = torch.load(self.path, map_location="cpu", weights_only=True)
         cfg = trainer.config
-        agent = agent_from_specs(trainer.obs_dim, trainer.num_actions, cfg.hidden_size,
-                                 cfg.clip_obs, saved)  # fmt: skip
+        agent = agent_from_specs(
+            trainer.obs_dim, trainer.num_actions, cfg.hidden_size, cfg.clip_obs, saved
+        )
         agent.load_state_dict(saved["agent"])
         return agent.eval()
 
@@ -459,8 +502,15 @@ def run_episodes(
     """Play `num` episodes in ONE batched simulator: the policy's argmax actions, or the
     open-loop sequence when `policy` is None. Returns the task's measures (num,) and the core
     (its trajectory, draws and fine frames)."""
-    core = TrussBatch(design.truss, design.channel_map.channels, task, cfg, num,
-                      design.channel_map.contraction, record_every_s=record_every_s)  # fmt: skip
+    core = TrussBatch(
+        design.truss,
+        design.channel_map.channels,
+        task,
+        cfg,
+        num,
+        design.channel_map.contraction,
+        record_every_s=record_every_s,
+    )
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(num)]
     obs = core.reset(rngs)
     acts = open_loop_actions(design.sequence(task.name), core.n_steps, core.period)
@@ -508,15 +558,26 @@ def evaluation(
 
 def format_table(task: Task, results: dict[str, dict[str, np.ndarray]], episodes: int) -> str:
     """One text table: rows = measures, columns = open-loop / policy, nominal / perturbed."""
-    units = {"forward_m": "m", "heading_deg": "deg", "turn_error_deg": "deg", "held_drop_m": "m",
-             "tilt_deg": "deg", "tilt_error_deg": "deg", "max_abs_heading_deg": "deg",
-             "max_tilt_deg": "deg"}  # fmt: skip
+    units = {
+        "forward_m": "m",
+        "heading_deg": "deg",
+        "turn_error_deg": "deg",
+        "held_drop_m": "m",
+        "tilt_deg": "deg",
+        "tilt_error_deg": "deg",
+        "max_abs_heading_deg": "deg",
+        "max_tilt_deg": "deg",
+    }
     rows = [("objective", task.units), *((k, units[k]) for k in HEADLINE.get(task.name, ()))]
     cols = ["open-loop nominal", "policy nominal", "open-loop perturbed", "policy perturbed"]
     head = f"{'measure':<26}" + "".join(f"{c:>22}" for c in cols)
-    lines = [f"task {task.name}: {task.description}",
-             f"perturbed = {episodes} starts/worlds: random yaw and offset, friction +-30 %, "
-             "actuator speed +-20 %; mean +- std", head, "-" * len(head)]  # fmt: skip
+    lines = [
+        f"task {task.name}: {task.description}",
+        f"perturbed = {episodes} starts/worlds: random yaw and offset, friction +-30 %, "
+        "actuator speed +-20 %; mean +- std",
+        head,
+        "-" * len(head),
+    ]
     for key, unit in rows:
         cells = []
         for c in cols:

@@ -71,8 +71,11 @@ def _check_truss(d: dict, truss: Truss, where: str) -> None:
     h = d.get("truss_hash")
     if h != truss.hash:
         name = d.get("truss_name", "?")
-        _fail(where, f"made for another truss ({name!r}, hash {h}); this truss "
-                     f"{truss.name!r} has hash {truss.hash}")  # fmt: skip
+        _fail(
+            where,
+            f"made for another truss ({name!r}, hash {h}); this truss "
+            f"{truss.name!r} has hash {truss.hash}",
+        )
 
 
 def channel_map(
@@ -176,8 +179,11 @@ def sequences_from_dict(
     assert isinstance(d, dict)
     _check_truss(d, truss, where)
     if d.get("channels_hash") != cmap.hash:
-        _fail(where, f"made for another channel map (channels_hash {d.get('channels_hash')}, "
-                     f"the given map has {cmap.hash})")  # fmt: skip
+        _fail(
+            where,
+            f"made for another channel map (channels_hash {d.get('channels_hash')}, "
+            f"the given map has {cmap.hash})",
+        )
     step = d.get("step_seconds")
     if isinstance(step, bool) or not isinstance(step, (int, float)) or not step > 0:
         _fail(where, f"step_seconds: expected a positive number, got {step!r}")

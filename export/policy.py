@@ -45,10 +45,22 @@ from sim.truss import Truss, truss_from_dict
 
 POLICY_FORMAT = "truss-policy/1"
 REQUIRED_KEYS = (
-    "format", "task", "observation_layout", "observation_size", "n_channels", "action_encoding",
-    "bit_order", "control_period_s", "episode_seconds", "truss_hash", "truss",
-    "channel_map_hash", "channel_map", "producer", "graph_sha256",
-)  # fmt: skip
+    "format",
+    "task",
+    "observation_layout",
+    "observation_size",
+    "n_channels",
+    "action_encoding",
+    "bit_order",
+    "control_period_s",
+    "episode_seconds",
+    "truss_hash",
+    "truss",
+    "channel_map_hash",
+    "channel_map",
+    "producer",
+    "graph_sha256",
+)
 INPUT_NAME = "obs"
 OUTPUT_NAMES = ("logits", "action", "valves")
 _GRAPH_FIELD = 7  # ModelProto.graph

@@ -148,8 +148,12 @@ def sil(
             raise UserError(f"--{name} {rate} is not a rate in 0..1")
     if not 1 <= board_channels <= 8:
         raise UserError(f"--board-channels {board_channels} is outside 1..8")
-    scales = {"friction": friction_scale, "mass": mass_scale, "stiffness": stiffness_scale,
-              "speed": actuator_scale}  # fmt: skip
+    scales = {
+        "friction": friction_scale,
+        "mass": mass_scale,
+        "stiffness": stiffness_scale,
+        "speed": actuator_scale,
+    }
     for name, x in scales.items():
         if not x > 0:
             raise UserError(f"--{name}-scale {x}: give a positive multiplier")
@@ -252,13 +256,16 @@ def loop_speed(speed: float | None, emulator: dict | None, port: str) -> float:
         return speed or 1.0
     emulated = float(emulator["speed"])
     if speed is not None and abs(emulated - speed) > 1e-9 * emulated:
-        raise UserError(f"--speed {speed:g}, but the emulator on {port} runs at {emulated:g}x "
-                        "real time; leave --speed out (the loop takes the emulator's)")  # fmt: skip
+        raise UserError(
+            f"--speed {speed:g}, but the emulator on {port} runs at {emulated:g}x "
+            "real time; leave --speed out (the loop takes the emulator's)"
+        )
     return emulated
 
 
-def emulator_for(port: str, plant: PlantLink | None, truss: Truss, channels_hash: str,
-                 source: str) -> dict | None:  # fmt: skip
+def emulator_for(
+    port: str, plant: PlantLink | None, truss: Truss, channels_hash: str, source: str
+) -> dict | None:
     """The SIL emulator on `port` (None for a real board), refused when its plant is another
     truss or channel map than `source` was made for (`host.designs.check_plant`)."""
     from host.designs import check_plant
@@ -327,8 +334,9 @@ def run(
         raise UserError(f"--steps {steps}: give at least 1")
     policy = load_policy_file(policy_path)
     plant = PlantLink(link_path) if link_path else None
-    emulator = emulator_for(port, plant, policy.truss, policy.channel_map.hash,
-                            f"the policy {policy_path}")  # fmt: skip
+    emulator = emulator_for(
+        port, plant, policy.truss, policy.channel_map.hash, f"the policy {policy_path}"
+    )
     speed = loop_speed(speed, emulator, port)
     recorder = recorder_for(policy.truss, policy.channels, rrd, spawn)
     try:
@@ -354,8 +362,10 @@ def summarize(result) -> None:
     click.echo(f"done: {len(result.steps)} steps; median {parts}")
     for who, m in (("twin", result.twin_motion), ("plant", result.plant_motion)):
         if m is not None:  # the body's travel and heading, as the tasks measure them
-            click.echo(f"{who}: moved {m['forward_m']:+.4f} m forward, {m['left_m']:+.4f} m left, "
-                       f"turned {m['heading_deg']:+.1f} deg")  # fmt: skip
+            click.echo(
+                f"{who}: moved {m['forward_m']:+.4f} m forward, {m['left_m']:+.4f} m left, "
+                f"turned {m['heading_deg']:+.1f} deg"
+            )
     st = result.final_status
     if st is not None:
         click.echo(

@@ -71,10 +71,11 @@ class Plant:
         return {
             "truss_hash": self.truss.hash,
             "truss_name": self.truss.name,
-            "channels_hash": channels_hash(np.where(self.truss.passive, -1, self.channels),
-                                           self.contraction),
+            "channels_hash": channels_hash(
+                np.where(self.truss.passive, -1, self.channels), self.contraction
+            ),
             "n_channels": self.truss.n_channels,
-        }  # fmt: skip
+        }
 
     def set_mask(self, mask: int) -> None:
         """Apply a valve mask from now on; bits above the truss's channels drive nothing."""

@@ -53,12 +53,14 @@ class RunRecorder:
         """One control step: truss frames, masks, timing and link counters."""
         self._time(step, wall_time)
         C = self.truss.n_channels
-        log_truss(self.rec, "twin", self.truss, twin_positions, self.channels,
-                  mask_to_valves(acked, C))  # fmt: skip
+        log_truss(
+            self.rec, "twin", self.truss, twin_positions, self.channels, mask_to_valves(acked, C)
+        )
         if plant_positions is not None:
             pm = acked if plant_mask is None else plant_mask
-            log_truss(self.rec, "plant", self.truss, plant_positions, self.channels,
-                      mask_to_valves(pm, C))  # fmt: skip
+            log_truss(
+                self.rec, "plant", self.truss, plant_positions, self.channels, mask_to_valves(pm, C)
+            )
         self.rec.log("valves/commanded", rr.Scalars(float(commanded)))
         self.rec.log("valves/acked", rr.Scalars(float(acked)))
         for name, ms in timing_ms.items():

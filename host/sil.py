@@ -429,14 +429,23 @@ class Emulator:
 
     def info(self) -> dict:
         """The side channel's `info` reply: what the plant is and how fast it runs."""
-        return {"format": INFO_FORMAT, "port": self.port, "speed": self.speed,
-                **self.plant.identity()}  # fmt: skip
+        return {
+            "format": INFO_FORMAT,
+            "port": self.port,
+            "speed": self.speed,
+            **self.plant.identity(),
+        }
 
     def _reply(self, request: bytes) -> dict:
         if request == b"state":
             ident = self.plant.identity()
-            return {"format": STATE_FORMAT, "speed": self.speed, "truss_hash": ident["truss_hash"],
-                    "channels_hash": ident["channels_hash"], **self.plant.state()}  # fmt: skip
+            return {
+                "format": STATE_FORMAT,
+                "speed": self.speed,
+                "truss_hash": ident["truss_hash"],
+                "channels_hash": ident["channels_hash"],
+                **self.plant.state(),
+            }
         if request == b"info":
             return self.info()
         return {"error": f"unknown request {request[:40]!r}; send 'state' or 'info'"}

@@ -28,8 +28,12 @@ __all__ = [
 ]
 
 FW_MAJOR, FW_MINOR = 1, 0  # as firmware/core/version.h
-MCUSR_FOR_CAUSE = {RESET_POWER_ON: 0x01, RESET_EXTERNAL: 0x02, RESET_BROWN_OUT: 0x04,
-                   RESET_WATCHDOG: 0x08}  # fmt: skip
+MCUSR_FOR_CAUSE = {
+    RESET_POWER_ON: 0x01,
+    RESET_EXTERNAL: 0x02,
+    RESET_BROWN_OUT: 0x04,
+    RESET_WATCHDOG: 0x08,
+}
 
 
 class DeviceCore:

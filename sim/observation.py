@@ -69,9 +69,15 @@ def observation_layout(truss: Truss) -> dict[str, Any]:
     for name, shape, units, about in _fields(truss):
         size = int(np.prod(shape))
         fields.append(
-            {"name": name, "offset": offset, "size": size, "shape": list(shape),
-             "units": units, "description": about}
-        )  # fmt: skip
+            {
+                "name": name,
+                "offset": offset,
+                "size": size,
+                "shape": list(shape),
+                "units": units,
+                "description": about,
+            }
+        )
         offset += size
     return {
         "format": OBS_FORMAT,

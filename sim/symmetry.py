@@ -76,8 +76,10 @@ def _beam_mirror(truss: Truss, nm: np.ndarray) -> np.ndarray:
                 f"has no mirror beam (nodes {ma}-{mb} are not joined)"
             )
         if truss.passive[k] != truss.passive[j]:
-            raise SymmetryError(f"beam {k} is {'passive' if truss.passive[k] else 'active'} but "
-                                f"its mirror beam {j} is not")  # fmt: skip
+            raise SymmetryError(
+                f"beam {k} is {'passive' if truss.passive[k] else 'active'} but "
+                f"its mirror beam {j} is not"
+            )
         out[k] = j
     return out
 
@@ -126,8 +128,11 @@ def channel_problems(truss: Truss, channels: np.ndarray) -> list[str]:
     """Every reason the channel map (E,) is not buildable; empty when it is."""
     ch = np.asarray(channels)
     if ch.shape != (truss.n_beams,):
-        return [f"expected a channel for each of the {truss.n_beams} beams, got {ch.shape[0]}"
-                if ch.ndim == 1 else f"expected shape ({truss.n_beams},), got {ch.shape}"]  # fmt: skip
+        return [
+            f"expected a channel for each of the {truss.n_beams} beams, got {ch.shape[0]}"
+            if ch.ndim == 1
+            else f"expected shape ({truss.n_beams},), got {ch.shape}"
+        ]
     if not np.issubdtype(ch.dtype, np.integer):
         return ["channels must be integers"]
     out: list[str] = []
@@ -141,10 +146,13 @@ def channel_problems(truss: Truss, channels: np.ndarray) -> list[str]:
     for c in range(truss.n_channels):
         pieces = channel_pieces(truss, ch, c)
         if len(pieces) > 1:
-            sizes = ", ".join(f"beams {p[:4].tolist()}{'...' if len(p) > 4 else ''}"
-                              for p in pieces)  # fmt: skip
-            out.append(f"channel {c}: its beams are not one connected piece "
-                       f"({len(pieces)} pieces: {sizes})")  # fmt: skip
+            sizes = ", ".join(
+                f"beams {p[:4].tolist()}{'...' if len(p) > 4 else ''}" for p in pieces
+            )
+            out.append(
+                f"channel {c}: its beams are not one connected piece "
+                f"({len(pieces)} pieces: {sizes})"
+            )
     if truss.symmetry is not None:
         bm = beam_mirror(truss)
         cm = truss.channel_mirror

@@ -190,9 +190,21 @@ def truss_from_dict(d: Any, where: str = "truss") -> Truss:
     """Validate a truss document and build a Truss; errors name `where` and the broken part."""
     check_format(d, TRUSS_FORMAT, where)
     known = {
-        "format", "name", "about", "nodes", "beams", "passive_beams", "groups", "front",
-        "center_beam", "actuator", "control", "channels", "symmetry", "physics",
-    }  # fmt: skip
+        "format",
+        "name",
+        "about",
+        "nodes",
+        "beams",
+        "passive_beams",
+        "groups",
+        "front",
+        "center_beam",
+        "actuator",
+        "control",
+        "channels",
+        "symmetry",
+        "physics",
+    }
     for k in d:
         if k not in known:
             _fail(where, f"unknown field {k!r}")
@@ -254,23 +266,36 @@ def truss_from_dict(d: Any, where: str = "truss") -> Truss:
     if not isinstance(a, dict):
         _fail(where, "actuator: expected an object")
     act = Actuator(
-        extended_length_m=_num(a.get("extended_length_m", Actuator.extended_length_m),
-                               f"{where}: actuator.extended_length_m", positive=True),
+        extended_length_m=_num(
+            a.get("extended_length_m", Actuator.extended_length_m),
+            f"{where}: actuator.extended_length_m",
+            positive=True,
+        ),
         contraction_per_level_m=_num(
             a.get("contraction_per_level_m", Actuator.contraction_per_level_m),
-            f"{where}: actuator.contraction_per_level_m", positive=True),
-        contraction_levels=_int(a.get("contraction_levels", Actuator.contraction_levels),
-                                f"{where}: actuator.contraction_levels"),
-        speed_m_per_s=_num(a.get("speed_m_per_s", Actuator.speed_m_per_s),
-                           f"{where}: actuator.speed_m_per_s", positive=True),
-    )  # fmt: skip
+            f"{where}: actuator.contraction_per_level_m",
+            positive=True,
+        ),
+        contraction_levels=_int(
+            a.get("contraction_levels", Actuator.contraction_levels),
+            f"{where}: actuator.contraction_levels",
+        ),
+        speed_m_per_s=_num(
+            a.get("speed_m_per_s", Actuator.speed_m_per_s),
+            f"{where}: actuator.speed_m_per_s",
+            positive=True,
+        ),
+    )
     if act.contraction_levels < 1:
         _fail(where, "actuator.contraction_levels: must be at least 1")
     too_long = np.flatnonzero(~passive & (lengths > act.extended_length_m + 1e-9))
     if len(too_long):
         k = int(too_long[0])
-        _fail(where, f"beams[{k}]: build length {lengths[k]:.4f} m exceeds the actuator's extended "
-                     f"length {act.extended_length_m} m")  # fmt: skip
+        _fail(
+            where,
+            f"beams[{k}]: build length {lengths[k]:.4f} m exceeds the actuator's extended "
+            f"length {act.extended_length_m} m",
+        )
 
     control = d.get("control", {})
     if not isinstance(control, dict):
@@ -294,8 +319,11 @@ def truss_from_dict(d: Any, where: str = "truss") -> Truss:
         if not 0 <= c < nc:
             _fail(where, f"{label}: channel {c} is out of range 0..{nc - 1}")
         if c in owner:
-            _fail(where, f"{label}: channel {c} already appears in {owner[c]}; the mirror map must "
-                         "be an involution (each channel mirrored exactly once)")  # fmt: skip
+            _fail(
+                where,
+                f"{label}: channel {c} already appears in {owner[c]}; the mirror map must "
+                "be an involution (each channel mirrored exactly once)",
+            )
         owner[c] = label
         return c
 
@@ -318,17 +346,23 @@ def truss_from_dict(d: Any, where: str = "truss") -> Truss:
     if not isinstance(graw, dict):
         _fail(where, "groups: expected an object of name -> node list")
     for g, members in graw.items():
-        ids = [_node_ref(x, nv, f"{where}: groups.{g}[{n}]")
-               for n, x in enumerate(_list(members, f"{where}: groups.{g}"))]  # fmt: skip
+        ids = [
+            _node_ref(x, nv, f"{where}: groups.{g}[{n}]")
+            for n, x in enumerate(_list(members, f"{where}: groups.{g}"))
+        ]
         if not ids:
             _fail(where, f"groups.{g}: empty group")
         if g[:3].lower() == "leg" and not g.startswith("leg"):
-            _fail(where, f"groups.{g}: legs are the groups whose name starts with 'leg' in lower "
-                         f"case; as written this is no leg (name it {'leg' + g[3:]!r})")  # fmt: skip
+            _fail(
+                where,
+                f"groups.{g}: legs are the groups whose name starts with 'leg' in lower "
+                f"case; as written this is no leg (name it {'leg' + g[3:]!r})",
+            )
         groups[g] = tuple(ids)
 
-    front = np.array([_num(c, f"{where}: front") for c in _list(d.get("front", [1, 0, 0]),
-                                                                  f"{where}: front")])  # fmt: skip
+    front = np.array(
+        [_num(c, f"{where}: front") for c in _list(d.get("front", [1, 0, 0]), f"{where}: front")]
+    )
     if front.shape != (3,) or abs(front[2]) > 1e-9 or np.linalg.norm(front) < 1e-9:
         _fail(where, f"front: expected a horizontal [x, y, 0] direction, got {front.tolist()}")
     front = front / np.linalg.norm(front)

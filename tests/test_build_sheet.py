@@ -31,8 +31,9 @@ SVG = "{http://www.w3.org/2000/svg}"
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "codesign.cli", "build-sheet", *args],
-                          capture_output=True, text=True)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "codesign.cli", "build-sheet", *args], capture_output=True, text=True
+    )
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -55,8 +56,9 @@ class _PortRows(HTMLParser):
     def handle_starttag(self, tag, attrs):
         a = dict(attrs)
         if tag == "tr" and "data-joint" in a and "data-port" in a:
-            self.rows.append(tuple(int(a[k]) for k in ("data-joint", "data-port", "data-beam",
-                                                         "data-channel")))  # fmt: skip
+            self.rows.append(
+                tuple(int(a[k]) for k in ("data-joint", "data-port", "data-beam", "data-channel"))
+            )
 
 
 def _direction(joint: int, other: int) -> tuple[float, float]:
@@ -131,8 +133,10 @@ def _check_wiring(sheet: Path, board: list[float]) -> None:
         assert int(r["inlet_joint"]) == nearest, c
         assert float(r["tube_mm"]) == pytest.approx(dist[nearest] * 1000, abs=0.051)
         assert str(c) in joints[nearest]["inlets"].split()
-        assert any(p.startswith(f"{c}:") and p.endswith("+tube")
-                   for p in joints[nearest]["air_paths"].split())  # fmt: skip
+        assert any(
+            p.startswith(f"{c}:") and p.endswith("+tube")
+            for p in joints[nearest]["air_paths"].split()
+        )
     tubes = [p for r in joints.values() for p in r["air_paths"].split() if p.endswith("+tube")]
     assert len(tubes) == N_CHANNELS  # each channel's tube enters once
     assert wiring[0]["uno_pin"] == "D2"
@@ -181,8 +185,9 @@ def test_parts_and_beams_add_up(sheet: Path) -> None:
         assert r["channel"] == ("passive" if k in passive else str(CHANNELS[k]))
         length = math.dist(NODES[a], NODES[b]) * 1000
         assert float(r["build_length_mm"]) == pytest.approx(length, abs=0.051)
-        assert float(r["extended_length_mm"]) == pytest.approx(length if k in passive else ext,
-                                                               abs=0.051)  # fmt: skip
+        assert float(r["extended_length_mm"]) == pytest.approx(
+            length if k in passive else ext, abs=0.051
+        )
 
 
 def test_the_page_is_self_contained_with_one_svg_line_per_beam(sheet: Path) -> None:
@@ -213,8 +218,11 @@ def test_contraction_settings_are_listed(tmp_path: Path) -> None:
     assert [r["contraction"] for r in beams] == [
         "" if k in passive else str(doc["contraction"][k]) for k in range(len(BEAMS))
     ]
-    settings = {int(m) for p in _rows(tmp_path / "out" / "parts.csv")
-                for m in re.findall(r"contraction setting (\d+)", p["description"])}  # fmt: skip
+    settings = {
+        int(m)
+        for p in _rows(tmp_path / "out" / "parts.csv")
+        for m in re.findall(r"contraction setting (\d+)", p["description"])
+    }
     assert settings == {doc["contraction"][k] for k in range(len(BEAMS)) if k not in passive}
 
 

@@ -23,8 +23,9 @@ QUADRUPED = read_json("examples/quadruped.json")
 def _check(doc: dict, tmp_path: Path) -> subprocess.CompletedProcess:
     path = tmp_path / "walker.json"
     path.write_text(json.dumps(doc))
-    return subprocess.run([sys.executable, "-m", "codesign.cli", "check", str(path)],
-                          capture_output=True, text=True)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "codesign.cli", "check", str(path)], capture_output=True, text=True
+    )
 
 
 def _errors(r: subprocess.CompletedProcess) -> list[str]:
@@ -67,8 +68,14 @@ def _off_mirror(doc):
 def _unmirrored_beam(doc):
     body = doc["groups"]["body"]
     a = next(i for i in body if doc["nodes"][i][1] > 0.01)
-    b = next(i for i in body if doc["nodes"][i][1] < -0.01 and [a, i] not in doc["beams"]
-             and [i, a] not in doc["beams"] and abs(doc["nodes"][i][0] - doc["nodes"][a][0]) > 0.1)  # fmt: skip
+    b = next(
+        i
+        for i in body
+        if doc["nodes"][i][1] < -0.01
+        and [a, i] not in doc["beams"]
+        and [i, a] not in doc["beams"]
+        and abs(doc["nodes"][i][0] - doc["nodes"][a][0]) > 0.1
+    )
     doc["beams"].append([a, b])
     doc["passive_beams"].append(len(doc["beams"]) - 1)
     return rf"symmetry: .*beam {len(doc['beams']) - 1} \(nodes {a}-{b}\) has no mirror beam"
@@ -83,9 +90,14 @@ def _passive_one_side(doc):
 
 def _active_self_mirrored(doc):
     body = doc["groups"]["body"]
-    a, b = next((i, j) for i in body for j in body
-                if doc["nodes"][i][1] > 0.01 and doc["nodes"][j][1] < -0.01
-                and doc["nodes"][i][0] == doc["nodes"][j][0])  # fmt: skip
+    a, b = next(
+        (i, j)
+        for i in body
+        for j in body
+        if doc["nodes"][i][1] > 0.01
+        and doc["nodes"][j][1] < -0.01
+        and doc["nodes"][i][0] == doc["nodes"][j][0]
+    )
     k = _beam(doc, a, b)
     doc["passive_beams"].remove(k)
     assert doc["channels"]["self_mirrored"] == []
@@ -93,8 +105,9 @@ def _active_self_mirrored(doc):
 
 
 def _capital_legs(doc):
-    doc["groups"] = {(f"L{g[1:]}" if g.startswith("leg") else g): m
-                     for g, m in doc["groups"].items()}  # fmt: skip
+    doc["groups"] = {
+        (f"L{g[1:]}" if g.startswith("leg") else g): m for g, m in doc["groups"].items()
+    }
     return r"groups.Leg_fl: legs are the groups whose name starts with 'leg'"
 
 
@@ -113,8 +126,15 @@ def _folds(doc):
     )
 
 
-MISTAKES = [_off_mirror, _unmirrored_beam, _passive_one_side, _active_self_mirrored,
-            _capital_legs, _upside_down, _folds]  # fmt: skip
+MISTAKES = [
+    _off_mirror,
+    _unmirrored_beam,
+    _passive_one_side,
+    _active_self_mirrored,
+    _capital_legs,
+    _upside_down,
+    _folds,
+]
 
 
 @pytest.mark.parametrize("mistake", MISTAKES, ids=[m.__name__.strip("_") for m in MISTAKES])
@@ -165,10 +185,12 @@ def test_rigidity_rank_of_a_tetrahedron_and_a_hinged_joint():
     bars = [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
     r = rigidity(truss_from_dict({**base, "nodes": tet, "beams": bars}))
     assert (r.rank, r.dof, r.moving) == (6, 0, [])
-    hinged = truss_from_dict({**base, "nodes": [*tet, [0.1, 0.1, 0.1]],
-                              "beams": [*bars, [4, 1], [4, 2]]})  # fmt: skip
+    hinged = truss_from_dict(
+        {**base, "nodes": [*tet, [0.1, 0.1, 0.1]], "beams": [*bars, [4, 1], [4, 2]]}
+    )
     r = rigidity(hinged)
     assert (r.rank, r.dof, r.moving) == (8, 1, [4])
-    braced = truss_from_dict({**base, "nodes": [*tet, [0.1, 0.1, 0.1]],
-                              "beams": [*bars, [4, 1], [4, 2], [4, 3]]})  # fmt: skip
+    braced = truss_from_dict(
+        {**base, "nodes": [*tet, [0.1, 0.1, 0.1]], "beams": [*bars, [4, 1], [4, 2], [4, 3]]}
+    )
     assert rigidity(braced).dof == 0

@@ -61,20 +61,49 @@ def short_tasks():
 @pytest.fixture(scope="module")
 def local_cluster():
     """A LocalCluster of 2 single-threaded worker processes on loopback, closed afterwards."""
-    with distributed.LocalCluster(
-        n_workers=2, processes=True, threads_per_worker=1, host="127.0.0.1",
-        dashboard_address=None, silence_logs=50,
-    ) as lc, distributed.Client(lc, set_as_default=False) as client:  # fmt: skip
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            processes=True,
+            threads_per_worker=1,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=50,
+        ) as lc,
+        distributed.Client(lc, set_as_default=False) as client,
+    ):
         yield lc, client
 
 
 def _run_evolve(out: Path, *extra: str, gens: int = 6):
     """One evolve run of the small truss through the CLI; returns click's Result."""
     _register()
-    args = ["evolve", SMALL_PATH, "--tasks", ",".join(TASK_NAMES), "--population", "6",
-            "--generations", str(gens), "--loop", "2", "--steps", "2", "--refine", "1",
-            "--refine-candidates", "1", "--specialists", "1", "--max-minutes", "0", "--no-rrd",
-            "--out", str(out), *extra]  # fmt: skip
+    args = [
+        "evolve",
+        SMALL_PATH,
+        "--tasks",
+        ",".join(TASK_NAMES),
+        "--population",
+        "6",
+        "--generations",
+        str(gens),
+        "--loop",
+        "2",
+        "--steps",
+        "2",
+        "--refine",
+        "1",
+        "--refine-candidates",
+        "1",
+        "--specialists",
+        "1",
+        "--max-minutes",
+        "0",
+        "--no-rrd",
+        "--out",
+        str(out),
+        *extra,
+    ]
     return CliRunner().invoke(cli, args)
 
 
@@ -215,10 +244,17 @@ def test_the_last_worker_holding_the_run_dying_costs_a_rescatter() -> None:
     seed = np.random.SeedSequence(2)
     with Evaluator(SMALL, cfg, chunk_size=1) as ev:
         want = ev(genes, seed)
-    with distributed.LocalCluster(
-        n_workers=1, processes=True, threads_per_worker=1, host="127.0.0.1",
-        dashboard_address=None, silence_logs=50,
-    ) as lc, distributed.Client(lc, set_as_default=False) as client:  # fmt: skip
+    with (
+        distributed.LocalCluster(
+            n_workers=1,
+            processes=True,
+            threads_per_worker=1,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=50,
+        ) as lc,
+        distributed.Client(lc, set_as_default=False) as client,
+    ):
         (pid,) = client.run(os.getpid).values()
         with DaskEvaluator(SMALL, cfg, client, chunk_size=1) as ev:
             ev(genes[:1], seed)  # compiled and settled
@@ -253,13 +289,37 @@ def test_a_lost_scheduler_stops_cleanly_and_resume_completes_without_it(
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-    sched = subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port",
-                              str(port), "--no-dashboard"], **quiet)  # fmt: skip
+    sched = subprocess.Popen(
+        [
+            str(BIN / "dask"),
+            "scheduler",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--no-dashboard",
+        ],
+        **quiet,
+    )
     worker = None
     try:
-        worker = subprocess.Popen([str(BIN / "dask"), "worker", address, "--nworkers", "2",
-                                   "--nthreads", "1", "--no-dashboard", "--host", "127.0.0.1",
-                                   "--death-timeout", "30"], **quiet)  # fmt: skip
+        worker = subprocess.Popen(
+            [
+                str(BIN / "dask"),
+                "worker",
+                address,
+                "--nworkers",
+                "2",
+                "--nthreads",
+                "1",
+                "--no-dashboard",
+                "--host",
+                "127.0.0.1",
+                "--death-timeout",
+                "30",
+            ],
+            **quiet,
+        )
         _on_call(monkeypatch, 5, lambda: _stop(sched))
         out = tmp_path / "run"
         r = _run_evolve(out, "--scheduler", address)
@@ -356,16 +416,30 @@ def test_parse_scheduler() -> None:
 
 @pytest.mark.parametrize(
     "scheduler, message",
-    [("local:zero", "error: --scheduler 'local:zero': expected tcp://HOST:PORT"),
-     ("unreachable", "no Dask scheduler answers there")],
-)  # fmt: skip
+    [
+        ("local:zero", "error: --scheduler 'local:zero': expected tcp://HOST:PORT"),
+        ("unreachable", "no Dask scheduler answers there"),
+    ],
+)
 def test_scheduler_errors_are_one_line(tmp_path: Path, scheduler: str, message: str) -> None:
     if scheduler == "unreachable":
         scheduler = f"tcp://127.0.0.1:{_free_port()}"
     env = {**os.environ, "DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT": "2s"}
-    r = subprocess.run([str(BIN / "truss-codesign"), "evolve", SMALL_PATH, "--scheduler",
-                        scheduler, "--out", str(tmp_path / "run")],
-                       capture_output=True, text=True, env=env, timeout=90)  # fmt: skip
+    r = subprocess.run(
+        [
+            str(BIN / "truss-codesign"),
+            "evolve",
+            SMALL_PATH,
+            "--scheduler",
+            scheduler,
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=90,
+    )
     assert r.returncode == 1, r.stderr
     assert r.stderr.startswith("error: ") and r.stderr.count("\n") == 1, r.stderr
     assert message in r.stderr

@@ -38,7 +38,9 @@ def assert_same(a: Simulator, b: Simulator) -> None:
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32], ids=["float64", "float32"])
-@pytest.mark.parametrize(("truss", "B"), [(TABLE, 6), (TABLE, 1), (SMALL, 9)], ids=["table6", "table1", "small9"])  # fmt: skip
+@pytest.mark.parametrize(
+    ("truss", "B"), [(TABLE, 6), (TABLE, 1), (SMALL, 9)], ids=["table6", "table1", "small9"]
+)
 def test_random_designs_and_valves_are_bit_identical(truss, B, dtype):
     """1200 steps of random channel maps under random valve changes every 100 steps, both
     backends compared after every block (the truss walks, lifts feet, lands and slides)."""
@@ -146,9 +148,15 @@ def test_a_joint_beyond_numpys_pairwise_block_is_refused_by_the_compiled_backend
     ring = [
         [0.2 * np.cos(a), 0.2 * np.sin(a), 0.0] for a in np.linspace(0, 6.28, 130, endpoint=False)
     ]
-    t = truss_from_dict({"format": "truss/1", "nodes": [[0, 0, 0.05], *ring],
-                         "beams": [[0, i] for i in range(1, 131)], "channels": {"count": 1},
-                         "actuator": {}})  # fmt: skip
+    t = truss_from_dict(
+        {
+            "format": "truss/1",
+            "nodes": [[0, 0, 0.05], *ring],
+            "beams": [[0, i] for i in range(1, 131)],
+            "channels": {"count": 1},
+            "actuator": {},
+        }
+    )
     Simulator(t, np.zeros((1, 130), int), backend="numpy").advance(2)
     with pytest.raises(SimulationError, match="a joint holds 130 beams"):
         Simulator(t, np.zeros((1, 130), int), backend="compiled")

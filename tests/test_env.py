@@ -97,9 +97,13 @@ def test_vectorised_equals_single_envs_exactly_across_autoreset() -> None:
 
 def test_randomisation_draws_stay_in_their_ranges_and_reach_the_simulator() -> None:
     r = Randomization(
-        friction=(0.5, 0.6), stiffness=(1.1, 1.2), speed=(0.7, 0.75), mass=(1.05, 1.1),
-        yaw_deg=(30.0, 40.0), offset_m=(0.2, 0.3),
-    )  # fmt: skip
+        friction=(0.5, 0.6),
+        stiffness=(1.1, 1.2),
+        speed=(0.7, 0.75),
+        mass=(1.05, 1.1),
+        yaw_deg=(30.0, 40.0),
+        offset_m=(0.2, 0.3),
+    )
     vec = TrussVecEnv(SMALL, SMALL_CH, FORWARD, 40, EnvConfig(randomize=True, ranges=r), seed=2)
     vec.reset(seed=2)
     draws = vec.core.draws

@@ -20,8 +20,9 @@ FAST = ["--population", "4", "--generations", "1", "--workers", "1", "--no-rrd"]
 def _evolve(truss: Path, out: Path, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "codesign.cli", "evolve", str(truss), "--out", str(out), *args],
-        capture_output=True, text=True,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+    )
 
 
 def _write(doc: dict, path: Path) -> Path:
@@ -32,8 +33,11 @@ def _write(doc: dict, path: Path) -> Path:
 def test_a_truss_without_a_buildable_layout_is_one_error_line(tmp_path):
     doc = copy.deepcopy(QUADRUPED)
     body = doc["groups"]["body"]
-    cross = next(k for k, (a, b) in enumerate(doc["beams"]) if a in body and b in body
-                 and doc["nodes"][a][1] == -doc["nodes"][b][1] != 0)  # fmt: skip
+    cross = next(
+        k
+        for k, (a, b) in enumerate(doc["beams"])
+        if a in body and b in body and doc["nodes"][a][1] == -doc["nodes"][b][1] != 0
+    )
     doc["passive_beams"].remove(cross)  # active, its own mirror, and no self-mirrored channel
     path = _write(doc, tmp_path / "walker.json")
     r = _evolve(path, tmp_path / "run", "--tasks", "forward", *FAST)
@@ -56,8 +60,11 @@ def test_resuming_a_run_of_another_truss_is_one_error_line(tmp_path):
     assert load_truss(out / "truss.json").hash == load_truss("examples/small.json").hash
     # A truss.json that is not the folder's truss is named as such by every later command.
     (out / "truss.json").write_text(Path("examples/quadruped.json").read_text())
-    r = subprocess.run([sys.executable, "-m", "codesign.cli", "train", str(out), "--task",
-                        "forward"], capture_output=True, text=True)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "codesign.cli", "train", str(out), "--task", "forward"],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 1
     (line,) = r.stderr.strip().splitlines()
     assert line.startswith(f"error: {out / 'truss.json'}: another truss (hash "), line

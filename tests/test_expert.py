@@ -53,8 +53,9 @@ def test_the_expert_is_never_worse_than_the_sequence_and_reports_what_it_played(
     # It paused somewhere (three random worlds of a hand-made sequence leave room) and gained.
     assert ex.deviations > 0 and ex.objective.mean() > ex.sequence_objective.mean()
     # Shaped returns-to-go: the whole return at t = 0 is the objective, nothing is left at the end.
-    np.testing.assert_allclose(ex.returns_to_go[0] * FORWARD.fall_penalty, ex.objective,
-                               rtol=1e-5, atol=1e-7)  # fmt: skip
+    np.testing.assert_allclose(
+        ex.returns_to_go[0] * FORWARD.fall_penalty, ex.objective, rtol=1e-5, atol=1e-7
+    )
 
 
 def test_a_margin_larger_than_any_gain_keeps_the_sequence() -> None:

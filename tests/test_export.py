@@ -248,8 +248,16 @@ def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) 
     )
     _register()
     runner = CliRunner()
-    args = ["train", str(tmp_path), "--task", "lower", "--updates", "2", "--truss",
-            str(ROOT / "examples" / "small.json")]  # fmt: skip
+    args = [
+        "train",
+        str(tmp_path),
+        "--task",
+        "lower",
+        "--updates",
+        "2",
+        "--truss",
+        str(ROOT / "examples" / "small.json"),
+    ]
     res = runner.invoke(cli, args, catch_exceptions=False)
     assert res.exit_code == 0, res.output
     assert (tmp_path / "train_lower.ckpt").is_file() and (tmp_path / "train_lower.rrd").is_file()
@@ -259,20 +267,36 @@ def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) 
     assert other.exit_code != 0 and "expert='sequence', not 'rollout'" in other.output
     table = runner.invoke(
         cli,
-        ["evaluate", str(tmp_path), "--task", "lower", "--episodes", "6", "--truss",
-         str(ROOT / "examples" / "small.json")],
+        [
+            "evaluate",
+            str(tmp_path),
+            "--task",
+            "lower",
+            "--episodes",
+            "6",
+            "--truss",
+            str(ROOT / "examples" / "small.json"),
+        ],
         catch_exceptions=False,
-    )  # fmt: skip
+    )
     assert table.exit_code == 0, table.output
     for cell in ("open-loop nominal", "policy perturbed", "objective (m)", "drop_m (m)", "+-"):
         assert cell in table.output
     onnx_path = tmp_path / "lower.onnx"
     res = runner.invoke(
         cli,
-        ["export", str(tmp_path), "--task", "lower", "--out", str(onnx_path), "--truss",
-         str(ROOT / "examples" / "small.json")],
+        [
+            "export",
+            str(tmp_path),
+            "--task",
+            "lower",
+            "--out",
+            str(onnx_path),
+            "--truss",
+            str(ROOT / "examples" / "small.json"),
+        ],
         catch_exceptions=False,
-    )  # fmt: skip
+    )
     assert res.exit_code == 0, res.output
     from codesign.training import env_config, load_design, load_policy_file, run_episodes
 

@@ -195,8 +195,9 @@ def test_only_the_ga_starts_posture_sequences_held() -> None:
     for rs in (False, True):
         ga = GA(SMALL, spec, GAConfig(population=4, random_search=rs), 0, _fake_objectives)
         genes = ga._random(200)
-        held[rs] = [sum((g.sequences[k] == g.sequences[k][0]).all() for g in genes)
-                    for k in range(2)]  # fmt: skip
+        held[rs] = [
+            sum((g.sequences[k] == g.sequences[k][0]).all() for g in genes) for k in range(2)
+        ]
     assert held[False][0] < 10 and 70 <= held[False][1] <= 130
     assert held[True][1] < 10
 
@@ -239,9 +240,17 @@ def test_specialist_phase_runs_each_task_alone_then_seeds_the_first_loop() -> No
     assert not np.isnan(ga.archive.F).any() and ga.elites.genes == []
     assert all(len(g.sequences) == 1 for g in seeds)  # one-task genes during the phase
     grown = ga.survivors.genes + ga.archive.genes
-    took_part = [any(np.array_equal(s.half, g.half) and (np.array_equal(s.sequences[0],
-                 g.sequences[0]) or np.array_equal(s.sequences[0], g.sequences[1]))
-                 for g in grown) for s in seeds]  # fmt: skip
+    took_part = [
+        any(
+            np.array_equal(s.half, g.half)
+            and (
+                np.array_equal(s.sequences[0], g.sequences[0])
+                or np.array_equal(s.sequences[0], g.sequences[1])
+            )
+            for g in grown
+        )
+        for s in seeds
+    ]
     assert any(took_part)  # the specialists, their other sequences added, took part
     best_x = max(_fake_objectives([g], None, ("x",))[0, 0] for g in seeds)
     assert ga.archive.F[:, 0].max() >= best_x  # the best specialist is on the front
@@ -249,11 +258,21 @@ def test_specialist_phase_runs_each_task_alone_then_seeds_the_first_loop() -> No
 
 
 def test_specialist_phase_is_off_for_one_task_and_random_search() -> None:
-    one = GA(SMALL, GeneSpec(tasks=("x",), n_steps=2), GAConfig(specialist_generations=5), 0,
-             _fake_objectives)  # fmt: skip
+    one = GA(
+        SMALL,
+        GeneSpec(tasks=("x",), n_steps=2),
+        GAConfig(specialist_generations=5),
+        0,
+        _fake_objectives,
+    )
     assert one.specialist_total == 0
-    rnd = GA(SMALL, GeneSpec(tasks=("x", "y"), n_steps=2),
-             GAConfig(specialist_generations=5, random_search=True), 0, _fake_objectives)  # fmt: skip
+    rnd = GA(
+        SMALL,
+        GeneSpec(tasks=("x", "y"), n_steps=2),
+        GAConfig(specialist_generations=5, random_search=True),
+        0,
+        _fake_objectives,
+    )
     assert rnd.specialist_total == 0
 
 
@@ -266,9 +285,26 @@ def _invoke(args: list[str]):
 
 def _args(out: Path, gens: int, specialists: int = 0) -> list[str]:
     total = gens + len(TASK_NAMES) * specialists  # --generations counts the specialist phase too
-    return ["--tasks", ",".join(TASK_NAMES), "--population", "6", "--generations", str(total),
-            "--loop", "2", "--steps", "2", "--workers", "1", "--refine", "1",
-            "--specialists", str(specialists), "--out", str(out)]  # fmt: skip
+    return [
+        "--tasks",
+        ",".join(TASK_NAMES),
+        "--population",
+        "6",
+        "--generations",
+        str(total),
+        "--loop",
+        "2",
+        "--steps",
+        "2",
+        "--workers",
+        "1",
+        "--refine",
+        "1",
+        "--specialists",
+        str(specialists),
+        "--out",
+        str(out),
+    ]
 
 
 def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
@@ -329,8 +365,16 @@ def test_simulate_replays_a_designed_task(tmp_path: Path) -> None:
     assert _invoke([*_args(out, 1), "--no-rrd"]).exit_code == 0
     from codesign.cli import cli
 
-    args = ["simulate", SMALL_PATH, "--channels", str(out / "channels.json"),
-            "--sequences", str(out / "sequences.json"), "--task", "_ga_turn"]  # fmt: skip
+    args = [
+        "simulate",
+        SMALL_PATH,
+        "--channels",
+        str(out / "channels.json"),
+        "--sequences",
+        str(out / "sequences.json"),
+        "--task",
+        "_ga_turn",
+    ]
     r = CliRunner().invoke(cli, args, catch_exceptions=False)
     assert r.exit_code == 0, r.output
     assert "simulated 3.0 s" in r.output and "turn_error_deg=" in r.output
@@ -377,14 +421,16 @@ def test_refinement_restarts_try_random_and_mirrored_sequences_first() -> None:
     def fake(genes, seed, tasks):
         seen.extend(g.sequences[0] for g in genes)
         # objective: how many rows drive channel 2 like channel 1 (a mirrored gait scores 2)
-        return np.array([[float((g.sequences[0][:, 1] == g.sequences[0][:, 2]).sum())]
-                         for g in genes])  # fmt: skip
+        return np.array(
+            [[float((g.sequences[0][:, 1] == g.sequences[0][:, 2]).sum())] for g in genes]
+        )
 
     spec = GeneSpec(tasks=("_ga_forward",), n_steps=2)
     gene = GA(SMALL, spec, GAConfig(), 0, fake)._random(1)[0]
     gene.sequences[0][:, 1] = ~gene.sequences[0][:, 2]  # the worst start: 0
-    new, F, n, log = refine_sequences(gene, np.zeros(1), ("_ga_forward",), fake, 0, rounds=0,
-                                      restarts=16, mirror_pairs=((1, 2),))  # fmt: skip
+    new, F, n, log = refine_sequences(
+        gene, np.zeros(1), ("_ga_forward",), fake, 0, rounds=0, restarts=16, mirror_pairs=((1, 2),)
+    )
     assert n == 16 and len(seen) == 16 and log[0]["restarts"] == "_ga_forward"
     assert all((s[:, 1] == s[:, 2]).all() for s in seen[:8])  # half are mirrored
     assert F[0] == 2.0 and (new.sequences[0][:, 1] == new.sequences[0][:, 2]).all()
@@ -405,8 +451,9 @@ def test_refinement_climbs_from_several_starts_and_keeps_the_best_end() -> None:
     gene = Gene(np.zeros(3, dtype=np.int64), np.zeros((1, 2, 3), dtype=bool))
     ends = {}
     for starts in (1, 3):
-        new, F, n, log = refine_sequences(gene, np.zeros(1), ("lower",), fake, 0, rounds=5,
-                                          starts=starts)  # fmt: skip
+        new, F, n, log = refine_sequences(
+            gene, np.zeros(1), ("lower",), fake, 0, rounds=5, starts=starts
+        )
         assert np.allclose(fake([new], None, None)[0], F)
         ends[starts] = F[0]
     assert ends == {1: 20.0, 3: 25.0}
@@ -422,8 +469,17 @@ def test_each_round_steps_every_tasks_best_climber_before_any_second_start() -> 
         return np.array([[float(g.sequences[0].sum())] for g in genes])
 
     gene = Gene(np.zeros(3, dtype=np.int64), np.zeros((2, 2, 3), dtype=bool))
-    refine_sequences(gene, np.zeros(2), ("_ga_forward", "lower"), fake, 0, rounds=1,
-                     held=False, restarts=4, starts=2)  # fmt: skip
+    refine_sequences(
+        gene,
+        np.zeros(2),
+        ("_ga_forward", "lower"),
+        fake,
+        0,
+        rounds=1,
+        held=False,
+        restarts=4,
+        starts=2,
+    )
     climbs = [t for t, n in batches if n == 6]  # single flips of 2 x 3 bits (restarts: 4)
     assert climbs == ["_ga_forward", "lower", "_ga_forward", "lower"]
 
@@ -447,8 +503,9 @@ def test_pair_flips_go_in_random_batches_and_the_first_batch_with_a_better_one_w
     positions = set()
     for seed in range(6):
         batches.clear()
-        new, F, n, log = refine.refine_sequences(gene, np.zeros(1), ("_ga_forward",), fake,
-                                                 seed, rounds=1, pairs=True)  # fmt: skip
+        new, F, n, log = refine.refine_sequences(
+            gene, np.zeros(1), ("_ga_forward",), fake, seed, rounds=1, pairs=True
+        )
         assert F[0] == 1.0 and (new.sequences[0] == target).all()
         sizes = [len(b) for b in batches]
         assert sizes[0] == 6 and all(z <= 4 for z in sizes[1:]) and n == sum(sizes)
@@ -464,14 +521,24 @@ def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) ->
     ga_dir, rnd = tmp_path / "ga", tmp_path / "rnd"
     ga_dir.mkdir()
     rnd.mkdir()
-    (ga_dir / "pareto.json").write_text(json.dumps({
-        "tasks": tasks, "truss_hash": "h", "chosen": 0, "rollouts": 150,
-        "members": [{"objectives": {"forward": 0.9, "turn_left": -0.5}}]}))  # fmt: skip
+    (ga_dir / "pareto.json").write_text(
+        json.dumps(
+            {
+                "tasks": tasks,
+                "truss_hash": "h",
+                "chosen": 0,
+                "rollouts": 150,
+                "members": [{"objectives": {"forward": 0.9, "turn_left": -0.5}}],
+            }
+        )
+    )
     (rnd / "checkpoint.json").write_text(
         json.dumps({"spec": {"tasks": tasks}, "truss_hash": "h", "config": {"random_search": True}})
     )
-    lines = [{"rollouts": n, "best_ever": {"forward": f, "turn_left": t}}
-             for n, f, t in ((100, 0.3, -3.0), (200, 0.5, -0.7), (300, 0.95, -0.1))]  # fmt: skip
+    lines = [
+        {"rollouts": n, "best_ever": {"forward": f, "turn_left": t}}
+        for n, f, t in ((100, 0.3, -3.0), (200, 0.5, -0.7), (300, 0.95, -0.1))
+    ]
     (rnd / "history.jsonl").write_text("".join(json.dumps(h) + "\n" for h in lines))
     rows, n_ga, n_rand = compare(ga_dir, rnd)
     assert (n_ga, n_rand) == (150, 200)  # the first generation with >= 150 rollouts

@@ -147,10 +147,10 @@ def test_mirror_sequence_mutation_drives_a_mirror_pair_alike() -> None:
         changed = np.flatnonzero((child.sequences[k] != parent.sequences[k]).any(axis=0))
         pairs = [(a, b) for a, b in truss.mirror_pairs]
         if len(changed) == 1 and any(
-            int(changed[0]) in p and np.array_equal(child.sequences[k][:, p[0]],
-                                                    child.sequences[k][:, p[1]])
+            int(changed[0]) in p
+            and np.array_equal(child.sequences[k][:, p[0]], child.sequences[k][:, p[1]])
             for p in pairs
-        ):  # fmt: skip
+        ):
             mirrored += 1
     assert mirrored >= 40  # the rest had the pair alike already and got bit flips
 
@@ -158,8 +158,13 @@ def test_mirror_sequence_mutation_drives_a_mirror_pair_alike() -> None:
 def test_hold_sequence_mutation_makes_a_posture() -> None:
     truss = TRUSSES["table"]
     hg = half_graph(truss)
-    spec = GeneSpec(tasks=SPEC.tasks, n_steps=4, p_channel_mutation=0.0, p_mirror_sequence=0.0,
-                    p_hold_sequence=1.0)  # fmt: skip
+    spec = GeneSpec(
+        tasks=SPEC.tasks,
+        n_steps=4,
+        p_channel_mutation=0.0,
+        p_mirror_sequence=0.0,
+        p_hold_sequence=1.0,
+    )
     rng = np.random.default_rng(12)
     held = 0
     for _ in range(30):

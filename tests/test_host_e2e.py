@@ -55,12 +55,24 @@ def sil_factory(tmp_path):
 
 def test_run_policy_against_sil_with_recording(sil_factory, tmp_path):
     sock = str(tmp_path / "plant.sock")
-    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
-                      "--link", sock)  # fmt: skip
+    sil = sil_factory(
+        "--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED, "--link", sock
+    )
     rrd = tmp_path / "run.rrd"
     # No --speed: the loop takes the emulator's from its plant link.
-    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "6", "--rrd",
-             str(rrd), "--link", sock)  # fmt: skip
+    r = host(
+        "run",
+        "--port",
+        sil.port,
+        "--policy",
+        str(POLICY),
+        "--steps",
+        "6",
+        "--rrd",
+        str(rrd),
+        "--link",
+        sock,
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith(f"run: forward policy, 6 steps of 1 s at {SPEED}x, observer twin")
     masks = step_masks(r.stdout)
@@ -73,9 +85,19 @@ def test_run_policy_against_sil_with_recording(sil_factory, tmp_path):
     assert pins[-1] == 0
     assert is_subsequence([m for m in pins if m], dedup(masks))
     summary = summarize_rrd(rrd)
-    for entity in ("/twin/joints", "/twin/beams", "/plant/joints", "/valves/commanded",
-                   "/valves/acked", "/timing/loop_ms", "/timing/policy_ms", "/timing/twin_ms",
-                   "/timing/link_ms", "/link/rtt_ms", "/link/crc_errors"):  # fmt: skip
+    for entity in (
+        "/twin/joints",
+        "/twin/beams",
+        "/plant/joints",
+        "/valves/commanded",
+        "/valves/acked",
+        "/timing/loop_ms",
+        "/timing/policy_ms",
+        "/timing/twin_ms",
+        "/timing/link_ms",
+        "/link/rtt_ms",
+        "/link/crc_errors",
+    ):
         assert entity in summary, f"{entity} missing from {sorted(summary)}"
         assert {"step", "wall_time"} <= summary[entity]["timelines"]
     # One frame per step as its mask was applied, and the final pose.
@@ -87,14 +109,40 @@ def test_run_policy_against_sil_with_recording(sil_factory, tmp_path):
 
 def test_run_with_plant_observer_under_model_mismatch(sil_factory, tmp_path):
     sock = str(tmp_path / "plant.sock")
-    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
-                      "--link", sock, "--friction-scale", "0.3", "--actuator-scale", "1.5")  # fmt: skip
-    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "5", "--speed",
-             SPEED, "--observer", "plant", "--link", sock)  # fmt: skip
+    sil = sil_factory(
+        "--truss",
+        str(SMALL),
+        "--policy",
+        str(POLICY),
+        "--speed",
+        SPEED,
+        "--link",
+        sock,
+        "--friction-scale",
+        "0.3",
+        "--actuator-scale",
+        "1.5",
+    )
+    r = host(
+        "run",
+        "--port",
+        sil.port,
+        "--policy",
+        str(POLICY),
+        "--steps",
+        "5",
+        "--speed",
+        SPEED,
+        "--observer",
+        "plant",
+        "--link",
+        sock,
+    )
     assert r.returncode == 0, r.stderr
     assert len(step_masks(r.stdout)) == 5
-    found = re.findall(r"^(twin|plant): moved ([-+.\d]+) m forward, ([-+.\d]+) m left", r.stdout,
-                       re.M)  # fmt: skip
+    found = re.findall(
+        r"^(twin|plant): moved ([-+.\d]+) m forward, ([-+.\d]+) m left", r.stdout, re.M
+    )
     moved = {who: (float(fwd), float(left)) for who, fwd, left in found}
     assert set(moved) == {"twin", "plant"}
     # The slippery, faster plant does not follow the nominal twin. (Travel is printed to 0.1 mm;
@@ -131,8 +179,21 @@ def test_play_sequence_against_sil(sil_factory, tmp_path):
     seq = _small_design_files(tmp_path)
     sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", "30")
     rrd = tmp_path / "play.rrd"
-    r = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "forward",
-             "--loops", "2", "--speed", "30", "--rrd", str(rrd))  # fmt: skip
+    r = host(
+        "play",
+        "--port",
+        sil.port,
+        "--sequences",
+        str(seq),
+        "--task",
+        "forward",
+        "--loops",
+        "2",
+        "--speed",
+        "30",
+        "--rrd",
+        str(rrd),
+    )
     assert r.returncode == 0, r.stderr
     assert step_masks(r.stdout) == [0b001, 0b011, 0b110] * 2
     sil.wait_pins(lambda p: p.mask == 0, 2.0, start=len(sil.pins()) - 1)
@@ -145,10 +206,18 @@ def test_play_sequence_against_sil(sil_factory, tmp_path):
 
 
 def test_faulty_wire_run_completes_and_no_corrupt_frame_moves_a_valve(sil_factory):
-    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
-                      *FAULTY_WIRE, "--seed", "3")  # fmt: skip
-    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "30", "--speed",
-             SPEED)  # fmt: skip
+    sil = sil_factory(
+        "--truss",
+        str(SMALL),
+        "--policy",
+        str(POLICY),
+        "--speed",
+        SPEED,
+        *FAULTY_WIRE,
+        "--seed",
+        "3",
+    )
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "30", "--speed", SPEED)
     assert r.returncode == 0, r.stderr
     masks = step_masks(r.stdout)
     assert len(masks) == 30
@@ -167,10 +236,19 @@ def test_faulty_wire_run_completes_and_no_corrupt_frame_moves_a_valve(sil_factor
 
 
 def test_delayed_bytes_only_slow_the_link(sil_factory):
-    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
-                      "--delay", "0.02", "--delay-ms", "30")  # fmt: skip
-    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "10", "--speed",
-             SPEED)  # fmt: skip
+    sil = sil_factory(
+        "--truss",
+        str(SMALL),
+        "--policy",
+        str(POLICY),
+        "--speed",
+        SPEED,
+        "--delay",
+        "0.02",
+        "--delay-ms",
+        "30",
+    )
+    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "10", "--speed", SPEED)
     assert r.returncode == 0, r.stderr
     pins = dedup(sil.masks())
     assert is_subsequence([m for m in pins if m], dedup(step_masks(r.stdout)))
@@ -178,8 +256,9 @@ def test_delayed_bytes_only_slow_the_link(sil_factory):
 
 def test_a_device_gone_silent_ends_the_run_with_vented_valves(sil_factory):
     sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED)
-    proc = spawn_host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "100",
-                      "--speed", SPEED)  # fmt: skip
+    proc = spawn_host(
+        "run", "--port", sil.port, "--policy", str(POLICY), "--steps", "100", "--speed", SPEED
+    )
     try:
         assert sil.wait_pins(lambda p: p.mask != 0, 30.0) is not None
         sil.proc.send_signal(signal.SIGUSR2)  # its transmitter goes quiet
@@ -245,8 +324,19 @@ def test_signal_to_the_host_vents_before_it_exits(sil_factory, sig):
 
 def test_pulled_link_ends_with_a_clear_message_and_vented_valves(sil_factory):
     sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED)
-    proc = spawn_host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "200",
-                      "--speed", SPEED, "--reconnect", "1")  # fmt: skip
+    proc = spawn_host(
+        "run",
+        "--port",
+        sil.port,
+        "--policy",
+        str(POLICY),
+        "--steps",
+        "200",
+        "--speed",
+        SPEED,
+        "--reconnect",
+        "1",
+    )
     try:
         assert sil.wait_pins(lambda p: p.mask != 0, 20.0) is not None
         time.sleep(0.3)
@@ -269,8 +359,19 @@ def test_port_that_comes_back_is_reconnected(sil_factory, tmp_path):
     port = tmp_path / "ttyTRUSS"
     first = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED)
     port.symlink_to(first.port)
-    proc = spawn_host("run", "--port", str(port), "--policy", str(POLICY), "--steps", "25",
-                      "--speed", SPEED, "--reconnect", "10")  # fmt: skip
+    proc = spawn_host(
+        "run",
+        "--port",
+        str(port),
+        "--policy",
+        str(POLICY),
+        "--steps",
+        "25",
+        "--speed",
+        SPEED,
+        "--reconnect",
+        "10",
+    )
     try:
         assert first.wait_pins(lambda p: p.mask != 0, 20.0) is not None
         first.stop(signal.SIGTERM)
@@ -354,8 +455,9 @@ def test_missing_port_is_one_error_line():
     assert len(lines) == 1 and lines[0].startswith("error: cannot open /dev/does-not-exist")
 
 
-@pytest.mark.skipif(not (HARNESS.exists() and ELF.exists()),
-                    reason="firmware harness not built (make firmware)")  # fmt: skip
+@pytest.mark.skipif(
+    not (HARNESS.exists() and ELF.exists()), reason="firmware harness not built (make firmware)"
+)
 def harness_keeps_time(sil) -> None:
     """Skip when simavr runs well below real time: on an overloaded machine it falls behind
     and then catches up in bursts of simulated time, which the firmware's deadman rightly
@@ -397,46 +499,106 @@ def test_run_and_play_against_the_firmware_in_the_loop(sil_factory, tmp_path):
     # simavr needs most of a core to keep real time: a slow plant leaves it that core. On a
     # loaded machine simavr still falls behind and, catching up, compresses wall time into
     # bursts of simulated time: a long deadman keeps such a burst from passing for silence.
-    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", "2",
-                      "--firmware", str(ELF))  # fmt: skip
+    sil = sil_factory(
+        "--truss", str(SMALL), "--policy", str(POLICY), "--speed", "2", "--firmware", str(ELF)
+    )
     harness_keeps_time(sil)
-    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "4", "--speed",
-             "2", "--deadman", "2000")  # fmt: skip
+    r = host(
+        "run",
+        "--port",
+        sil.port,
+        "--policy",
+        str(POLICY),
+        "--steps",
+        "4",
+        "--speed",
+        "2",
+        "--deadman",
+        "2000",
+    )
     check_fil_run(sil, r)
     masks = step_masks(r.stdout)
     assert sil.wait_pins(lambda p: p.mask == 0, 2.0, start=len(sil.pins()) - 1) is not None
     pins = dedup(sil.masks())
     assert is_subsequence([m for m in pins if m], dedup(masks))
     seq = _small_design_files(tmp_path)
-    r = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "forward",
-             "--loops", "1", "--speed", "2", "--deadman", "2000")  # fmt: skip
+    r = host(
+        "play",
+        "--port",
+        sil.port,
+        "--sequences",
+        str(seq),
+        "--task",
+        "forward",
+        "--loops",
+        "1",
+        "--speed",
+        "2",
+        "--deadman",
+        "2000",
+    )
     check_fil_run(sil, r)
     assert step_masks(r.stdout) == [0b001, 0b011, 0b110]
 
 
-@pytest.mark.skipif(not (HARNESS.exists() and ELF.exists()),
-                    reason="firmware harness not built (make firmware)")  # fmt: skip
+@pytest.mark.skipif(
+    not (HARNESS.exists() and ELF.exists()), reason="firmware harness not built (make firmware)"
+)
 def test_firmware_in_the_loop_through_a_faulty_wire(sil_factory):
-    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", "2",
-                      "--firmware", str(ELF), *FAULTY_WIRE)  # fmt: skip
+    sil = sil_factory(
+        "--truss",
+        str(SMALL),
+        "--policy",
+        str(POLICY),
+        "--speed",
+        "2",
+        "--firmware",
+        str(ELF),
+        *FAULTY_WIRE,
+    )
     harness_keeps_time(sil)
-    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "8", "--speed",
-             "2", "--deadman", "2000")  # fmt: skip
+    r = host(
+        "run",
+        "--port",
+        sil.port,
+        "--policy",
+        str(POLICY),
+        "--steps",
+        "8",
+        "--speed",
+        "2",
+        "--deadman",
+        "2000",
+    )
     check_fil_run(sil, r)
     masks = step_masks(r.stdout)
     pins = dedup(sil.masks())
     assert set(pins) <= set(masks) | {0}
 
 
-@pytest.mark.skipif(not (HARNESS.exists() and ELF.exists()),
-                    reason="firmware harness not built (make firmware)")  # fmt: skip
+@pytest.mark.skipif(
+    not (HARNESS.exists() and ELF.exists()), reason="firmware harness not built (make firmware)"
+)
 def test_conformance_suite_passes_with_the_firmware_in_the_loop():
     env = {**os.environ, "TRUSS_SIL_FIRMWARE": str(ELF)}
     r = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/conformance",
-         "--target", "sil"],
-        cwd=ROOT, capture_output=True, text=True, env=env, timeout=170,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            "tests/conformance",
+            "--target",
+            "sil",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=170,
+    )
     assert r.returncode == 0, r.stdout[-3000:]
     assert " passed" in r.stdout and "skipped" not in r.stdout
 
@@ -493,15 +655,29 @@ TABLE_FORWARD = os.environ.get("TRUSS_TABLE_FORWARD")
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not TABLE_FORWARD, reason="set TRUSS_TABLE_FORWARD to a table forward.onnx "
-                    "(truss-codesign train/export on a GA design of examples/table.json)")  # fmt: skip
+@pytest.mark.skipif(
+    not TABLE_FORWARD,
+    reason="set TRUSS_TABLE_FORWARD to a table forward.onnx "
+    "(truss-codesign train/export on a GA design of examples/table.json)",
+)
 def test_table_forward_policy_walks_the_emulated_table_forward(sil_factory, tmp_path):
     sock = str(tmp_path / "plant.sock")
     table = str(ROOT / "examples" / "table.json")
     sil = sil_factory("--truss", table, "--policy", TABLE_FORWARD, "--speed", "5", "--link", sock)
     rrd = tmp_path / "forward.rrd"
-    r = host("run", "--port", sil.port, "--policy", TABLE_FORWARD, "--speed", "5", "--link",
-             sock, "--rrd", str(rrd))  # fmt: skip
+    r = host(
+        "run",
+        "--port",
+        sil.port,
+        "--policy",
+        TABLE_FORWARD,
+        "--speed",
+        "5",
+        "--link",
+        sock,
+        "--rrd",
+        str(rrd),
+    )
     assert r.returncode == 0, r.stderr
     moved = dict(re.findall(r"^(twin|plant): moved ([-+.\d]+) m forward", r.stdout, re.M))
     assert float(moved["twin"]) > 0.05 and float(moved["plant"]) > 0.05, r.stdout
@@ -513,8 +689,9 @@ TABLE_POLICY = ROOT / "examples" / "table_policies" / "forward.onnx"
 
 
 @pytest.mark.parametrize("with_link", [False, True], ids=["port alone", "with --link"])
-def test_a_policy_of_another_truss_is_refused_before_any_valve_moves(sil_factory, tmp_path,
-                                                                      with_link):  # fmt: skip
+def test_a_policy_of_another_truss_is_refused_before_any_valve_moves(
+    sil_factory, tmp_path, with_link
+):
     sock = str(tmp_path / "plant.sock")
     sil = sil_factory("--policy", str(POLICY), "--speed", SPEED, "--link", sock)  # truss found
     link = ["--link", sock] if with_link else []
@@ -530,8 +707,7 @@ def test_a_plant_link_of_another_emulator_is_refused(sil_factory, tmp_path):
     sock = str(tmp_path / "plant.sock")
     driven = sil_factory("--policy", str(POLICY), "--speed", SPEED)
     sil_factory("--policy", str(POLICY), "--speed", SPEED, "--link", sock)
-    r = host("run", "--port", driven.port, "--policy", str(POLICY), "--steps", "1",
-             "--link", sock)  # fmt: skip
+    r = host("run", "--port", driven.port, "--policy", str(POLICY), "--steps", "1", "--link", sock)
     assert r.returncode == 1
     (line,) = r.stderr.strip().splitlines()
     assert line.startswith(f"error: {sock} is the plant link of the emulator on ") and (
@@ -562,8 +738,9 @@ def test_run_learns_the_emulators_speed_and_refuses_another(sil_factory, tmp_pat
     (line,) = r.stderr.strip().splitlines()
     assert line.startswith("error: --speed 1") and f"runs at {SPEED}x" in line, line
     seq = _small_design_files(tmp_path)
-    r = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "forward",
-             "--speed", "2")  # fmt: skip
+    r = host(
+        "play", "--port", sil.port, "--sequences", str(seq), "--task", "forward", "--speed", "2"
+    )
     assert r.returncode == 1 and f"runs at {SPEED}x" in r.stderr
 
 
@@ -576,22 +753,42 @@ def test_printed_travel_and_heading_are_the_tasks_measures(sil_factory, tmp_path
     from sim.truss import load_truss
 
     sock = str(tmp_path / "plant.sock")
-    sil = sil_factory("--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED,
-                      "--link", sock)  # fmt: skip
+    sil = sil_factory(
+        "--truss", str(SMALL), "--policy", str(POLICY), "--speed", SPEED, "--link", sock
+    )
     rrd = tmp_path / "run.rrd"
-    r = host("run", "--port", sil.port, "--policy", str(POLICY), "--steps", "6", "--link", sock,
-             "--rrd", str(rrd))  # fmt: skip
+    r = host(
+        "run",
+        "--port",
+        sil.port,
+        "--policy",
+        str(POLICY),
+        "--steps",
+        "6",
+        "--link",
+        sock,
+        "--rrd",
+        str(rrd),
+    )
     assert r.returncode == 0, r.stderr
-    printed = {who: (float(f), float(lft), float(h)) for who, f, lft, h in re.findall(
-        r"^(twin|plant): moved ([-+.\d]+) m forward, ([-+.\d]+) m left, turned ([-+.\d]+) deg",
-        r.stdout, re.M)}  # fmt: skip
+    printed = {
+        who: (float(f), float(lft), float(h))
+        for who, f, lft, h in re.findall(
+            r"^(twin|plant): moved ([-+.\d]+) m forward, ([-+.\d]+) m left, turned ([-+.\d]+) deg",
+            r.stdout,
+            re.M,
+        )
+    }
     assert set(printed) == {"twin", "plant"}, r.stdout
     truss = load_truss(SMALL)
     for who in ("twin", "plant"):
         _, frames = read_points(rrd, f"{who}/joints", "step")
-        traj = Trajectory(times=np.arange(len(frames), dtype=float), positions=frames[:, None],
-                          valves=np.zeros((len(frames), 1, 3), bool),
-                          z_min=frames[:, :, 2].min(axis=0)[None])  # fmt: skip
+        traj = Trajectory(
+            times=np.arange(len(frames), dtype=float),
+            positions=frames[:, None],
+            valves=np.zeros((len(frames), 1, 3), bool),
+            z_min=frames[:, :, 2].min(axis=0)[None],
+        )
         m = get_task("forward").measure(truss, traj)
         fwd, left, heading = printed[who]
         # Frames are float32. The plant's first recorded frame is read once the first mask

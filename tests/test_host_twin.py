@@ -29,8 +29,9 @@ def test_twin_observations_match_the_training_env(policy):
     EnvConfig, TrussEnv = env_mod.EnvConfig, env_mod.TrussEnv
 
     cfg = EnvConfig(control_period_s=policy.control_period, episode_seconds=policy.episode_seconds)
-    env = TrussEnv(policy.truss, policy.channels, get_task(policy.task), cfg,
-                   policy.channel_map.contraction)  # fmt: skip
+    env = TrussEnv(
+        policy.truss, policy.channels, get_task(policy.task), cfg, policy.channel_map.contraction
+    )
     obs, _ = env.reset(seed=0)
     twin = Twin(policy.truss, policy.channels, policy.channel_map.contraction)
     n = round(policy.episode_seconds / policy.control_period)

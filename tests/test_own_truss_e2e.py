@@ -31,8 +31,9 @@ QUICK = Budget(
 
 
 def _codesign(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "codesign.cli", *args], cwd=cwd,
-                          capture_output=True, text=True)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "codesign.cli", *args], cwd=cwd, capture_output=True, text=True
+    )
 
 
 @pytest.mark.slow
@@ -67,8 +68,10 @@ def test_own_walker_goes_through_every_command_without_truss_option(tmp_path):
     replay = json.loads((design / "pareto.json").read_text())["chosen_replay"]["forward"]
     assert replay["forward_m"] > 0.01 and not replay["fallen"], replay
     (row,) = rows
-    moved = {who: motion(truss, read_points(row.recording, f"{who}/joints", "step")[1])
-             for who in ("twin", "plant")}  # fmt: skip
+    moved = {
+        who: motion(truss, read_points(row.recording, f"{who}/joints", "step")[1])
+        for who in ("twin", "plant")
+    }
     assert abs(moved["twin"]["forward_m"]) > 0.0  # the policy moved the truss at all
     assert abs(moved["plant"]["forward_m"] - moved["twin"]["forward_m"]) < 0.02, moved
     assert abs(moved["plant"]["heading_deg"] - moved["twin"]["heading_deg"]) < 3.0, moved

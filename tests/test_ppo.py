@@ -341,18 +341,25 @@ def _assert_onnx_matches(agent: Agent, obs: torch.Tensor, ort) -> None:
     buffer = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        torch.onnx.export(agent.actor_with_norm, (torch.zeros(2, obs.shape[1]),), buffer,
-                          dynamo=False, input_names=["obs"], output_names=["logits"],
-                          opset_version=17,
-                          dynamic_axes={"obs": {0: "batch"}, "logits": {0: "batch"}})  # fmt: skip
+        torch.onnx.export(
+            agent.actor_with_norm,
+            (torch.zeros(2, obs.shape[1]),),
+            buffer,
+            dynamo=False,
+            input_names=["obs"],
+            output_names=["logits"],
+            opset_version=17,
+            dynamic_axes={"obs": {0: "batch"}, "logits": {0: "batch"}},
+        )
     (logits,) = ort.InferenceSession(buffer.getvalue()).run(None, {"obs": obs.numpy()})
     np.testing.assert_allclose(logits, agent.logits(obs).detach().numpy(), rtol=1e-5, atol=1e-5)
 
 
 def _prior_agent(plan: list[int], dim: int = 6, actions: int = 8) -> Agent:
     prior = SequencePrior(plan, actions, index=dim - 1, weight=math.log(9.0))
-    agent = Agent(dim, actions, hidden_size=16, generator=torch.Generator().manual_seed(0),
-                  prior=prior)  # fmt: skip
+    agent = Agent(
+        dim, actions, hidden_size=16, generator=torch.Generator().manual_seed(0), prior=prior
+    )
     gen = torch.Generator().manual_seed(4)
     agent.obs_norm.update(torch.randn(300, dim, generator=gen) * 5 + 3)
     return agent
@@ -401,8 +408,13 @@ def _anchored_agent(n: int = 5, dim: int = 6, actions: int = 8) -> tuple[Agent, 
     gen = torch.Generator().manual_seed(11)
     reference = torch.randn(n, dim, generator=gen) * 3
     reference[:, -1] = torch.arange(n) / n
-    agent = Agent(dim, actions, hidden_size=16, generator=torch.Generator().manual_seed(0),
-                  anchor=NominalAnchor(reference, actions, index=dim - 1))  # fmt: skip
+    agent = Agent(
+        dim,
+        actions,
+        hidden_size=16,
+        generator=torch.Generator().manual_seed(0),
+        anchor=NominalAnchor(reference, actions, index=dim - 1),
+    )
     layer_init(agent.actor[4], 2.0, gen)
     agent.obs_norm.update(torch.randn(300, dim, generator=gen) * 5 + 3)
     return agent, reference
@@ -433,8 +445,9 @@ def test_nominal_anchor_pins_the_reference_path_and_leaves_the_rest_to_the_actor
     with torch.no_grad():
         agent.anchor.log_scale.copy_(torch.tensor([-2.0, -0.5, 0.0, 1.0, 3.0]))
     scaled = agent.logits(reference).detach()
-    torch.testing.assert_close(scaled, before_ref * agent.anchor.log_scale.exp()[:, None],
-                               rtol=1e-5, atol=1e-5)  # fmt: skip
+    torch.testing.assert_close(
+        scaled, before_ref * agent.anchor.log_scale.exp()[:, None], rtol=1e-5, atol=1e-5
+    )
     assert torch.equal(scaled.argmax(-1), before_ref.argmax(-1))
 
 

@@ -74,8 +74,15 @@ def test_only_candidates_that_hold_the_postures_are_refined_further() -> None:
     for g in genes:  # none lowers with the sequence it came with
         g.sequences[1] = False
         g.sequences[1][0, 0] = True
-    F = np.array([[fake([Gene(g.half, g.sequences[k : k + 1])], None, (t,))[0, 0]
-                   for k, t in enumerate(spec.tasks)] for g in genes])  # fmt: skip
+    F = np.array(
+        [
+            [
+                fake([Gene(g.half, g.sequences[k : k + 1])], None, (t,))[0, 0]
+                for k, t in enumerate(spec.tasks)
+            ]
+            for g in genes
+        ]
+    )
     assert (F[:, 1] == 0).all() and get_task("lower").floor_for(SMALL) < 1.0
     ga.archive = Pool(genes, F)
     before, used = dict(calls), ga.evaluations
@@ -111,12 +118,21 @@ def test_the_triage_screens_the_rest_of_the_front_scarcest_posture_first() -> No
             key, seq = g.half.tobytes(), g.sequences[0]
             calls[key, tasks[0]] += 1
             held = bool((seq == seq[0]).all())
-            out.append({"forward": float(seq.sum()), "tilt": -1.0,
-                        "lower": 1.0 if held and key in holders else own[key]}[tasks[0]])  # fmt: skip
+            out.append(
+                {
+                    "forward": float(seq.sum()),
+                    "tilt": -1.0,
+                    "lower": 1.0 if held and key in holders else own[key],
+                }[tasks[0]]
+            )
         return np.array(out, dtype=np.float64)[:, None]
 
-    F = np.array([[float(g.half.tobytes() == genes[0].half.tobytes()), own[g.half.tobytes()], -1.0]
-                  for g in genes])  # fmt: skip
+    F = np.array(
+        [
+            [float(g.half.tobytes() == genes[0].half.tobytes()), own[g.half.tobytes()], -1.0]
+            for g in genes
+        ]
+    )
     ga.archive = Pool(genes, F)
     chosen, log = _refine(ga, fake, candidates=2)  # two candidates
     n_held = 2**SMALL.n_channels
@@ -136,9 +152,18 @@ def test_the_triage_screens_the_rest_of_the_front_scarcest_posture_first() -> No
 
 
 def _search(out: Path, workers: int, budget: int = 400, **kw) -> tuple[GA, object]:
-    cfg = SearchConfig(tasks=TASK_NAMES, population=6, loop_generations=2, n_steps=2,
-                       budget=budget, worlds=2, refine_rounds=2, refine_candidates=1,
-                       specialist_generations=1, **kw)  # fmt: skip
+    cfg = SearchConfig(
+        tasks=TASK_NAMES,
+        population=6,
+        loop_generations=2,
+        n_steps=2,
+        budget=budget,
+        worlds=2,
+        refine_rounds=2,
+        refine_candidates=1,
+        specialist_generations=1,
+        **kw,
+    )
     out.mkdir(parents=True, exist_ok=True)
     with Evaluator(SMALL, cfg.eval_config(3), workers=workers) as ev:
         return run_search(SMALL, SMALL_PATH, cfg, 3, ev, out, rrd=False, echo=lambda s: None)
@@ -179,8 +204,12 @@ def test_the_refinement_spends_its_share_of_what_the_ga_spent() -> None:
 
 
 def test_settings_out_of_range_are_refused_by_name() -> None:
-    for kw, name in (({"population": 3}, "population"), ({"budget": 0}, "budget"),
-                     ({"worlds": -1}, "worlds"), ({"rule": "best:fly"}, "fly")):  # fmt: skip
+    for kw, name in (
+        ({"population": 3}, "population"),
+        ({"budget": 0}, "budget"),
+        ({"worlds": -1}, "worlds"),
+        ({"rule": "best:fly"}, "fly"),
+    ):
         with pytest.raises(ValueError, match=name):
             SearchConfig(**kw).validate()
 
@@ -198,8 +227,9 @@ def test_robust_objectives_are_the_worst_world_and_a_fall_anywhere_is_a_fall() -
     genes = [random_gene(half_graph(SMALL), spec, rng) for _ in range(12)]
     worlds = draw_worlds(2, 3)
     robust = evaluate_batch(SMALL, genes, EvalConfig(TASK_NAMES, worlds=worlds))
-    each = np.stack([evaluate_batch(SMALL, genes, EvalConfig(TASK_NAMES, worlds=(w,)))
-                     for w in worlds])  # fmt: skip
+    each = np.stack(
+        [evaluate_batch(SMALL, genes, EvalConfig(TASK_NAMES, worlds=(w,))) for w in worlds]
+    )
     assert np.array_equal(each[0], evaluate_batch(SMALL, genes, EvalConfig(TASK_NAMES)))
     for k, t in enumerate(TASK_NAMES):
         pen = -get_task(t).fall_penalty
@@ -212,19 +242,47 @@ def test_robust_objectives_are_the_worst_world_and_a_fall_anywhere_is_a_fall() -
 def test_resume_after_the_budget_ran_out_changes_nothing(tmp_path: Path) -> None:
     ga, _ = _search(tmp_path / "r", workers=1)
     before = (tmp_path / "r" / "pareto.json").read_text()
-    cfg = SearchConfig(tasks=TASK_NAMES, population=6, loop_generations=2, n_steps=2,
-                       budget=400, worlds=2, refine_rounds=2, refine_candidates=1,
-                       specialist_generations=1)  # fmt: skip
+    cfg = SearchConfig(
+        tasks=TASK_NAMES,
+        population=6,
+        loop_generations=2,
+        n_steps=2,
+        budget=400,
+        worlds=2,
+        refine_rounds=2,
+        refine_candidates=1,
+        specialist_generations=1,
+    )
     with Evaluator(SMALL, cfg.eval_config(3), workers=1) as ev:
-        again, _ = run_search(SMALL, SMALL_PATH, cfg, 3, ev, tmp_path / "r", resume=True,
-                              rrd=False, echo=lambda s: None)  # fmt: skip
+        again, _ = run_search(
+            SMALL,
+            SMALL_PATH,
+            cfg,
+            3,
+            ev,
+            tmp_path / "r",
+            resume=True,
+            rrd=False,
+            echo=lambda s: None,
+        )
     assert again.generation == ga.generation
     assert json.loads((tmp_path / "r" / "pareto.json").read_text()) == json.loads(before)
     other = SearchConfig(**{**cfg.__dict__, "worlds": 3})
-    with pytest.raises(ValueError, match="other search settings"), \
-            Evaluator(SMALL, other.eval_config(3)) as ev:  # fmt: skip
-        run_search(SMALL, SMALL_PATH, other, 3, ev, tmp_path / "r", resume=True, rrd=False,
-                   echo=lambda s: None)  # fmt: skip
+    with (
+        pytest.raises(ValueError, match="other search settings"),
+        Evaluator(SMALL, other.eval_config(3)) as ev,
+    ):
+        run_search(
+            SMALL,
+            SMALL_PATH,
+            other,
+            3,
+            ev,
+            tmp_path / "r",
+            resume=True,
+            rrd=False,
+            echo=lambda s: None,
+        )
 
 
 def test_the_nominal_replay_equals_what_the_search_saw_in_the_nominal_world() -> None:
@@ -252,12 +310,15 @@ def test_held_out_worlds_are_evaluates_and_the_nominal_one_is_the_replay() -> No
     assert held_out_worlds(3) == tuple(
         draw_episode(np.random.default_rng(s), EVALUATION_RANGES) for s in spawned
     )
-    gene = random_gene(half_graph(SMALL), GeneSpec(tasks=TASK_NAMES, n_steps=2),
-                       np.random.default_rng(8))  # fmt: skip
+    gene = random_gene(
+        half_graph(SMALL), GeneSpec(tasks=TASK_NAMES, n_steps=2), np.random.default_rng(8)
+    )
     cmap, seqs = design_files(SMALL, gene, TASK_NAMES)
     rows = held_out(SMALL, cmap, seqs, n=6)
     assert [r.task for r in rows] == list(TASK_NAMES)
     for r in rows:
         assert r.worlds == 6 and 0 <= r.falls <= 6 and 0 <= r.met <= 6
-        assert r.nominal_objective == replay(SMALL, cmap.channels, seqs[r.task].pattern,
-                                             r.task)[1]["objective"]  # fmt: skip
+        assert (
+            r.nominal_objective
+            == replay(SMALL, cmap.channels, seqs[r.task].pattern, r.task)[1]["objective"]
+        )

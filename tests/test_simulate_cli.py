@@ -13,10 +13,26 @@ from sim.rrlog import summarize_rrd
 def test_simulate_writes_npz_and_recording(tmp_path):
     npz, rrd = tmp_path / "traj.npz", tmp_path / "traj.rrd"
     out = subprocess.run(
-        [sys.executable, "-m", "codesign.cli", "simulate", "examples/small.json", "--valves", "7,0",
-         "--seconds", "6", "--sample-seconds", "0.5", "--out", str(npz), "--rrd", str(rrd)],
-        capture_output=True, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "codesign.cli",
+            "simulate",
+            "examples/small.json",
+            "--valves",
+            "7,0",
+            "--seconds",
+            "6",
+            "--sample-seconds",
+            "0.5",
+            "--out",
+            str(npz),
+            "--rrd",
+            str(rrd),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode == 0, out.stderr
     d = np.load(npz)
     assert d["times"].shape == (13,) and d["positions"].shape == (13, 6, 3)
@@ -32,9 +48,18 @@ def test_simulate_writes_npz_and_recording(tmp_path):
 
 def test_simulate_rejects_bad_pattern():
     out = subprocess.run(
-        [sys.executable, "-m", "codesign.cli", "simulate", "examples/small.json", "--valves", "1,9"],
-        capture_output=True, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "codesign.cli",
+            "simulate",
+            "examples/small.json",
+            "--valves",
+            "1,9",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode != 0
     assert "item 1 (9) is out of range 0..7 for 3 channels" in out.stderr
 
@@ -44,10 +69,26 @@ def test_recorded_joints_read_back_match_the_trajectory(tmp_path):
 
     npz, rrd = tmp_path / "traj.npz", tmp_path / "traj.rrd"
     subprocess.run(
-        [sys.executable, "-m", "codesign.cli", "simulate", "examples/small.json", "--valves", "1,2",
-         "--seconds", "3", "--sample-seconds", "0.5", "--out", str(npz), "--rrd", str(rrd)],
-        check=True, capture_output=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "codesign.cli",
+            "simulate",
+            "examples/small.json",
+            "--valves",
+            "1,2",
+            "--seconds",
+            "3",
+            "--sample-seconds",
+            "0.5",
+            "--out",
+            str(npz),
+            "--rrd",
+            str(rrd),
+        ],
+        check=True,
+        capture_output=True,
+    )
     times, frames = read_points(rrd, "truss/joints", "sim_time")
     d = np.load(npz)
     assert np.allclose(times, d["times"])

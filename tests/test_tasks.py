@@ -144,8 +144,10 @@ def test_postures_count_only_when_held_over_the_last_two_seconds() -> None:
     top = top_nodes(TABLE)
     tilted, low = _tilt_top(45.0), START.copy()
     low[top, 2] -= 0.1
-    for pose, task, held_score, swing_score in ((tilted, "tilt", 0.0, -45.0),
-                                                (low, "lower", 0.1, 0.0)):  # fmt: skip
+    for pose, task, held_score, swing_score in (
+        (tilted, "tilt", 0.0, -45.0),
+        (low, "lower", 0.1, 0.0),
+    ):
         frames = [np.stack([START, START])] * 11 + [np.stack([pose, START]), np.stack([pose, pose])]
         tr = _traj(frames)  # 13 frames over 24 s: the last two are 22 and 24 s
         assert get_task(task).hold_s == 2.0

@@ -96,14 +96,18 @@ def test_not_json_names_line(tmp_path):
 
 
 def test_check_command_summarises_or_fails_with_one_line(tmp_path):
-    ok = subprocess.run([sys.executable, "-m", "codesign.cli", "check", "examples/table.json"],
-                        capture_output=True, text=True)  # fmt: skip
+    ok = subprocess.run(
+        [sys.executable, "-m", "codesign.cli", "check", "examples/table.json"],
+        capture_output=True,
+        text=True,
+    )
     assert ok.returncode == 0, ok.stderr
     assert "49 nodes, 150 beams (9 passive), 6 channels" in ok.stdout
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(broken(beams__12=[3, 77])))
-    out = subprocess.run([sys.executable, "-m", "codesign.cli", "check", str(bad)],
-                         capture_output=True, text=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "codesign.cli", "check", str(bad)], capture_output=True, text=True
+    )
     assert out.returncode == 1
     assert out.stderr.strip().splitlines() == [
         f"error: {bad}: beams[12]: node 77 does not exist (the truss has nodes 0..5)"

@@ -23,11 +23,21 @@ def parse_board(text: str | None) -> np.ndarray | None:
 
 @click.command("build-sheet")
 @click.argument("design_dir", metavar="DIR", type=click.Path(file_okay=False, exists=True))
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False),
-              help="Folder for build_sheet.html, beams.csv, joints.csv, wiring.csv, parts.csv.")  # fmt: skip
+@click.option(
+    "--out",
+    "out",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Folder for build_sheet.html, beams.csv, joints.csv, wiring.csv, parts.csv.",
+)
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
-@click.option("--board", "board", default=None, metavar="X,Y,Z",
-              help="Valve board position in metres, for the tube lengths [the body's centre].")  # fmt: skip
+@click.option(
+    "--board",
+    "board",
+    default=None,
+    metavar="X,Y,Z",
+    help="Valve board position in metres, for the tube lengths [the body's centre].",
+)
 def build_sheet_cmd(design_dir, out, truss_path, board) -> None:
     """Write the build sheet of DIR's channel map: joints with their ports in order, the air
     paths inside each joint, valve wiring and tubes, parts list."""
@@ -36,8 +46,10 @@ def build_sheet_cmd(design_dir, out, truss_path, board) -> None:
     sheet, paths = write_build_sheet(design_dir, out, truss_path, parse_board(board))
     tube = next(p for p in sheet.parts if p.part == "tube")
     valves = next(p for p in sheet.parts if p.part == "valve")
-    click.echo(f"build sheet of {sheet.truss.name}: {sheet.truss.n_nodes} joints, "
-               f"{sheet.truss.n_beams} beams, {valves.quantity} valves, "
-               f"{tube.quantity / 1000:.2f} m of tube")  # fmt: skip
+    click.echo(
+        f"build sheet of {sheet.truss.name}: {sheet.truss.n_nodes} joints, "
+        f"{sheet.truss.n_beams} beams, {valves.quantity} valves, "
+        f"{tube.quantity / 1000:.2f} m of tube"
+    )
     for p in paths:
         click.echo(f"wrote {p}")

@@ -45,54 +45,146 @@ def _stopped_by(lost: ClusterLost, generation: int, out: Path) -> ClusterLost:
 
 @click.command()
 @click.argument("truss_path", metavar="TRUSS", type=click.Path(dir_okay=False))
-@click.option("--tasks", default=",".join(D.tasks), show_default=True,
-              help="Comma-separated task names.")  # fmt: skip
-@click.option("--budget", type=int, default=D.budget, show_default=True,
-              help="Task rollouts in all (one design doing one task, in every world); the "
-              f"GA spends {D.ga_share:.0%}, the refinement the rest.")  # fmt: skip
-@click.option("--worlds", type=int, default=D.worlds, show_default=True,
-              help="Perturbed worlds (friction, actuator speed, start pose) every rollout also "
-              "runs in; objectives are the worst over them and the nominal world.")  # fmt: skip
-@click.option("--population", type=int, default=D.population, show_default=True,
-              help="Designs per generation pool.")  # fmt: skip
-@click.option("--generations", type=int, default=None,
-              help="At most this many GA generations, the specialist phase included "
-              "[default: as many as the budget pays for].")  # fmt: skip
-@click.option("--specialists", "specialist_generations", type=int, default=None,
-              help="Single-task generations per task before the multi-task ones [default: 16, "
-              "or with --generations at most generations / (2 x tasks)].")  # fmt: skip
-@click.option("--loop", "loop_generations", type=int, default=D.loop_generations,
-              show_default=True, help="Generations per exploration loop (elite pool refresh).")  # fmt: skip
-@click.option("--steps", "n_steps", type=int, default=D.n_steps, show_default=True,
-              help="Valve pattern rows per task sequence.")  # fmt: skip
-@click.option("--contraction/--no-contraction", default=D.contraction, show_default=True,
-              help="Also evolve each beam's contraction setting.")  # fmt: skip
+@click.option(
+    "--tasks", default=",".join(D.tasks), show_default=True, help="Comma-separated task names."
+)
+@click.option(
+    "--budget",
+    type=int,
+    default=D.budget,
+    show_default=True,
+    help="Task rollouts in all (one design doing one task, in every world); the "
+    f"GA spends {D.ga_share:.0%}, the refinement the rest.",
+)
+@click.option(
+    "--worlds",
+    type=int,
+    default=D.worlds,
+    show_default=True,
+    help="Perturbed worlds (friction, actuator speed, start pose) every rollout also "
+    "runs in; objectives are the worst over them and the nominal world.",
+)
+@click.option(
+    "--population",
+    type=int,
+    default=D.population,
+    show_default=True,
+    help="Designs per generation pool.",
+)
+@click.option(
+    "--generations",
+    type=int,
+    default=None,
+    help="At most this many GA generations, the specialist phase included "
+    "[default: as many as the budget pays for].",
+)
+@click.option(
+    "--specialists",
+    "specialist_generations",
+    type=int,
+    default=None,
+    help="Single-task generations per task before the multi-task ones [default: 16, "
+    "or with --generations at most generations / (2 x tasks)].",
+)
+@click.option(
+    "--loop",
+    "loop_generations",
+    type=int,
+    default=D.loop_generations,
+    show_default=True,
+    help="Generations per exploration loop (elite pool refresh).",
+)
+@click.option(
+    "--steps",
+    "n_steps",
+    type=int,
+    default=D.n_steps,
+    show_default=True,
+    help="Valve pattern rows per task sequence.",
+)
+@click.option(
+    "--contraction/--no-contraction",
+    default=D.contraction,
+    show_default=True,
+    help="Also evolve each beam's contraction setting.",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--workers", type=int, default=2, show_default=True,
-              help="Evaluation processes (local pool).")  # fmt: skip
-@click.option("--scheduler", default=None,
-              help="Evaluate on a Dask cluster instead: tcp://HOST:PORT of a running `dask "
-              "scheduler`, or local:N to start N worker processes here (pip install "
-              "'.[cluster]').")  # fmt: skip
-@click.option("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, show_default=True,
-              help="Designs per evaluation chunk (one Dask task each).")  # fmt: skip
+@click.option(
+    "--workers", type=int, default=2, show_default=True, help="Evaluation processes (local pool)."
+)
+@click.option(
+    "--scheduler",
+    default=None,
+    help="Evaluate on a Dask cluster instead: tcp://HOST:PORT of a running `dask "
+    "scheduler`, or local:N to start N worker processes here (pip install "
+    "'.[cluster]').",
+)
+@click.option(
+    "--chunk-size",
+    type=int,
+    default=DEFAULT_CHUNK_SIZE,
+    show_default=True,
+    help="Designs per evaluation chunk (one Dask task each).",
+)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
 @click.option("--resume", is_flag=True, help="Continue the run saved in --out.")
-@click.option("--pick", "rule", default=D.rule, show_default=True,
-              help="Rule choosing the design from the front: worst-rank, rank-sum, best:TASK.")  # fmt: skip
-@click.option("--max-minutes", type=float, default=D.max_minutes, show_default=True,
-              help="Safety stop: cut the run (resumable) at this wall time; 0 = none.")  # fmt: skip
-@click.option("--random-search", is_flag=True,
-              help="Baseline: the whole budget on random buildable designs.")  # fmt: skip
-@click.option("--refine", "refine_rounds", type=int, default=D.refine_rounds, show_default=True,
-              help="Hill-climbing rounds per refined design (0 = no refinement).")  # fmt: skip
-@click.option("--refine-candidates", type=int, default=D.refine_candidates, show_default=True,
-              help="Front members refined before the pick.")  # fmt: skip
+@click.option(
+    "--pick",
+    "rule",
+    default=D.rule,
+    show_default=True,
+    help="Rule choosing the design from the front: worst-rank, rank-sum, best:TASK.",
+)
+@click.option(
+    "--max-minutes",
+    type=float,
+    default=D.max_minutes,
+    show_default=True,
+    help="Safety stop: cut the run (resumable) at this wall time; 0 = none.",
+)
+@click.option(
+    "--random-search", is_flag=True, help="Baseline: the whole budget on random buildable designs."
+)
+@click.option(
+    "--refine",
+    "refine_rounds",
+    type=int,
+    default=D.refine_rounds,
+    show_default=True,
+    help="Hill-climbing rounds per refined design (0 = no refinement).",
+)
+@click.option(
+    "--refine-candidates",
+    type=int,
+    default=D.refine_candidates,
+    show_default=True,
+    help="Front members refined before the pick.",
+)
 @click.option("--no-rrd", is_flag=True, help="Skip evolve.rrd.")
-def evolve(truss_path, tasks, budget, worlds, population, generations, specialist_generations,
-           loop_generations, n_steps, contraction, seed, workers, scheduler, chunk_size, out_dir,
-           resume, rule, max_minutes, random_search, refine_rounds, refine_candidates,
-           no_rrd) -> None:  # fmt: skip
+def evolve(
+    truss_path,
+    tasks,
+    budget,
+    worlds,
+    population,
+    generations,
+    specialist_generations,
+    loop_generations,
+    n_steps,
+    contraction,
+    seed,
+    workers,
+    scheduler,
+    chunk_size,
+    out_dir,
+    resume,
+    rule,
+    max_minutes,
+    random_search,
+    refine_rounds,
+    refine_candidates,
+    no_rrd,
+) -> None:
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
     from codesign.checks import layout_problems
     from codesign.cli import UserError
@@ -100,16 +192,26 @@ def evolve(truss_path, tasks, budget, worlds, population, generations, specialis
     truss = load_truss(truss_path)
     problems = layout_problems(truss)  # what would stop the GA, before any work
     if problems:
-        raise UserError(f"{truss_path}: {problems[0]} (`truss-codesign check {truss_path}` "
-                        "lists every problem)")  # fmt: skip
+        raise UserError(
+            f"{truss_path}: {problems[0]} (`truss-codesign check {truss_path}` lists every problem)"
+        )
     names = tuple(t.strip() for t in tasks.split(",") if t.strip())
     cfg = SearchConfig(
-        tasks=names, population=population, generations=generations,
-        specialist_generations=specialist_generations, loop_generations=loop_generations,
-        n_steps=n_steps, contraction=contraction, budget=budget, worlds=worlds, rule=rule,
-        refine_rounds=refine_rounds, refine_candidates=refine_candidates,
-        random_search=random_search, max_minutes=max_minutes,
-    )  # fmt: skip
+        tasks=names,
+        population=population,
+        generations=generations,
+        specialist_generations=specialist_generations,
+        loop_generations=loop_generations,
+        n_steps=n_steps,
+        contraction=contraction,
+        budget=budget,
+        worlds=worlds,
+        rule=rule,
+        refine_rounds=refine_rounds,
+        refine_candidates=refine_candidates,
+        random_search=random_search,
+        max_minutes=max_minutes,
+    )
     try:
         cfg.validate()
     except ValueError as e:
@@ -126,11 +228,22 @@ def evolve(truss_path, tasks, budget, worlds, population, generations, specialis
     out.mkdir(parents=True, exist_ok=True)
     signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as cleanly as Ctrl-C
     t0 = time.monotonic()
-    with open_evaluator(truss, cfg.eval_config(seed), workers, scheduler, chunk_size,
-                        echo=click.echo) as ev:  # fmt: skip
-        ga, outcome = run_search(truss, truss_path, cfg, seed, ev, out, resume, not no_rrd,
-                                 echo=click.echo, warn=lambda s: click.echo(s, err=True),
-                                 interrupts=(ClusterLost,))  # fmt: skip
+    with open_evaluator(
+        truss, cfg.eval_config(seed), workers, scheduler, chunk_size, echo=click.echo
+    ) as ev:
+        ga, outcome = run_search(
+            truss,
+            truss_path,
+            cfg,
+            seed,
+            ev,
+            out,
+            resume,
+            not no_rrd,
+            echo=click.echo,
+            warn=lambda s: click.echo(s, err=True),
+            interrupts=(ClusterLost,),
+        )
     lost = outcome.interrupted if isinstance(outcome.interrupted, ClusterLost) else None
     if outcome.measures is None:
         if lost is not None:
@@ -139,22 +252,33 @@ def evolve(truss_path, tasks, budget, worlds, population, generations, specialis
         raise SystemExit(130)
     if outcome.interrupted is not None:
         why = "the lost Dask scheduler" if lost is not None else "Ctrl-C"
-        click.echo(f"stopped by {why} after generation {ga.generation}; --resume continues",
-                   err=True)  # fmt: skip
+        click.echo(
+            f"stopped by {why} after generation {ga.generation}; --resume continues", err=True
+        )
     elif outcome.stopped:
-        click.echo(f"cut by --max-minutes {max_minutes:g} after generation {ga.generation}, "
-                   f"{ga.rollouts} GA rollouts: the run did not spend its budget", err=True)  # fmt: skip
-    click.echo(f"{ga.generation} generations, {ga.rollouts} GA rollouts, "
-               f"{ga.evaluations} designs evaluated in {time.monotonic() - t0:.0f} s; "
-               f"chosen design ({rule}) replayed in the nominal world:")  # fmt: skip
+        click.echo(
+            f"cut by --max-minutes {max_minutes:g} after generation {ga.generation}, "
+            f"{ga.rollouts} GA rollouts: the run did not spend its budget",
+            err=True,
+        )
+    click.echo(
+        f"{ga.generation} generations, {ga.rollouts} GA rollouts, "
+        f"{ga.evaluations} designs evaluated in {time.monotonic() - t0:.0f} s; "
+        f"chosen design ({rule}) replayed in the nominal world:"
+    )
     for t, m in outcome.measures.items():
         click.echo(f"  {t:10s} " + format_measures(t, m))
-    click.echo(f"wrote {out}/truss.json, channels.json, sequences.json, pareto.json, "
-               "history.jsonl" + ("" if no_rrd else ", evolve.rrd"))  # fmt: skip
+    click.echo(
+        f"wrote {out}/truss.json, channels.json, sequences.json, pareto.json, "
+        "history.jsonl" + ("" if no_rrd else ", evolve.rrd")
+    )
     down = [t for t, m in outcome.measures.items() if m.get("fallen")]
     if down:
-        click.echo(f"warning: the chosen design fell in {', '.join(down)}: it does not do "
-                   f"{'that task' if len(down) == 1 else 'those tasks'}", err=True)  # fmt: skip
+        click.echo(
+            f"warning: the chosen design fell in {', '.join(down)}: it does not do "
+            f"{'that task' if len(down) == 1 else 'those tasks'}",
+            err=True,
+        )
     if lost is not None:
         raise _stopped_by(lost, ga.generation, out)
     if outcome.interrupted is not None:

@@ -42,11 +42,20 @@ def export_cmd(design_dir, task_name, out, all_tasks, truss_path) -> None:
     for task, path in targets.items():
         agent, meta = load_policy_file(folder / f"policy_{task}.pt", design, task)
         path.parent.mkdir(parents=True, exist_ok=True)
-        export_policy(agent.actor_with_norm, path, design.truss, design.channel_doc, task,
-                      meta["control_period_s"], meta["episode_seconds"])  # fmt: skip
+        export_policy(
+            agent.actor_with_norm,
+            path,
+            design.truss,
+            design.channel_doc,
+            task,
+            meta["control_period_s"],
+            meta["episode_seconds"],
+        )
         policy = load_policy(path)
-        click.echo(f"wrote {path} ({policy.n_channels} channels, obs {policy.observation_size}, "
-                   f"period {policy.control_period:g} s)")  # fmt: skip
+        click.echo(
+            f"wrote {path} ({policy.n_channels} channels, obs {policy.observation_size}, "
+            f"period {policy.control_period:g} s)"
+        )
     for dest_dir in sorted({p.parent.resolve() for p in targets.values()}):
         if dest_dir != folder.resolve():
             for name in ("channels.json", "sequences.json"):

@@ -155,9 +155,11 @@ def simulate(
         rec.flush()
     c0, c1 = pos[0].mean(axis=0), pos[-1].mean(axis=0)
     mv = motion(truss, pos)  # the body's travel and heading, as the tasks and the host read them
-    click.echo(f"simulated {traj.times[-1]:.1f} s of {truss.name} ({sim.dt * 1e3:g} ms steps): "
-               f"moved {mv['forward_m']:+.3f} m forward, {mv['left_m']:+.3f} m left, turned "
-               f"{mv['heading_deg']:+.1f} deg, height {c0[2]:.3f} -> {c1[2]:.3f} m")  # fmt: skip
+    click.echo(
+        f"simulated {traj.times[-1]:.1f} s of {truss.name} ({sim.dt * 1e3:g} ms steps): "
+        f"moved {mv['forward_m']:+.3f} m forward, {mv['left_m']:+.3f} m left, turned "
+        f"{mv['heading_deg']:+.1f} deg, height {c0[2]:.3f} -> {c1[2]:.3f} m"
+    )
     collapse = settle_test(truss).problem()
     if collapse:  # the run starts from the settled pose: say when that pose is a collapse
         click.echo(f"warning: {truss_path}: settle: {collapse}", err=True)

@@ -22,8 +22,15 @@ MAX_DEFAULT_PERIOD_S = 1.0  # gaits (forward, turn_left)
 MAX_POSE_PERIOD_S = 0.25  # postures (lower, tilt: Task.pose)
 ANCHOR_FADE = 1.0
 GAIT_EXPERT, POSE_EXPERT = "rollout", "sequence"  # what the warm start imitates by default
-RESUME_KEYS = ("seed", "randomize", "reward", "control_period_s", "anchored", "anchor_fade",
-               "expert")  # fmt: skip
+RESUME_KEYS = (
+    "seed",
+    "randomize",
+    "reward",
+    "control_period_s",
+    "anchored",
+    "anchor_fade",
+    "expert",
+)
 """Settings a resumed run must share with the run it continues."""
 """Default width of the anchor's pull (`NominalAnchor.pull`): at the training worlds' typical
 deviation it is exp(-1) = 0.37, so the pinning lets go where the world departs from the
@@ -106,9 +113,22 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
     "--validate-every", type=int, default=3, show_default=True, help="Updates between validations."
 )
 def train(
-    design_dir, task_name, updates, seed, randomize, reward, control_period, no_warm_start,
-    no_anchor, anchor_fade, expert, truss_path, fresh, threads, validate_every,
-) -> None:  # fmt: skip
+    design_dir,
+    task_name,
+    updates,
+    seed,
+    randomize,
+    reward,
+    control_period,
+    no_warm_start,
+    no_anchor,
+    anchor_fade,
+    expert,
+    truss_path,
+    fresh,
+    threads,
+    validate_every,
+) -> None:
     """Train a closed-loop PPO policy for one task on the GA design in DIR."""
     from codesign.cli import UserError
     from codesign.env import TrussVecEnv
@@ -133,8 +153,15 @@ def train(
     step = design.sequence(task.name).step_seconds
     period = {"control_period_s": control_period or default_control_period(step, task.pose)}
     cfg = env_config(design, task, randomize, reward=reward, **period)
-    env = TrussVecEnv(design.truss, design.channel_map.channels, task, 32, cfg,
-                      design.channel_map.contraction, seed=seed)  # fmt: skip
+    env = TrussVecEnv(
+        design.truss,
+        design.channel_map.channels,
+        task,
+        32,
+        cfg,
+        design.channel_map.contraction,
+        seed=seed,
+    )
     updates = updates or default_updates(task.seconds)
     ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
     n_steps, step_s = env.core.n_steps, env.core.period
@@ -152,11 +179,21 @@ def train(
         design, task, cfg.control_period_s, seed, folder / f"train_{task.name}.best.pt", plan
     )
     scale = env.return_scale
-    record = {"task": task.name, "updates": updates, "seed": seed, "randomize": randomize,
-              "reward": reward, "control_period_s": cfg.control_period_s, "anchored": anchored,
-              "anchor_fade": fade if anchored else None,
-              "expert": None if no_warm_start else expert, "warm_start": None,
-              "curve": [], "validation": [], "seconds": 0.0}  # fmt: skip
+    record = {
+        "task": task.name,
+        "updates": updates,
+        "seed": seed,
+        "randomize": randomize,
+        "reward": reward,
+        "control_period_s": cfg.control_period_s,
+        "anchored": anchored,
+        "anchor_fade": fade if anchored else None,
+        "expert": None if no_warm_start else expert,
+        "warm_start": None,
+        "curve": [],
+        "validation": [],
+        "seconds": 0.0,
+    }
     if ckpt.is_file() and not fresh:
         try:
             trainer.load(ckpt)
@@ -192,8 +229,10 @@ def train(
         if stats is None:
             return ""
         best = validator.best
-        return (f"return {stats.recent_return * scale:.4g} {task.units}, best validated "
-                f"{best['perturbed']:.4g} ({_which(best)})")  # fmt: skip
+        return (
+            f"return {stats.recent_return * scale:.4g} {task.units}, best validated "
+            f"{best['perturbed']:.4g} ({_which(best)})"
+        )
 
     remaining = updates - trainer.update
     with click.progressbar(
@@ -206,31 +245,52 @@ def train(
             if stats.update % validate_every == 0 or stats.update == updates:
                 record["validation"].append(validator(trainer.agent, stats.update))
             record["seconds"] += time.perf_counter() - t0
-            record["curve"].append({
-                "update": stats.update, "global_step": stats.global_step,
-                "mean_return": stats.mean_return * scale,
-                "recent_return": stats.recent_return * scale,
-                "entropy": stats.entropy, "approx_kl": stats.approx_kl, "sps": stats.sps,
-            })  # fmt: skip
+            record["curve"].append(
+                {
+                    "update": stats.update,
+                    "global_step": stats.global_step,
+                    "mean_return": stats.mean_return * scale,
+                    "recent_return": stats.recent_return * scale,
+                    "entropy": stats.entropy,
+                    "approx_kl": stats.approx_kl,
+                    "sps": stats.sps,
+                }
+            )
             atomic_write_json(side, record)
             bar.update(1, stats)
             if not sys.stdout.isatty():  # the bar draws only on a terminal: log a line
-                click.echo(f"update {stats.update}/{updates}  {show(stats)}  "
-                           f"{record['seconds']:.0f} s")  # fmt: skip
+                click.echo(
+                    f"update {stats.update}/{updates}  {show(stats)}  {record['seconds']:.0f} s"
+                )
 
     best = validator.best
     agent = validator.best_agent(trainer)
     policy_path = folder / f"policy_{task.name}.pt"
-    save_policy(policy_path, agent, trainer, design, task, cfg,
-                {"train_seconds": record["seconds"], "chosen": best})  # fmt: skip
+    save_policy(
+        policy_path,
+        agent,
+        trainer,
+        design,
+        task,
+        cfg,
+        {"train_seconds": record["seconds"], "chosen": best},
+    )
     last = record["validation"][-1] if record["validation"] else None
-    save_policy(folder / f"train_{task.name}.last.pt", trainer.agent, trainer, design, task,
-                cfg, {"train_seconds": record["seconds"], "chosen": last})  # fmt: skip
+    save_policy(
+        folder / f"train_{task.name}.last.pt",
+        trainer.agent,
+        trainer,
+        design,
+        task,
+        cfg,
+        {"train_seconds": record["seconds"], "chosen": last},
+    )
     rollouts = {
-        who: run_episodes(design, task, env_config(design, task, False, **extra), 1, seed, pol,
-                          record_every_s=0.1)
+        who: run_episodes(
+            design, task, env_config(design, task, False, **extra), 1, seed, pol, record_every_s=0.1
+        )
         for who, pol, extra in (("policy", agent, period), ("open_loop", None, {}))
-    }  # fmt: skip
+    }
     rrd = folder / f"train_{task.name}.rrd"
     _write_rrd(rrd, design, record["curve"], record["validation"], rollouts)
     m_pol, m_ol = rollouts["policy"][0], rollouts["open_loop"][0]
@@ -270,19 +330,28 @@ def _write_rrd(
             rec.log(f"validation/{key}", rr.Scalars(float(row[key])))
     log_ground(rec)
     for who, (_, core) in rollouts.items():
-        log_trajectory(rec, design.truss, core.fine_trajectory(), design.channel_map.channels,
-                       entity=f"eval/{who}")  # fmt: skip
+        log_trajectory(
+            rec,
+            design.truss,
+            core.fine_trajectory(),
+            design.channel_map.channels,
+            entity=f"eval/{who}",
+        )
     rec.flush()
 
 
 def format_warm_start(w: dict, units: str) -> str:
     """One line of what the warm start did (its record in train_<task>.json)."""
-    parts = [f"warm start ({w['expert']} expert): imitates it on {w['accuracy']:.0%} of "
-             f"{w['transitions']} transitions ({w['nominal_accuracy']:.0%} from the nominal "
-             f"start) after {w['iterations']} fit steps"]  # fmt: skip
+    parts = [
+        f"warm start ({w['expert']} expert): imitates it on {w['accuracy']:.0%} of "
+        f"{w['transitions']} transitions ({w['nominal_accuracy']:.0%} from the nominal "
+        f"start) after {w['iterations']} fit steps"
+    ]
     ex = w.get("rollout_expert")
     if ex:
-        parts.append(f"the expert scores {ex['objective']:.4g} {units} against the sequence's "
-                     f"{ex['sequence_objective']:.4g} in {ex['worlds']} worlds "
-                     f"({ex['deviations']} deviations)")  # fmt: skip
+        parts.append(
+            f"the expert scores {ex['objective']:.4g} {units} against the sequence's "
+            f"{ex['sequence_objective']:.4g} in {ex['worlds']} worlds "
+            f"({ex['deviations']} deviations)"
+        )
     return "; ".join(parts)

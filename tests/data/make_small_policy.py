@@ -65,9 +65,14 @@ def main() -> None:
     actions = logits.argmax(axis=1)
     out = Path(__file__).resolve().parent
     export_policy(
-        agent.actor_with_norm, out / "small_policy.onnx", truss, doc, TASK,
-        CONFIG.control_period_s, CONFIG.episode_seconds,
-    )  # fmt: skip
+        agent.actor_with_norm,
+        out / "small_policy.onnx",
+        truss,
+        doc,
+        TASK,
+        CONFIG.control_period_s,
+        CONFIG.episode_seconds,
+    )
     atomic_write_json(
         out / "small_policy_golden.json",
         {
