@@ -1,5 +1,5 @@
 """The GA's evaluation on the table, the local process pool of 2 workers against a Dask
-LocalCluster of 2 single-threaded worker processes, in one run (compiled simulator, one thread
+LocalCluster of 2 single-threaded worker processes, in the same run (compiled simulator, one thread
 per worker): designs per second of a generation's 32 designs (4 tasks), designs per second in
 the GA loop and the cluster's overhead per generation; then Dask's own costs: the compute
 time per design on a worker (from the task stream), the round trip of one task and the

@@ -1,4 +1,4 @@
-"""GA throughput on the table with the four tasks, both simulator backends in one run:
+"""GA throughput on the table with the four tasks, both simulator backends in the same run:
 designs evaluated per second at the default population for 1 and 2 worker processes (and,
 compiled, one process on every core's thread), and designs per second in the GA loop."""
 

@@ -1,6 +1,6 @@
 """Environment throughput for PPO: env steps per second of one `TrussEnv` and of a batched
 `TrussVecEnv` (one control period = 3 s of simulated time per env step on the table), on
-both simulator backends in one run."""
+both simulator backends in the same run."""
 
 from __future__ import annotations
 

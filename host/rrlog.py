@@ -18,7 +18,7 @@ PLANT_OFFSET_M = np.array([0.0, 0.6, 0.0])  # the plant is drawn beside the twin
 
 
 class RunRecorder:
-    """Logs one run step by step; `close()` flushes the file."""
+    """Logs a run step by step; `close()` flushes the file."""
 
     def __init__(
         self,
