@@ -155,7 +155,7 @@ class GA:
         self.spec_gen = 0
         self.spec_used = 0
 
-    def _task_key(self, gene: Gene, k: int) -> bytes:
+    def task_key(self, gene: Gene, k: int) -> bytes:
         """Memory key of task k's rollout; a one-task gene (specialist phase) holds only
         task k's sequence."""
         c = b"" if gene.contraction is None else gene.contraction.astype(np.int8).tobytes()
@@ -168,7 +168,7 @@ class GA:
             for g, f in zip(pool.genes, pool.F, strict=True):
                 for k in range(len(self.spec.tasks)):
                     if not np.isnan(f[k]):
-                        self.memo[self._task_key(g, k)] = float(f[k])
+                        self.memo[self.task_key(g, k)] = float(f[k])
 
     @property
     def n_keep(self) -> int:
@@ -208,7 +208,7 @@ class GA:
         if only is not None:  # one-task genes of the specialist phase
             F = np.full((len(genes), K), np.nan)
             if self.cfg.reuse:
-                F[:, only] = [self.memo.get(self._task_key(g, only), np.nan) for g in genes]
+                F[:, only] = [self.memo.get(self.task_key(g, only), np.nan) for g in genes]
             rows = np.flatnonzero(np.isnan(F[:, only]))
             if len(rows):
                 ss = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation, only + 1))
@@ -225,7 +225,7 @@ class GA:
             self.rollouts += len(genes) * K
         else:
             F = np.full((len(genes), K), np.nan)
-            keys = [[self._task_key(g, k) for k in range(K)] for g in genes]
+            keys = [[self.task_key(g, k) for k in range(K)] for g in genes]
             for i, ks in enumerate(keys):
                 for k, key in enumerate(ks):
                     F[i, k] = self.memo.get(key, np.nan)
@@ -263,7 +263,7 @@ class GA:
         """The gene spec, or that of one-task genes for task `only`."""
         return self.spec if only is None else replace(self.spec, tasks=(self.spec.tasks[only],))
 
-    def _random(self, n: int, only: int | None = None) -> list[Gene]:
+    def random_genes(self, n: int, only: int | None = None) -> list[Gene]:
         """n random buildable genes; the GA (not random search) starts some posture
         sequences held (`gene.hold_postures`)."""
         spec = self._task_spec(only)
@@ -309,7 +309,7 @@ class GA:
         N, S, K = self.cfg.population, self.cfg.specialist_generations, len(self.spec.tasks)
         k, g = self.spec_task, self.spec_gen
         if g == 0:
-            new = self._evaluate(self._random(N, only=k), only=k)
+            new = self._evaluate(self.random_genes(N, only=k), only=k)
             pool = new
         else:
             new = self._evaluate(self._offspring(N - self.n_keep, only=k), only=k)
@@ -335,7 +335,7 @@ class GA:
             seeds.append(Gene(g.half.copy(), full.sequences, g.contraction))
         self.elites = Pool(F=np.zeros((0, len(self.spec.tasks))))
         fill = max(0, self.cfg.population - len(seeds))
-        return self._evaluate(seeds + self._random(fill))
+        return self._evaluate(seeds + self.random_genes(fill))
 
     def _start_loop(self) -> Pool | None:
         """Begin an exploration loop: returns the freshly evaluated pool, or None when the
@@ -348,7 +348,7 @@ class GA:
             self.survivors = self._survive(self.elites, self.n_keep)
             self.elites = Pool(F=np.zeros((0, len(self.spec.tasks))))
             return None
-        return self._evaluate(self._random(N))
+        return self._evaluate(self.random_genes(N))
 
     def step(self) -> dict:
         """Run one generation; returns its history record."""
@@ -359,7 +359,7 @@ class GA:
             pool = self._specialist_step()
         else:
             if self.cfg.random_search:
-                new = self._evaluate(self._random(N))
+                new = self._evaluate(self.random_genes(N))
                 pool = self.survivors + new
             else:
                 g -= self.spec_used

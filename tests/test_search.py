@@ -37,7 +37,7 @@ def short_tasks():
 def _distinct_layouts(ga: GA, n: int) -> list[Gene]:
     genes, seen = [], set()
     while len(genes) < n:  # n layouts, no two alike
-        g = ga._random(1)[0]
+        g = ga.random_genes(1)[0]
         if g.half.tobytes() not in seen:
             seen.add(g.half.tobytes())
             genes.append(g)

@@ -1,0 +1,44 @@
+"""The benchmark scripts' arithmetic on hand-made run folders."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from bench.ga_vs_random import compare
+
+
+def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) -> None:
+    tasks = ["forward", "turn_left"]
+    ga_dir, rnd = tmp_path / "ga", tmp_path / "rnd"
+    ga_dir.mkdir()
+    rnd.mkdir()
+    (ga_dir / "pareto.json").write_text(
+        json.dumps(
+            {
+                "tasks": tasks,
+                "truss_hash": "h",
+                "chosen": 0,
+                "rollouts": 150,
+                "members": [{"objectives": {"forward": 0.9, "turn_left": -0.5}}],
+            }
+        )
+    )
+    (rnd / "checkpoint.json").write_text(
+        json.dumps({"spec": {"tasks": tasks}, "truss_hash": "h", "config": {"random_search": True}})
+    )
+    lines = [
+        {"rollouts": n, "best_ever": {"forward": f, "turn_left": t}}
+        for n, f, t in ((100, 0.3, -3.0), (200, 0.5, -0.7), (300, 0.95, -0.1))
+    ]
+    (rnd / "history.jsonl").write_text("".join(json.dumps(h) + "\n" for h in lines))
+    rows, n_ga, n_rand = compare(ga_dir, rnd)
+    assert (n_ga, n_rand) == (150, 200)  # the first generation with >= 150 rollouts
+    assert [r["random_best"] for r in rows] == [0.5, -0.7]
+    assert rows[0]["verdict"] == "beats" and rows[0]["ratio"] == pytest.approx(1.8)
+    assert rows[1]["verdict"] == "beats, within resolution"
+    (rnd / "history.jsonl").write_text(json.dumps(lines[0]) + "\n")
+    with pytest.raises(SystemExit, match="fewer than 150 random rollouts"):
+        compare(ga_dir, rnd)
