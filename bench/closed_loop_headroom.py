@@ -21,9 +21,10 @@ import sys
 
 import numpy as np
 
+from codesign.design_folder import Design, env_config, load_design
 from codesign.env import TrussBatch
+from codesign.policy_eval import EVAL_EPISODES, EVAL_SEED
 from codesign.tasks import get_task
-from codesign.training import EVAL_EPISODES, EVAL_SEED, Design, env_config, load_design
 from codesign.worlds import EVALUATION_RANGES
 from sim.observation import encode_valves, observation_layout
 

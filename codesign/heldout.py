@@ -2,7 +2,7 @@
 never saw.
 
 The worlds are those of `truss-codesign evaluate` (`codesign.worlds.EVALUATION_RANGES`, one
-generator per episode spawned from `seed`, 2026 by default, as `training.run_episodes` draws
+generator per episode spawned from `seed`, 2026 by default, as `policy_eval.run_episodes` draws
 them), so the figures here and the evaluate command's open-loop column describe the same
 worlds. A search draws its own worlds from another stream (`worlds.draw_worlds`), never these.
 """

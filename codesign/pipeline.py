@@ -113,7 +113,9 @@ def emulator_measure(
 def simulator_measures(design_dir: Path, task_name: str) -> tuple[float, float, float, bool, bool]:
     """Nominal objective of the open-loop sequence and of the trained policy, the policy's
     control period (s), and whether each meets the task's goal."""
-    from codesign.training import evaluation, load_design, load_policy_file
+    from codesign.design_folder import load_design
+    from codesign.policy_eval import evaluation
+    from codesign.policy_files import load_policy_file
 
     design = load_design(design_dir)
     task = get_task(task_name)

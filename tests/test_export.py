@@ -15,7 +15,8 @@ torch = pytest.importorskip("torch")
 onnx = pytest.importorskip("onnx")
 
 from codesign.env import EnvConfig, TrussVecEnv  # noqa: E402
-from codesign.ppo import Agent, layer_init, torch_generator  # noqa: E402
+from codesign.policy_net import Agent  # noqa: E402
+from codesign.ppo import layer_init, torch_generator  # noqa: E402
 from codesign.tasks import get_task  # noqa: E402
 from export.design_files import _channels_doc, channel_map  # noqa: E402
 from export.onnx_export import export_policy  # noqa: E402
@@ -298,7 +299,9 @@ def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) 
         catch_exceptions=False,
     )
     assert res.exit_code == 0, res.output
-    from codesign.training import env_config, load_design, load_policy_file, run_episodes
+    from codesign.design_folder import env_config, load_design
+    from codesign.policy_eval import run_episodes
+    from codesign.policy_files import load_policy_file
 
     design = load_design(tmp_path, str(ROOT / "examples" / "small.json"))
     agent, meta = load_policy_file(tmp_path / "policy_lower.pt", design, "lower")

@@ -17,8 +17,10 @@ import click
 @click.option("--policy", "policy_path", default=None, help="Policy file [DIR/policy_<task>.pt].")
 def evaluate(design_dir, task_name, episodes, seed, truss_path, policy_path) -> None:
     """Print task measures (physical units) of open-loop sequence and policy, mean +- std."""
+    from codesign.design_folder import load_design
+    from codesign.policy_eval import evaluation, format_table
+    from codesign.policy_files import load_policy_file
     from codesign.tasks import get_task
-    from codesign.training import evaluation, format_table, load_design, load_policy_file
 
     folder = Path(design_dir)
     design = load_design(folder, truss_path)

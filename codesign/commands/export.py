@@ -19,7 +19,8 @@ def export_cmd(design_dir, task_name, out, all_tasks, truss_path) -> None:
     """Export trained policies of DIR to ONNX; copy channels.json, sequences.json and the truss
     (truss.json) along."""
     from codesign.cli import UserError
-    from codesign.training import load_design, load_policy_file
+    from codesign.design_folder import load_design
+    from codesign.policy_files import load_policy_file
     from export.design_files import DESIGN_TRUSS, save_design_truss
     from export.onnx_export import export_policy
     from export.policy import load_policy

@@ -14,10 +14,15 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 import numpy as np
 
+if TYPE_CHECKING:
+    from codesign.ppo import PPOConfig
+
+NUM_ENVS = 32  # envs of one batched simulator that PPO trains in
 MAX_DEFAULT_PERIOD_S = 1.0  # gaits (forward, turn_left)
 MAX_POSE_PERIOD_S = 0.25  # postures (lower, tilt: Task.pose)
 ANCHOR_FADE = 1.0
@@ -40,9 +45,30 @@ SIM_SECONDS_BUDGET = 75_000.0
 alone on one core of this 2-core machine (two runs side by side take about as long)."""
 
 
-def default_updates(task_seconds: float, num_envs: int = 32) -> int:
+def default_updates(task_seconds: float, num_envs: int = NUM_ENVS) -> int:
     """Updates that fit the default budget (each update plays two episodes per env)."""
     return max(1, math.ceil(SIM_SECONDS_BUDGET / (2 * num_envs * task_seconds)))
+
+
+def default_ppo_config(num_updates: int, seed: int, n_steps: int) -> PPOConfig:
+    """PPO settings for a truss task of n_steps control periods: `NUM_ENVS` envs, two
+    episodes per env per update."""
+    from codesign.ppo import PPOConfig
+
+    num_steps = 2 * n_steps
+    return PPOConfig(
+        seed=seed,
+        total_timesteps=num_updates * NUM_ENVS * num_steps,
+        learning_rate=3e-4,
+        num_envs=NUM_ENVS,
+        num_steps=num_steps,
+        gamma=0.99,
+        gae_lambda=0.95,
+        num_minibatches=4,
+        update_epochs=4,
+        ent_coef=0.01,
+        hidden_size=64,
+    )
 
 
 def _which(row: dict) -> str:
@@ -131,20 +157,15 @@ def train(
 ) -> None:
     """Train a closed-loop PPO policy for one task on the GA design in DIR."""
     from codesign.cli import UserError
+    from codesign.design_folder import env_config, load_design
     from codesign.env import TrussVecEnv
+    from codesign.policy_eval import run_episodes
+    from codesign.policy_files import save_policy
+    from codesign.policy_net import agent_factory
     from codesign.ppo import Trainer
     from codesign.tasks import get_task, show_objective
-    from codesign.training import (
-        Validator,
-        default_ppo_config,
-        env_config,
-        load_design,
-        nominal_anchor,
-        run_episodes,
-        save_policy,
-        sequence_prior,
-        warm_start,
-    )
+    from codesign.validation import Validator
+    from codesign.warm_start import nominal_anchor, sequence_prior, warm_start
     from sim.jsonio import atomic_write_json, read_json
 
     folder = Path(design_dir)
@@ -157,13 +178,13 @@ def train(
         design.truss,
         design.channel_map.channels,
         task,
-        32,
+        NUM_ENVS,
         cfg,
         design.channel_map.contraction,
         seed=seed,
     )
     updates = updates or default_updates(task.seconds)
-    ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
+    ppo = default_ppo_config(updates, seed, env.core.n_steps)
     n_steps, step_s = env.core.n_steps, env.core.period
     anchored = not (no_warm_start or no_anchor)
     expert = expert or (POSE_EXPERT if task.pose else GAIT_EXPERT)
@@ -171,7 +192,7 @@ def train(
     if anchor_fade is not None and anchor_fade < 0:
         raise UserError(f"--anchor-fade must be >= 0, got {anchor_fade:g}")
     anchor = nominal_anchor(design, task, cfg, n_steps, step_s, fade) if anchored else None
-    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads), anchor)
+    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads), agent_factory(anchor))
     plan = None if no_warm_start else sequence_prior(design, task, n_steps, step_s)
     ckpt = folder / f"train_{task.name}.ckpt"
     side = folder / f"train_{task.name}.json"

@@ -2,9 +2,9 @@
 for `examples/small.json` with golden (observation, logits, action, valves) rows, so host tests
 can check a policy without torch.
 
-The agent is PPO's `Agent` with seeded weights (its head at gain 1 so the logits are well
-apart) and observation statistics from random rollouts; the golden observations come from
-other random rollouts of the same env. Run from the repository root:
+The agent is `codesign.policy_net.Agent` with seeded weights (its head at gain 1 so the
+logits are well apart) and observation statistics from random rollouts; the golden
+observations come from other random rollouts of the same env. Run from the repository root:
 
     .venv/bin/python tests/data/make_small_policy.py
 """
@@ -21,7 +21,8 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from codesign.env import EnvConfig, TrussVecEnv  # noqa: E402
-from codesign.ppo import Agent, layer_init, torch_generator  # noqa: E402
+from codesign.policy_net import Agent  # noqa: E402
+from codesign.ppo import layer_init, torch_generator  # noqa: E402
 from codesign.tasks import get_task  # noqa: E402
 from export.design_files import _channels_doc, channel_map  # noqa: E402
 from export.onnx_export import export_policy  # noqa: E402

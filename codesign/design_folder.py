@@ -1,0 +1,76 @@
+"""A GA result folder as training and evaluation read it: the design, its env, its sequences'
+actions.
+
+- The control period is the GA sequence's step duration unless a caller asks for a period
+  that divides it, so the open-loop sequence is one particular policy of the same env:
+  action t = its row t (looped), `open_loop_actions`.
+- The simulator runs in float32 for training and evaluation, like the GA's fitness.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from codesign.env import EnvConfig
+from codesign.tasks import Task
+from export.design_files import ChannelMap, Sequence, load_design_channels, load_sequences
+from sim.observation import encode_valves
+from sim.truss import Truss
+
+
+@dataclass
+class Design:
+    """A GA result folder: truss, channel map (and its JSON document) and sequences."""
+
+    folder: Path
+    truss: Truss
+    channel_map: ChannelMap
+    channel_doc: dict[str, Any]
+    sequences: dict[str, Sequence]
+
+    def sequence(self, task: str) -> Sequence:
+        """The open-loop sequence of `task`, with an error listing the ones the folder has."""
+        if task not in self.sequences:
+            raise ValueError(
+                f"{self.folder / 'sequences.json'} has no sequence for task {task!r} "
+                f"(has: {', '.join(self.sequences)})"
+            )
+        return self.sequences[task]
+
+
+def load_design(folder: str | Path, truss_path: str | None = None) -> Design:
+    """Read DIR/channels.json and DIR/sequences.json, validated against their truss: DIR's
+    truss.json unless `truss_path` overrides it (`export.design_files.find_truss`)."""
+    folder = Path(folder)
+    truss, cmap, doc = load_design_channels(folder, truss_path)
+    seqs = load_sequences(folder / "sequences.json", truss, cmap)
+    return Design(folder, truss, cmap, doc, seqs)
+
+
+def env_config(design: Design, task: Task, randomize: bool, **overrides: Any) -> EnvConfig:
+    """The env of a design's task: control period = the sequence's step, float32 physics."""
+    seq = design.sequence(task.name)
+    base = dict(
+        control_period_s=seq.step_seconds,
+        episode_seconds=task.seconds,
+        randomize=randomize,
+        dtype="float32",
+    )
+    return EnvConfig(**{**base, **overrides})
+
+
+def open_loop_actions(seq: Sequence, n_steps: int, period: float | None = None) -> np.ndarray:
+    """Action integers (n_steps,) that replay the sequence, looping its rows, at a control
+    period that divides the sequence's step (default: the step itself)."""
+    period = period or seq.step_seconds
+    per_row = seq.step_seconds / period
+    if abs(per_row - round(per_row)) > 1e-9 or round(per_row) < 1:
+        raise ValueError(
+            f"control period {period:g} s does not divide the sequence step {seq.step_seconds:g} s"
+        )
+    rows = (np.arange(n_steps) // round(per_row)) % len(seq.pattern)
+    return encode_valves(seq.pattern[rows])
