@@ -154,3 +154,19 @@ def test_the_readme_runs_a_committed_policy_on_the_emulator(tmp_path) -> None:
     finally:
         sil.stop()
     assert os.path.exists(ROOT / "examples" / "table_policies" / "forward.onnx")
+
+
+def test_the_files_the_guides_name_exist() -> None:
+    """A module or file named in the README or docs/ exists, so a rename cannot leave the
+    guides pointing at nothing."""
+    named = re.compile(
+        r"`?((?:sim|codesign|host|export|bench|firmware|tests|examples|docs)/[\w/.-]+\.\w+)"
+    )
+    missing = []
+    for doc in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        if doc.name == "experiments.md":  # a log: it names files as they were
+            continue
+        for path in named.findall(doc.read_text()):
+            if not (ROOT / path).exists():
+                missing.append(f"{doc.name}: {path}")
+    assert not missing, missing
