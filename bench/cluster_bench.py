@@ -15,10 +15,10 @@ from distributed import get_task_stream
 
 from bench.backends import backend
 from codesign.cluster import Cluster, DaskEvaluator
-from codesign.evaluate import DEFAULT_CHUNK_SIZE, EvalConfig, Evaluator
 from codesign.ga import GA, GAConfig
 from codesign.gene import GeneSpec, random_gene
-from codesign.symmetry import half_graph
+from codesign.half_graph import half_graph
+from codesign.rollouts import DEFAULT_CHUNK_SIZE, EvalConfig, Evaluator
 from sim.truss import load_truss
 
 TASKS = ("forward", "turn_left", "lower", "tilt")

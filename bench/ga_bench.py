@@ -10,10 +10,10 @@ import time
 import numpy as np
 
 from bench.backends import backend, plural
-from codesign.evaluate import EvalConfig, Evaluator
 from codesign.ga import GA, GAConfig
 from codesign.gene import GeneSpec, random_gene
-from codesign.symmetry import half_graph
+from codesign.half_graph import half_graph
+from codesign.rollouts import EvalConfig, Evaluator
 from codesign.tasks import get_task
 from sim.truss import load_truss
 

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from codesign.evaluate import Evaluator, replay
 from codesign.ga import GA, pick
 from codesign.heldout import held_out
+from codesign.rollouts import Evaluator, replay
 from codesign.search import Counting, SearchConfig, Stops, design_files, pick_scales, refine_front
 from codesign.tasks import get_task
 from sim.jsonio import atomic_write_json, read_json

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from codesign.evaluate import RECORD_EVERY_S, simulate_task
 from codesign.heldout import held_out_worlds
+from codesign.rollouts import RECORD_EVERY_S, simulate_task
 from codesign.tasks import get_task
 from codesign.worlds import draw_worlds
 from export.design_files import channel_map

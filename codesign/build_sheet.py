@@ -10,7 +10,7 @@ From a truss and its channel map (`channels.json`) it derives
   beam has azimuth 0. Ports are numbered from 1;
 - the air paths inside every joint: the ports of one channel at a joint are joined (air goes
   from beam to beam of a channel only through their shared joints, the rule
-  `sim/symmetry.py` checks); ports of different channels are kept apart, and passive beams
+  `sim/buildable.py` checks); ports of different channels are kept apart, and passive beams
   carry no air. A channel with a single port at a joint has that socket sealed, unless the
   joint is the channel's inlet;
 - the valve wiring: channel c's valve on the board pin `sim.truss.valve_pins(c)` (D2 for
@@ -43,7 +43,7 @@ import numpy as np
 from codesign.tasks import body_nodes
 from export.design_files import ChannelMap, load_design_channels
 from sim.jsonio import atomic_write_bytes
-from sim.rrlog import CHANNEL_COLORS, PASSIVE_COLOR
+from sim.rerun_truss import CHANNEL_COLORS, PASSIVE_COLOR
 from sim.truss import Truss, valve_pins
 
 FILES = ("build_sheet.html", "beams.csv", "joints.csv", "wiring.csv", "parts.csv")

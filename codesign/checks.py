@@ -3,7 +3,7 @@ would refuse or trip over, each finding one line naming the part.
 
 - Mirror symmetry (when the file names a plane): every joint has a mirror joint within the
   tolerance, every beam a mirror beam, and mirror beams are both passive or both active
-  (`sim.symmetry`, which the GA and the file loaders use).
+  (`sim.mirror`, which the GA and the file loaders use).
 - Layout: channel growing, the GA's own start (`codesign.gene.grow_channels`), finds a
   buildable channel map; it cannot when active beams in or across the mirror plane have no
   self-mirrored channel, or no channel grows to them.
@@ -28,10 +28,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from codesign.gene import GrowthError, grow_channels
-from codesign.symmetry import half_graph
+from codesign.half_graph import half_graph
 from codesign.tasks import CONTACT_M, non_leg_nodes
 from sim.engine import settled_start
-from sim.symmetry import SymmetryError, beam_mirror, node_mirror
+from sim.mirror import SymmetryError, beam_mirror, node_mirror
 from sim.truss import Truss
 
 SAG_LIMIT_FRAC = 0.10

@@ -36,14 +36,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from codesign.evaluate import (
+from codesign.gene import Gene
+from codesign.rollouts import (
     DEFAULT_CHUNK_SIZE,
     EvalConfig,
     Evaluator,
     Job,
     evaluate_chunks,
 )
-from codesign.gene import Gene
 from codesign.tasks import Task, get_task
 from sim import compiled
 from sim.truss import Truss, truss_from_dict, truss_to_dict

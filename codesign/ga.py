@@ -44,7 +44,7 @@ import numpy as np
 
 from codesign import nsga2
 from codesign.gene import Gene, GeneSpec, crossover, hold_postures, mutate, random_gene
-from codesign.symmetry import half_graph
+from codesign.half_graph import half_graph
 from sim.truss import Truss
 
 CHECKPOINT_FORMAT = "truss-evolve-checkpoint/2"

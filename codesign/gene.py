@@ -1,10 +1,10 @@
 """The gene of one design, its channel-growing initialisation and its mutation (Appendix B).
 
-A `Gene` holds a channel for every orbit of the half graph (`codesign.symmetry`), one
+A `Gene` holds a channel for every orbit of the half graph (`codesign.half_graph`), one
 open-loop valve sequence per task (n_steps x n_channels bits, looped during a rollout) and,
 optionally, a contraction setting per orbit (1..levels, equal on both mirror beams). Every
 gene this module makes is buildable: each channel is one connected piece and the map is
-mirror-symmetric (`sim.symmetry.check_buildable` holds; the property tests check it).
+mirror-symmetric (`sim.buildable.check_buildable` holds; the property tests check it).
 
 Choices where the paper's pseudo-code is loose:
 
@@ -38,8 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codesign.symmetry import HalfGraph
-from sim.symmetry import channel_pieces
+from codesign.half_graph import HalfGraph
+from sim.buildable import channel_pieces
 
 
 class GrowthError(ValueError):

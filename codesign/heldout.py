@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codesign.evaluate import RECORD_EVERY_S, simulate_task
+from codesign.rollouts import RECORD_EVERY_S, simulate_task
 from codesign.tasks import get_task
 from codesign.worlds import EVALUATION_RANGES, NOMINAL, draw_episode
 from export.design_files import ChannelMap, Sequence

@@ -21,7 +21,7 @@ import numpy as np
 
 from codesign.tasks import get_task
 from sim.engine import Trajectory
-from sim.rrlog import read_points
+from sim.rerun_truss import read_points
 from sim.truss import load_truss
 
 BIN = Path(sys.executable).parent

@@ -13,7 +13,7 @@ same seed gives the same design on any machine, under any load, with any worker 
 best it has.
 
 The objective of a design on a task is the worst over the run's worlds, and a fall in any
-world is a fall (`codesign.evaluate.worst_over_worlds`).
+world is a fall (`codesign.rollouts.worst_over_worlds`).
 
 Refinement (`refine_front`), after the GA:
 - candidates: the front's best design on each task, then the pick rule's first picks;
@@ -40,11 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
-from codesign.evaluate import EvalConfig, replay
 from codesign.ga import GA, GAConfig, front_of, pick, pick_order
 from codesign.gene import Gene, GeneSpec
+from codesign.half_graph import half_graph
 from codesign.refine import refine_sequences, screen_held
-from codesign.symmetry import half_graph
+from codesign.rollouts import EvalConfig, replay
 from codesign.tasks import fell, get_task, show_objective
 from codesign.worlds import draw_worlds
 from export.design_files import (
@@ -522,7 +522,7 @@ def write_rrd(path: Path, truss: Truss, history: Path, cmap, trajs: dict) -> Non
             rec.log(f"objectives/{t}/best", rr.Scalars(s["best"]))
             rec.log(f"objectives/{t}/median", rr.Scalars(s["median"]))
     try:
-        from sim.rrlog import log_ground, log_trajectory
+        from sim.rerun_truss import log_ground, log_trajectory
     except ImportError:
         log_trajectory = None
     if log_trajectory is not None:

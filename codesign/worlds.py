@@ -6,7 +6,7 @@ One family serves the search, training and evaluation: `Randomization` holds the
 `truss-codesign evaluate` and the search's robust objectives use: random yaw and offset,
 friction +-30 %, actuator speed +-20 %. `draw_worlds` gives a search its fixed set of them.
 
-No gymnasium here: the search (`codesign.evaluate`) runs without the train extra.
+No gymnasium here: the search (`codesign.rollouts`) runs without the train extra.
 """
 
 from __future__ import annotations

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.buildable import channel_problems
 from sim.jsonio import FileFormatError, atomic_write_json, canonical_hash, check_format, read_json
-from sim.symmetry import channel_problems
 from sim.truss import Truss, load_truss, save_truss
 
 CHANNELS_FORMAT = "truss-channels/1"

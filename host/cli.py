@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     import numpy as np
 
     from host.link import DeviceLink
-    from host.rrlog import RunRecorder
+    from host.run_recording import RunRecorder
     from host.twin import PlantLink
     from sim.truss import Truss
 
@@ -282,7 +282,7 @@ def recorder_for(
     """A RunRecorder when --rrd or --spawn was given."""
     if not (rrd or spawn):
         return None
-    from host.rrlog import RunRecorder
+    from host.run_recording import RunRecorder
 
     return RunRecorder(truss, channels, rrd, spawn)
 

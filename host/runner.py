@@ -21,7 +21,7 @@ from host import protocol as P
 from host.device import NoReplyError
 from host.link import DeviceFaulted, DeviceLink
 from host.plant import valves_to_mask
-from host.rrlog import RunRecorder
+from host.run_recording import RunRecorder
 from host.twin import PlantLink, PlantObserver, Twin
 from sim.motion import motion
 

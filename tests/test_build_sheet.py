@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.rrlog import CHANNEL_COLORS, PASSIVE_COLOR
+from sim.rerun_truss import CHANNEL_COLORS, PASSIVE_COLOR
 
 DESIGN = Path("examples/table_design")
 TRUSS_DOC = json.loads(Path("examples/table.json").read_text())

@@ -28,10 +28,10 @@ from codesign.cluster import (  # noqa: E402
     WorkerMismatch,
     parse_scheduler,
 )
-from codesign.evaluate import EvalConfig, Evaluator  # noqa: E402
 from codesign.ga import GA  # noqa: E402
 from codesign.gene import Gene, GeneSpec, random_gene  # noqa: E402
-from codesign.symmetry import half_graph  # noqa: E402
+from codesign.half_graph import half_graph  # noqa: E402
+from codesign.rollouts import EvalConfig, Evaluator  # noqa: E402
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task  # noqa: E402
 from sim.truss import load_truss  # noqa: E402
 

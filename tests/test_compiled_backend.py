@@ -9,7 +9,7 @@ import threading
 import numpy as np
 import pytest
 
-from codesign.evaluate import replay
+from codesign.rollouts import replay
 from export.design_files import load_channels, load_sequences
 from sim.engine import SimulationError, Simulator, Variation, settled_start
 from sim.truss import load_truss, truss_from_dict

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from codesign.gene import grow_channels
-from codesign.symmetry import half_graph
+from codesign.half_graph import half_graph
 from export.design_files import (
     CHANNELS_FORMAT,
     Sequence,

@@ -204,7 +204,7 @@ def test_vec_env_state_round_trip_continues_exactly() -> None:
 
 def test_measures_read_the_same_frames_as_the_ga_at_any_control_period() -> None:
     from codesign.env import MEASURE_EVERY_S
-    from codesign.evaluate import RECORD_EVERY_S
+    from codesign.rollouts import RECORD_EVERY_S
 
     assert MEASURE_EVERY_S == RECORD_EVERY_S
     lower = get_task("lower")

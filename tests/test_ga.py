@@ -10,13 +10,13 @@ import pytest
 from click.testing import CliRunner
 
 from codesign.commands import evolve as evolve_cmd
-from codesign.evaluate import EvalConfig, Evaluator
 from codesign.ga import GA, GAConfig, pick, pick_order
 from codesign.gene import Gene, GeneSpec
+from codesign.rollouts import EvalConfig, Evaluator
 from codesign.search import format_measures
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task
 from export.design_files import load_channels, load_sequences
-from sim.symmetry import channel_problems
+from sim.buildable import channel_problems
 from sim.truss import load_truss
 
 SMALL_PATH = "examples/small.json"
@@ -320,7 +320,7 @@ def test_evolve_end_to_end_and_resume(tmp_path: Path) -> None:
     pareto = json.loads((out / "pareto.json").read_text())
     assert pareto["format"] == "truss-pareto/1" and pareto["members"]
     assert set(pareto["members"][pareto["chosen"]]["objectives"]) == set(TASK_NAMES)
-    from sim.rrlog import summarize_rrd
+    from sim.rerun_truss import summarize_rrd
 
     rrd = summarize_rrd(out / "evolve.rrd")
     assert rrd["/objectives/_ga_turn/best"]["rows"] == 3  # its specialist generation too

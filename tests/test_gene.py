@@ -16,8 +16,8 @@ from codesign.gene import (
     mutate_channels,
     random_gene,
 )
-from codesign.symmetry import half_graph
-from sim.symmetry import channel_pieces, channel_problems
+from codesign.half_graph import half_graph
+from sim.buildable import channel_pieces, channel_problems
 from sim.truss import load_truss
 
 TRUSSES = {n: load_truss(f"examples/{n}.json") for n in ("table", "small")}

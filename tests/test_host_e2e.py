@@ -28,7 +28,7 @@ from host_helpers import (
     step_masks,
 )
 
-from sim.rrlog import summarize_rrd
+from sim.rerun_truss import summarize_rrd
 
 SPEED = "5"  # the plant then needs about a fifth of a core
 # A faulty wire's per-byte loss and bit-flip rates. A HELLO exchange is 27 bytes: measured
@@ -623,7 +623,7 @@ def test_host_imports_without_torch_or_codesign():
         "import sys\n"
         "sys.modules['torch'] = None\n"
         "sys.modules['codesign'] = None\n"
-        "import host.cli, host.link, host.runner, host.twin, host.rrlog, host.sil, host.designs\n"
+        "import host.cli, host.link, host.runner, host.twin, host.run_recording, host.sil, host.designs\n"
         "import export.policy, export.design_files\n"
         "host.cli.cli.main(['--help'], standalone_mode=False)\n"
         "bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'codesign', 'gymnasium')"
@@ -749,7 +749,7 @@ def test_printed_travel_and_heading_are_the_tasks_measures(sil_factory, tmp_path
     the poses it recorded (sim.motion for both), not a centroid of its own."""
     from codesign.tasks import get_task
     from sim.engine import Trajectory
-    from sim.rrlog import read_points
+    from sim.rerun_truss import read_points
     from sim.truss import load_truss
 
     sock = str(tmp_path / "plant.sock")

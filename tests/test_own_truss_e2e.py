@@ -17,7 +17,7 @@ from codesign.pipeline import Budget, run_pipeline
 from export.design_files import load_channels
 from export.policy import load_policy
 from sim.motion import motion
-from sim.rrlog import read_points
+from sim.rerun_truss import read_points
 from sim.truss import load_truss
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,7 @@ import pytest
 
 from codesign.pipeline import TINY, build_sheet_dir, format_rows, run_pipeline
 from export.design_files import load_channels, load_sequences
-from sim.rrlog import summarize_rrd
+from sim.rerun_truss import summarize_rrd
 from sim.truss import load_truss
 
 TRUSS = "examples/small.json"

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codesign.evaluate import EvalConfig, Evaluator, evaluate_batch
 from codesign.ga import GA, GAConfig, Pool
 from codesign.gene import Gene, GeneSpec, random_gene
+from codesign.half_graph import half_graph
+from codesign.rollouts import EvalConfig, Evaluator, evaluate_batch
 from codesign.search import Counting, SearchConfig, Stops, refine_front, run_search
-from codesign.symmetry import half_graph
 from codesign.tasks import TASKS, get_task, register_task, turn_task
 from codesign.worlds import NOMINAL, draw_worlds
 from sim.truss import load_truss
@@ -286,7 +286,7 @@ def test_resume_after_the_budget_ran_out_changes_nothing(tmp_path: Path) -> None
 
 
 def test_the_nominal_replay_equals_what_the_search_saw_in_the_nominal_world() -> None:
-    from codesign.evaluate import replay
+    from codesign.rollouts import replay
     from codesign.search import design_files
 
     rng = np.random.default_rng(4)
@@ -300,8 +300,8 @@ def test_the_nominal_replay_equals_what_the_search_saw_in_the_nominal_world() ->
 
 
 def test_held_out_worlds_are_evaluates_and_the_nominal_one_is_the_replay() -> None:
-    from codesign.evaluate import replay
     from codesign.heldout import held_out, held_out_worlds
+    from codesign.rollouts import replay
     from codesign.search import design_files
     from codesign.worlds import EVALUATION_RANGES, draw_episode
 

@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from sim.rrlog import summarize_rrd
+from sim.rerun_truss import summarize_rrd
 
 
 def test_simulate_writes_npz_and_recording(tmp_path):
@@ -65,7 +65,7 @@ def test_simulate_rejects_bad_pattern():
 
 
 def test_recorded_joints_read_back_match_the_trajectory(tmp_path):
-    from sim.rrlog import read_points
+    from sim.rerun_truss import read_points
 
     npz, rrd = tmp_path / "traj.npz", tmp_path / "traj.rrd"
     subprocess.run(

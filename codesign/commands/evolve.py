@@ -22,7 +22,7 @@ from pathlib import Path
 import click
 
 from codesign.cluster import ClusterLost, open_evaluator, parse_scheduler
-from codesign.evaluate import DEFAULT_CHUNK_SIZE
+from codesign.rollouts import DEFAULT_CHUNK_SIZE
 from codesign.search import SearchConfig, format_measures, run_search
 from sim.truss import load_truss
 

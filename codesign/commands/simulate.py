@@ -132,14 +132,14 @@ def simulate(
         pat = parse_pattern(pattern, truss.n_channels)
     seconds = seconds or 12.0
     if sample_seconds is None:
-        from codesign.evaluate import RECORD_EVERY_S
+        from codesign.rollouts import RECORD_EVERY_S
 
         sample_seconds = RECORD_EVERY_S if task else 0.1
     sim = Simulator(truss, channels[None], contraction=contraction)
     if contraction is None:
         sim.reset(settled_start(truss))
     else:
-        from codesign.evaluate import start_pose
+        from codesign.rollouts import start_pose
 
         sim.reset(start_pose(truss, sim, contraction))
     traj = rollout(sim, pat[None], seconds, step_seconds, record_every_s=sample_seconds)
@@ -147,7 +147,7 @@ def simulate(
     if out:
         save_npz(out, times=traj.times, positions=pos)
     if rrd:
-        from sim.rrlog import log_ground, log_trajectory, open_recording
+        from sim.rerun_truss import log_ground, log_trajectory, open_recording
 
         rec = open_recording("truss-simulate", rrd)
         log_ground(rec)

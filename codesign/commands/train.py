@@ -316,7 +316,7 @@ def _write_rrd(
     """Learning curve on the `update` timeline, evaluation rollouts in 3D on `sim_time`."""
     import rerun as rr
 
-    from sim.rrlog import log_ground, log_trajectory, open_recording
+    from sim.rerun_truss import log_ground, log_trajectory, open_recording
 
     rec = open_recording("truss-train", path)
     for row in curve:

@@ -11,7 +11,7 @@ import numpy as np
 import rerun as rr
 
 from host.plant import mask_to_valves
-from sim.rrlog import log_ground, log_truss, open_recording
+from sim.rerun_truss import log_ground, log_truss, open_recording
 from sim.truss import Truss
 
 PLANT_OFFSET_M = np.array([0.0, 0.6, 0.0])  # the plant is drawn beside the twin, not on it

@@ -18,10 +18,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from sim.symmetry import beam_mirror, node_mirror, reflect
+from sim.mirror import beam_mirror, node_mirror
 from sim.truss import Truss
-
-__all__ = ["HalfGraph", "half_graph", "node_mirror", "beam_mirror", "reflect"]
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,4 +1,4 @@
-"""Mirror maps of a truss and the buildability rules of a channel map (numpy only).
+"""The buildability rules of a channel map (numpy only).
 
 A channel map gives every beam an air channel (-1 for passive beams, which carry no air). It
 is buildable when
@@ -6,10 +6,11 @@ is buildable when
 - connected: the beams of each channel form one connected piece through shared joints
   (air reaches a beam only through a joint of another beam of its channel); an unused
   channel is allowed here (its valve does nothing), the GA itself never empties one;
-- mirror-symmetric (when the truss has a mirror plane): beam e in channel c implies its mirror
-  beam in channel `channel_mirror[c]`. A self-mirrored beam (lying in the plane, or crossing
-  it with mirrored ends) is its own mirror, so it can only be in a self-mirrored channel, and
-  a channel of a mirror pair never holds a beam together with that beam's mirror.
+- mirror-symmetric (when the truss has a mirror plane, `sim.mirror`): beam e in channel c
+  implies its mirror beam in channel `channel_mirror[c]`. A self-mirrored beam (lying in the
+  plane, or crossing it with mirrored ends) is its own mirror, so it can only be in a
+  self-mirrored channel, and a channel of a mirror pair never holds a beam together with that
+  beam's mirror.
 
 These rules live in `sim` so the file loaders in `export/` and the host can check a map
 without importing the co-design package.
@@ -17,90 +18,14 @@ without importing the co-design package.
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 
+from sim.mirror import beam_mirror
 from sim.truss import Truss
-
-
-class SymmetryError(ValueError):
-    """The truss says it is mirror-symmetric but its joints or beams do not mirror."""
 
 
 class ChannelMapError(ValueError):
     """A channel assignment is not buildable; the message names the beam or channel."""
-
-
-def reflect(truss: Truss, points: np.ndarray) -> np.ndarray:
-    """Mirror images of points (..., 3) through the truss's mirror plane."""
-    s = truss.symmetry
-    if s is None:
-        return np.asarray(points, dtype=np.float64).copy()
-    n = np.asarray(s.plane_normal)
-    p = np.asarray(points, dtype=np.float64)
-    dist = p @ n - s.plane_offset_m
-    return p - 2.0 * dist[..., None] * n
-
-
-def _node_mirror(truss: Truss) -> np.ndarray:
-    if truss.symmetry is None:
-        return np.arange(truss.n_nodes)
-    img = reflect(truss, truss.nodes)
-    d = np.linalg.norm(img[:, None, :] - truss.nodes[None, :, :], axis=-1)
-    m = d.argmin(axis=1)
-    tol = truss.symmetry.tolerance_m
-    bad = np.flatnonzero(d[np.arange(truss.n_nodes), m] > tol)
-    if len(bad):
-        i = int(bad[0])
-        raise SymmetryError(
-            f"truss {truss.name!r} says it is mirror-symmetric, but node {i} at "
-            f"{truss.nodes[i].round(4).tolist()} has no mirror node within {tol:g} m "
-            f"(nearest: node {m[i]}, {d[i, m[i]]:.4f} m away)"
-        )
-    if not (m[m] == np.arange(truss.n_nodes)).all():
-        i = int(np.flatnonzero(m[m] != np.arange(truss.n_nodes))[0])
-        raise SymmetryError(f"node mirror is not one-to-one around node {i} (tolerance too big?)")
-    return m
-
-
-def _beam_mirror(truss: Truss, nm: np.ndarray) -> np.ndarray:
-    key = {(min(a, b), max(a, b)): k for k, (a, b) in enumerate(truss.beams.tolist())}
-    out = np.empty(truss.n_beams, dtype=np.int64)
-    for k, (a, b) in enumerate(truss.beams.tolist()):
-        ma, mb = int(nm[a]), int(nm[b])
-        j = key.get((min(ma, mb), max(ma, mb)))
-        if j is None:
-            raise SymmetryError(
-                f"truss {truss.name!r} says it is mirror-symmetric, but beam {k} (nodes {a}-{b}) "
-                f"has no mirror beam (nodes {ma}-{mb} are not joined)"
-            )
-        if truss.passive[k] != truss.passive[j]:
-            raise SymmetryError(
-                f"beam {k} is {'passive' if truss.passive[k] else 'active'} but "
-                f"its mirror beam {j} is not"
-            )
-        out[k] = j
-    return out
-
-
-@lru_cache(maxsize=32)
-def _mirrors(truss: Truss) -> tuple[np.ndarray, np.ndarray]:
-    nm = _node_mirror(truss)
-    bm = _beam_mirror(truss, nm)
-    nm.setflags(write=False)
-    bm.setflags(write=False)
-    return nm, bm
-
-
-def node_mirror(truss: Truss) -> np.ndarray:
-    """Node -> its mirror node (identity without a mirror plane); raises SymmetryError."""
-    return _mirrors(truss)[0]
-
-
-def beam_mirror(truss: Truss) -> np.ndarray:
-    """Beam -> its mirror beam (identity without a mirror plane); raises SymmetryError."""
-    return _mirrors(truss)[1]
 
 
 def channel_pieces(truss: Truss, channels: np.ndarray, channel: int) -> list[np.ndarray]:

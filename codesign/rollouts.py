@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from codesign.gene import Gene
-from codesign.symmetry import half_graph
+from codesign.half_graph import half_graph
 from codesign.tasks import Task, get_task
 from codesign.worlds import NOMINAL, EpisodeDraw, place
 from sim import compiled
