@@ -41,7 +41,7 @@ def parse_board(text: str | None) -> np.ndarray | None:
 def build_sheet_cmd(design_dir, out, truss_path, board) -> None:
     """Write the build sheet of DIR's channel map: joints with their ports in order, the air
     paths inside each joint, valve wiring and tubes, parts list."""
-    from codesign.build_sheet import write_build_sheet
+    from codesign.build_sheet_files import write_build_sheet
 
     sheet, paths = write_build_sheet(design_dir, out, truss_path, parse_board(board))
     tube = next(p for p in sheet.parts if p.part == "tube")
