@@ -46,9 +46,8 @@ def main(argv: list[str]) -> int:
         turn = dataclasses.replace(turn, score=lambda m: raw_t(m) - tc(m))
     register_task(fwd, replace=True)
     register_task(turn, replace=True)
-    from codesign.cli import _register, cli
+    from codesign.cli import cli
 
-    _register()
     cli.main(["evolve", "examples/table.json", "--out", argv[1], *argv[2:]], standalone_mode=True)
     return 0
 

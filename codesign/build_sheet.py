@@ -35,13 +35,14 @@ import numpy as np
 
 from codesign.tasks import body_nodes
 from export.design_files import ChannelMap
+from sim.errors import TrussError
 from sim.rerun_truss import CHANNEL_COLORS, PASSIVE_COLOR
 from sim.truss import Truss, valve_pins
 
 ANGLE_DECIMALS = 1  # port-order angles are rounded to 0.1 deg
 
 
-class BuildSheetError(ValueError):
+class BuildSheetError(TrussError, ValueError):
     """A design that cannot be built as its files say; the message names the joint or channel."""
 
 

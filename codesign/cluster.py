@@ -46,6 +46,7 @@ from codesign.rollouts import (
 )
 from codesign.tasks import Task, get_task
 from sim import compiled
+from sim.errors import SettingError, TrussError
 from sim.truss import Truss, truss_from_dict, truss_to_dict
 
 PACKAGE = "truss-toolkit"
@@ -55,7 +56,7 @@ POLL_S = 0.25  # how often a waiting evaluation checks that the scheduler is sti
 RESCATTERS = 3  # times an evaluation scatters the run's context again when it was lost
 
 
-class ClusterError(OSError):
+class ClusterError(TrussError, OSError):
     """The cluster cannot run this evaluation (the message is one line for the user)."""
 
 
@@ -84,20 +85,20 @@ class Scheduler:
 
 
 def parse_scheduler(text: str) -> Scheduler:
-    """`tcp://HOST:PORT` (or `tls://HOST:PORT`) or `local:N`; ValueError otherwise."""
+    """`tcp://HOST:PORT` (or `tls://HOST:PORT`) or `local:N`; SettingError otherwise."""
     t = text.strip()
     usage = f"--scheduler {text!r}: expected tcp://HOST:PORT of a Dask scheduler or local:N"
     if t.startswith("local:"):
         n = t[len("local:") :]
         if not n.isdigit() or int(n) < 1:
-            raise ValueError(f"{usage} (N >= 1 worker processes)")
+            raise SettingError(f"{usage} (N >= 1 worker processes)")
         return Scheduler(None, int(n))
     scheme, sep, rest = t.partition("://")
     host, colon, port = rest.rpartition(":")
     if sep and scheme in ("tcp", "tls") and colon and host and port.isdigit():
         if 0 < int(port) < 65536:
             return Scheduler(t)
-    raise ValueError(usage)
+    raise SettingError(usage)
 
 
 def _distributed():

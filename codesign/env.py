@@ -45,6 +45,7 @@ from codesign.worlds import (
     place,
 )
 from sim.engine import Simulator, Trajectory, Variation, settled_start
+from sim.errors import SettingError
 from sim.observation import build_observation, decode_actions, observation_size
 from sim.truss import Truss
 
@@ -95,7 +96,7 @@ class TrussBatch:
         record_every_s: float | None = None,
     ) -> None:
         if config.reward not in REWARDS:
-            raise ValueError(f"reward must be one of {REWARDS}, got {config.reward!r}")
+            raise SettingError(f"reward must be one of {REWARDS}, got {config.reward!r}")
         config.ranges.validate()
         self.truss, self.task, self.config, self.num = truss, task, config, num
         self.channels = np.broadcast_to(np.asarray(channels, dtype=np.int64), (num, truss.n_beams))

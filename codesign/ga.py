@@ -45,6 +45,8 @@ import numpy as np
 from codesign import nsga2
 from codesign.gene import Gene, GeneSpec, crossover, hold_postures, mutate, random_gene
 from codesign.half_graph import half_graph
+from sim.errors import SettingError
+from sim.jsonio import FileFormatError
 from sim.truss import Truss
 
 CHECKPOINT_FORMAT = "truss-evolve-checkpoint/2"
@@ -419,14 +421,14 @@ class GA:
     def load_state(self, d: dict) -> None:
         """Restore a checkpoint made by `state()` of a run with the same truss and settings."""
         if d.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(
+            raise FileFormatError(
                 f"checkpoint: format {d.get('format')!r}, expected {CHECKPOINT_FORMAT!r}"
             )
         if d["truss_hash"] != self.truss.hash:
-            raise ValueError("checkpoint: made for another truss")
+            raise FileFormatError("checkpoint: made for another truss")
         mine = {**asdict(self.spec), "tasks": list(self.spec.tasks)}
         if d["spec"] != mine or d["seed"] != self.seed:
-            raise ValueError(
+            raise FileFormatError(
                 "checkpoint: made with other tasks, sequence length or seed "
                 f"({d['spec']}, seed {d['seed']}); rerun without --resume or match them"
             )
@@ -434,7 +436,7 @@ class GA:
         cfg = {k: v for k, v in saved.items() if k != "generations"}
         now = {k: v for k, v in asdict(self.cfg).items() if k != "generations"}
         if cfg != now:
-            raise ValueError(f"checkpoint: made with other GA settings {cfg}")
+            raise FileFormatError(f"checkpoint: made with other GA settings {cfg}")
         k = len(self.spec.tasks)
         self.generation = int(d["generation"])
         self.evaluations = int(d["evaluations"])
@@ -521,8 +523,8 @@ def pick_order(
     elif rule.startswith("best:"):
         t = rule.split(":", 1)[1]
         if t not in tasks:
-            raise ValueError(f"--pick {rule}: task {t!r} is not one of {', '.join(tasks)}")
+            raise SettingError(f"--pick {rule}: task {t!r} is not one of {', '.join(tasks)}")
         order = np.lexsort((np.arange(len(F)), worst, -F[:, tasks.index(t)]))
     else:
-        raise ValueError(f"unknown pick rule {rule!r} (use worst-rank, rank-sum or best:TASK)")
+        raise SettingError(f"unknown pick rule {rule!r} (use worst-rank, rank-sum or best:TASK)")
     return np.concatenate([order[meets[order]], order[~meets[order]]])

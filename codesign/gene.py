@@ -40,9 +40,10 @@ import numpy as np
 
 from codesign.half_graph import HalfGraph
 from sim.buildable import channel_pieces
+from sim.errors import TrussError
 
 
-class GrowthError(ValueError):
+class GrowthError(TrussError, ValueError):
     """Channel growing could not assign every beam: the truss file leaves no buildable
     layout (a user's mistake, which `truss-codesign check` names, not a program error)."""
 

@@ -32,6 +32,7 @@ from codesign.tasks import Task, get_task
 from codesign.worlds import NOMINAL, EpisodeDraw, place
 from sim import compiled
 from sim.engine import Simulator, Trajectory, Variation, rollout, settled_start, warm_up
+from sim.errors import SettingError
 from sim.truss import Truss
 
 Request = tuple[list[Gene], np.random.SeedSequence, "tuple[str, ...] | None"]
@@ -224,7 +225,7 @@ class Evaluator:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
     ) -> None:
         if int(chunk_size) < 1:
-            raise ValueError(f"chunk size {chunk_size}: at least 1")
+            raise SettingError(f"chunk size {chunk_size}: at least 1")
         self.truss = truss
         self.cfg = cfg
         self.chunk_size = int(chunk_size)

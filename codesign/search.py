@@ -54,7 +54,8 @@ from export.design_files import (
     save_design_truss,
     save_sequences,
 )
-from sim.jsonio import atomic_write_json, read_json
+from sim.errors import SettingError
+from sim.jsonio import FileFormatError, atomic_write_json, read_json
 from sim.truss import Truss
 
 PARETO_FORMAT = "truss-pareto/1"
@@ -110,11 +111,11 @@ class SearchConfig:
     """Safety stop in wall minutes (0 = none); a run it cuts says so."""
 
     def validate(self) -> None:
-        """Raise ValueError naming the first setting out of range."""
+        """Raise SettingError naming the first setting out of range."""
         for t in self.tasks:
             get_task(t)
         if not self.tasks:
-            raise ValueError("tasks: at least one")
+            raise SettingError("tasks: at least one")
         checks = [
             ("population", self.population >= 4, "at least 4"),
             ("generations", self.generations is None or self.generations >= 1, "at least 1"),
@@ -128,7 +129,7 @@ class SearchConfig:
         ]
         for name, ok, want in checks:
             if not ok:
-                raise ValueError(f"{name}: {getattr(self, name, None)!r}, {want}")
+                raise SettingError(f"{name}: {getattr(self, name, None)!r}, {want}")
         pick(np.zeros((1, len(self.tasks))), self.tasks, self.rule)  # a bad rule, before work
 
     def schedule(self) -> tuple[int, int]:
@@ -435,7 +436,7 @@ def load_checkpoint(ga: GA, cfg: SearchConfig, out: Path) -> None:
     ckpt = out / "checkpoint.json"
     d = read_json(ckpt)
     if d.get("search", cfg.checked()) != cfg.checked():
-        raise ValueError(
+        raise FileFormatError(
             f"{ckpt}: made with other search settings {d['search']}; rerun "
             "without --resume or match them"
         )

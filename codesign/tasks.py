@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sim.engine import Trajectory, settled_start
+from sim.errors import SettingError
 from sim.motion import body_nodes, headings_deg, travel_m
 from sim.truss import Truss
 
@@ -215,7 +216,7 @@ def register_task(task: Task, replace: bool = False) -> Task:
 def get_task(name: str) -> Task:
     """Look a task up by name, with an error listing the known ones."""
     if name not in TASKS:
-        raise ValueError(f"unknown task {name!r} (known: {', '.join(sorted(TASKS))})")
+        raise SettingError(f"unknown task {name!r} (known: {', '.join(sorted(TASKS))})")
     return TASKS[name]
 
 

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from export.design_files import ChannelMap, channels_from_dict
+from sim.errors import TrussError
 from sim.jsonio import FileFormatError
 from sim.observation import (
     ACTION_ENCODING,
@@ -70,7 +71,7 @@ class PolicyFormatError(FileFormatError):
     """A policy file is unusable; the message says which file and why."""
 
 
-class DeviceMismatchError(ValueError):
+class DeviceMismatchError(TrussError, ValueError):
     """The policy was made for a device with another number of channels."""
 
 

@@ -1,8 +1,9 @@
 """`truss-host`: run policies and sequences on the valve board or the SIL emulator.
 
 Commands: `sil` (the emulator), `run` (closed loop with an ONNX policy), `play` (open-loop
-sequence), `info`, `valves`, `monitor`. Errors print as one line `error: ...`, exit code 1.
-Imports only sim, export's loaders, numpy, pyserial, onnxruntime, rerun and click.
+sequence), `info`, `valves`, `monitor`. Errors print as one line `error: ...`, exit code 1
+(`sim.cli_errors.run_cli`). Imports only sim, export's loaders, numpy, pyserial, onnxruntime,
+rerun and click.
 """
 
 from __future__ import annotations
@@ -13,8 +14,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from host.device import DeviceError
-from sim.jsonio import FileFormatError
+from sim.cli_errors import UserError, run_cli
 
 if TYPE_CHECKING:
     import numpy as np
@@ -23,33 +23,6 @@ if TYPE_CHECKING:
     from host.run_recording import RunRecorder
     from host.twin import PlantLink
     from sim.truss import Truss
-
-
-class UserError(click.ClickException):
-    """An error the user can act on; printed as one line."""
-
-
-def run_cli(group: click.Group) -> None:
-    """Run a click group, printing known errors as `error: ...` with exit code 1."""
-    from host.link import Terminated
-
-    try:
-        group.main(standalone_mode=False)
-    except click.exceptions.Abort:
-        click.echo("stopped by Ctrl-C", err=True)
-        sys.exit(130)
-    except Terminated as e:
-        click.echo(f"stopped by {e}", err=True)
-        sys.exit(143 if str(e) == "SIGTERM" else 129)
-    except click.UsageError as e:
-        e.show()
-        sys.exit(e.exit_code)
-    except click.ClickException as e:
-        click.echo(f"error: {e.format_message()}", err=True)
-        sys.exit(1)
-    except (DeviceError, FileFormatError, ValueError, OSError, RuntimeError) as e:
-        click.echo(f"error: {e}", err=True)
-        sys.exit(1)
 
 
 def parse_mask(text: str) -> int:
@@ -555,8 +528,15 @@ def monitor(port: str, reconnect: float, interval: float, count: int | None) -> 
 
 
 def main() -> None:
-    """Entry point of `truss-host`."""
-    run_cli(cli)
+    """Entry point of `truss-host`: our errors as one line (`sim.cli_errors.run_cli`), SIGTERM and
+    SIGHUP (`host.link.Terminated`, raised inside `vent_on_exit`) as `stopped by SIGTERM`."""
+    from host.link import Terminated
+
+    try:
+        run_cli(cli, aborted="stopped by Ctrl-C")
+    except Terminated as e:
+        click.echo(f"stopped by {e}", err=True)
+        sys.exit(143 if str(e) == "SIGTERM" else 129)
 
 
 if __name__ == "__main__":

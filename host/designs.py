@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from host.plant import default_channels
+from sim.errors import TrussError
 from sim.truss import Truss
 
 
@@ -36,7 +37,7 @@ def plant_design(
     if policy_path:
         pol = load_policy_file(policy_path)
         if pol.truss.hash != truss.hash:
-            raise ValueError(
+            raise PlantMismatchError(
                 f"{policy_path}: the policy was made for truss {pol.truss.name!r} "
                 f"(hash {pol.truss.hash}), not {truss.name!r} (hash {truss.hash})"
             )
@@ -44,8 +45,9 @@ def plant_design(
     return default_channels(truss), None
 
 
-class PlantMismatchError(ValueError):
-    """The emulator's plant is another truss, channel map or speed than the run needs."""
+class PlantMismatchError(TrussError, ValueError):
+    """The emulator's plant is another truss, channel map or speed than the run needs, or a
+    policy was made for another truss than the plant's."""
 
 
 def check_plant(

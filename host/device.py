@@ -20,13 +20,14 @@ from typing import TypeVar
 import serial
 
 from host import protocol as P
+from sim.errors import SettingError, TrussError
 
 M = TypeVar("M", bound=P.Message)
 
 DEFAULT_BAUD = 115200
 
 
-class DeviceError(Exception):
+class DeviceError(TrussError):
     """Talking to the valve board failed."""
 
 
@@ -159,7 +160,7 @@ class DeviceClient:
     def set_valves(self, mask: int) -> P.Ack:
         """Absolute valve state: bit i opens channel i. Returns the ack (mask as driven)."""
         if not 0 <= mask <= 0xFF:
-            raise ValueError(f"valve mask {mask} is outside 0..0xFF")
+            raise SettingError(f"valve mask {mask} is outside 0..0xFF")
         return self.request(P.SetValves(mask), P.Ack)
 
     def status(self) -> P.StatusInfo:
@@ -167,7 +168,7 @@ class DeviceClient:
 
     def config(self, deadman_ms: int) -> P.Ack:
         if not P.DEADMAN_MIN_MS <= deadman_ms <= P.DEADMAN_MAX_MS:
-            raise ValueError(
+            raise SettingError(
                 f"deadman {deadman_ms} ms is outside {P.DEADMAN_MIN_MS}..{P.DEADMAN_MAX_MS} ms"
             )
         return self.request(P.Config(deadman_ms), P.Ack)

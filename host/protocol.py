@@ -18,6 +18,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
+from sim.errors import TrussError
+
 DESCRIPTION_PATH = Path(__file__).with_name("protocol.json")
 DESCRIPTION_FORMAT = "truss-protocol-description/1"
 HEADER_LEN = 3  # version, seq, type
@@ -265,7 +267,7 @@ E_BAD_MAGIC = DESCRIPTION.value("error_codes", "bad_magic")
 ERROR_CODES = {code: name for name, code in DESCRIPTION.error_codes.items()}
 
 
-class ProtocolError(Exception):
+class ProtocolError(TrussError):
     """Bytes that are not a valid frame, or a frame that is not a valid message."""
 
 

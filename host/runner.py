@@ -23,6 +23,7 @@ from host.link import DeviceFaulted, DeviceLink
 from host.plant import valves_to_mask
 from host.run_recording import RunRecorder
 from host.twin import PlantLink, PlantObserver, Twin
+from sim.errors import SettingError
 from sim.motion import motion
 
 
@@ -125,7 +126,7 @@ class Loop:
         status: StatusLine | None = None,
     ) -> None:
         if speed <= 0:
-            raise ValueError(f"speed must be positive, got {speed}")
+            raise SettingError(f"speed must be positive, got {speed}")
         self.link = link
         self.twin = twin
         self.period_s = period_s
@@ -272,12 +273,12 @@ def run_policy(
     n = steps if steps is not None else n_episode
     if observer == "plant":
         if plant is None:
-            raise ValueError("--observer plant needs the SIL emulator's --link socket")
+            raise SettingError("--observer plant needs the SIL emulator's --link socket")
         source: PlantObserver | None = PlantObserver(truss, plant)
     elif observer == "twin":
         source = None
     else:
-        raise ValueError(f"observer must be 'twin' or 'plant', got {observer!r}")
+        raise SettingError(f"observer must be 'twin' or 'plant', got {observer!r}")
     loop = Loop(link, twin, period, speed, recorder, plant, status)
     for k in range(n):
         started = time.perf_counter()

@@ -64,6 +64,7 @@ import numpy as np
 from host.plant import Plant
 from host.protocol import RESET_CAUSES
 from host.sil_core import RESET_EXTERNAL, RESET_POWER_ON, RESET_WATCHDOG, DeviceCore
+from sim.errors import TrussError
 
 STATE_FORMAT = "truss-sil-state/1"
 INFO_FORMAT = "truss-sil-info/1"
@@ -83,7 +84,7 @@ def port_socket(port: str) -> Path:
     return Path(tempfile.gettempdir()) / f"truss-sil-{name}.sock"
 
 
-class EmulatorError(RuntimeError):
+class EmulatorError(TrussError, RuntimeError):
     """The emulator cannot start or its firmware harness failed."""
 
 

@@ -14,6 +14,7 @@ import socket
 import numpy as np
 
 from host.plant import mask_to_valves, settled_simulator
+from sim.errors import TrussError
 from sim.observation import build_observation
 from sim.truss import Truss
 
@@ -61,7 +62,7 @@ def observe(
     )[0]
 
 
-class PlantLinkError(RuntimeError):
+class PlantLinkError(TrussError, RuntimeError):
     """The SIL emulator's side channel cannot be reached or answered nonsense."""
 
 

@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from sim.errors import TrussError
 from sim.mirror import beam_mirror
 from sim.truss import Truss
 
 
-class ChannelMapError(ValueError):
+class ChannelMapError(TrussError, ValueError):
     """A channel assignment is not buildable; the message names the beam or channel."""
 
 

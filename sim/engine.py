@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import compiled
+from sim.errors import TrussError
 from sim.physics import Physics, default_time_step, node_masses, stable_time_step
 from sim.truss import Truss, truss_from_dict
 
@@ -39,7 +40,7 @@ _NO_FORCE = np.zeros((1, 1, 1))  # the kernel's external-force argument when the
 BACKENDS = ("compiled", "numpy")
 
 
-class SimulationError(ValueError):
+class SimulationError(TrussError, ValueError):
     """Bad arguments to the simulator (shapes, channels, a time step beyond the stable bound)."""
 
 

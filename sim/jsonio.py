@@ -9,8 +9,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from sim.errors import TrussError
 
-class FileFormatError(ValueError):
+
+class FileFormatError(TrussError, ValueError):
     """A file is malformed; the message names the file and the broken part."""
 
 

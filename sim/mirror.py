@@ -10,10 +10,11 @@ from functools import lru_cache
 
 import numpy as np
 
+from sim.errors import TrussError
 from sim.truss import Truss
 
 
-class SymmetryError(ValueError):
+class SymmetryError(TrussError, ValueError):
     """The truss says it is mirror-symmetric but its joints or beams do not mirror."""
 
 

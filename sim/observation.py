@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from sim.errors import TrussError
 from sim.truss import Truss
 
 OBS_FORMAT = "truss-obs/1"
@@ -42,7 +43,7 @@ ACTION_ENCODING = "discrete-bits"
 BIT_ORDER = "bit i of the action integer is channel i (least significant bit = channel 0)"
 
 
-class ObservationError(ValueError):
+class ObservationError(TrussError, ValueError):
     """Arrays of the wrong shape, or a layout that does not fit the truss."""
 
 

@@ -21,7 +21,7 @@ from click.testing import CliRunner
 distributed = pytest.importorskip("distributed")
 
 from codesign import cluster as cluster_mod  # noqa: E402
-from codesign.cli import _register, cli  # noqa: E402
+from codesign.cli import cli  # noqa: E402
 from codesign.cluster import (  # noqa: E402
     ClusterLost,
     DaskEvaluator,
@@ -77,7 +77,6 @@ def local_cluster():
 
 def _run_evolve(out: Path, *extra: str, gens: int = 6):
     """One evolve run of the small truss through the CLI; returns click's Result."""
-    _register()
     args = [
         "evolve",
         SMALL_PATH,

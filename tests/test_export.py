@@ -237,7 +237,7 @@ def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) 
     """End to end: `train` (2 updates) -> `export` -> loader in a torch-free process."""
     from click.testing import CliRunner
 
-    from codesign.cli import _register, cli
+    from codesign.cli import cli
     from export.design_files import Sequence, save_channels, save_sequences
 
     cmap = channel_map(SMALL, SMALL_CHANNELS)
@@ -246,7 +246,6 @@ def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) 
     save_sequences(
         tmp_path / "sequences.json", SMALL, cmap, {"lower": Sequence(pattern, 12.0, 3.0)}
     )
-    _register()
     runner = CliRunner()
     args = [
         "train",

@@ -277,9 +277,8 @@ def test_specialist_phase_is_off_for_one_task_and_random_search() -> None:
 
 
 def _invoke(args: list[str]):
-    from codesign.cli import _register, cli
+    from codesign.cli import cli
 
-    _register()
     return CliRunner().invoke(cli, ["evolve", SMALL_PATH, *args], catch_exceptions=False)
 
 

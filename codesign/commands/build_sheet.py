@@ -6,6 +6,8 @@ from __future__ import annotations
 import click
 import numpy as np
 
+from sim.cli_errors import UserError
+
 
 def parse_board(text: str | None) -> np.ndarray | None:
     """'X,Y,Z' in metres -> (3,) array; None stays None (the body's centre)."""
@@ -17,7 +19,7 @@ def parse_board(text: str | None) -> np.ndarray | None:
     except ValueError:
         xyz = np.zeros(0)
     if xyz.shape != (3,) or not np.isfinite(xyz).all():
-        raise ValueError(f"--board: expected X,Y,Z in metres (three numbers), got {text!r}")
+        raise UserError(f"--board: expected X,Y,Z in metres (three numbers), got {text!r}")
     return xyz
 
 

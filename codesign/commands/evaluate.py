@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from codesign.commands.train import sequence_of
+
 
 @click.command()
 @click.argument("design_dir", metavar="DIR", type=click.Path(file_okay=False, exists=True))
@@ -23,7 +25,7 @@ def evaluate(design_dir, task_name, episodes, seed, truss_path, policy_path) -> 
     folder = Path(design_dir)
     design = load_design(folder, truss_path)
     task = get_task(task_name)
-    design.sequence(task.name)
+    sequence_of(design, task.name)
     path = Path(policy_path) if policy_path else folder / f"policy_{task.name}.pt"
     agent, meta = load_policy_file(path, design, task.name)
     results = evaluation(design, task, agent, meta["control_period_s"], episodes, seed)

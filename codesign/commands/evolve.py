@@ -24,6 +24,8 @@ import click
 from codesign.cluster import ClusterLost, open_evaluator, parse_scheduler
 from codesign.rollouts import DEFAULT_CHUNK_SIZE
 from codesign.search import SearchConfig, format_measures, run_search
+from sim.cli_errors import UserError
+from sim.errors import SettingError
 from sim.truss import load_truss
 
 D = SearchConfig()  # the defaults, defined once
@@ -187,7 +189,6 @@ def evolve(
 ) -> None:
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
     from codesign.checks import layout_problems
-    from codesign.cli import UserError
 
     truss = load_truss(truss_path)
     problems = layout_problems(truss)  # what would stop the GA, before any work
@@ -214,7 +215,7 @@ def evolve(
     )
     try:
         cfg.validate()
-    except ValueError as e:
+    except SettingError as e:
         raise click.BadParameter(str(e)) from None
     if scheduler is not None:
         parse_scheduler(scheduler)  # a bad address is an error line before any work

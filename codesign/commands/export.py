@@ -8,6 +8,8 @@ from pathlib import Path
 
 import click
 
+from sim.cli_errors import UserError
+
 
 @click.command("export")
 @click.argument("design_dir", metavar="DIR", type=click.Path(file_okay=False, exists=True))
@@ -18,7 +20,6 @@ import click
 def export_cmd(design_dir, task_name, out, all_tasks, truss_path) -> None:
     """Export trained policies of DIR to ONNX; copy channels.json, sequences.json and the truss
     (truss.json) along."""
-    from codesign.cli import UserError
     from codesign.training import load_design, load_policy_file
     from export.design_files import DESIGN_TRUSS, save_design_truss
     from export.onnx_export import export_policy

@@ -18,6 +18,8 @@ from pathlib import Path
 import click
 import numpy as np
 
+from sim.cli_errors import UserError
+
 MAX_DEFAULT_PERIOD_S = 1.0  # gaits (forward, turn_left)
 MAX_POSE_PERIOD_S = 0.25  # postures (lower, tilt: Task.pose)
 ANCHOR_FADE = 1.0
@@ -50,6 +52,26 @@ def _which(row: dict) -> str:
     if row.get("kind") == "sequence":
         return "the GA sequence itself (no update did better)"
     return f"the policy of update {row['update']}"
+
+
+def sequence_of(design, task: str):
+    """The design's open-loop sequence of `task`, or a UserError saying which tasks it has
+    (`codesign.training.Design.sequence` raises a plain ValueError)."""
+    try:
+        return design.sequence(task)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def check_divides(period: float, step_seconds: float) -> None:
+    """Refuse a control period that does not divide the sequence step: the warm start, the
+    anchor and the closing rollouts all replay the sequence at that period
+    (`codesign.training.open_loop_actions`, whose message this is)."""
+    per_row = step_seconds / period
+    if abs(per_row - round(per_row)) > 1e-9 or round(per_row) < 1:
+        raise UserError(
+            f"control period {period:g} s does not divide the sequence step {step_seconds:g} s"
+        )
 
 
 def default_control_period(step_seconds: float, pose: bool = False) -> float:
@@ -130,7 +152,6 @@ def train(
     validate_every,
 ) -> None:
     """Train a closed-loop PPO policy for one task on the GA design in DIR."""
-    from codesign.cli import UserError
     from codesign.env import TrussVecEnv
     from codesign.ppo import Trainer
     from codesign.tasks import get_task, show_objective
@@ -150,8 +171,9 @@ def train(
     folder = Path(design_dir)
     design = load_design(folder, truss_path)
     task = get_task(task_name)
-    step = design.sequence(task.name).step_seconds
+    step = sequence_of(design, task.name).step_seconds
     period = {"control_period_s": control_period or default_control_period(step, task.pose)}
+    check_divides(period["control_period_s"], step)
     cfg = env_config(design, task, randomize, reward=reward, **period)
     env = TrussVecEnv(
         design.truss,
@@ -164,6 +186,11 @@ def train(
     )
     updates = updates or default_updates(task.seconds)
     ppo = default_ppo_config(task, updates, seed, env.core.n_steps)
+    ppo = dataclasses.replace(ppo, torch_threads=threads)
+    try:  # what --updates and --threads make of the PPO settings
+        ppo.validate()
+    except ValueError as e:
+        raise UserError(str(e)) from None
     n_steps, step_s = env.core.n_steps, env.core.period
     anchored = not (no_warm_start or no_anchor)
     expert = expert or (POSE_EXPERT if task.pose else GAIT_EXPERT)
@@ -171,7 +198,7 @@ def train(
     if anchor_fade is not None and anchor_fade < 0:
         raise UserError(f"--anchor-fade must be >= 0, got {anchor_fade:g}")
     anchor = nominal_anchor(design, task, cfg, n_steps, step_s, fade) if anchored else None
-    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads), anchor)
+    trainer = Trainer(env, ppo, anchor)
     plan = None if no_warm_start else sequence_prior(design, task, n_steps, step_s)
     ckpt = folder / f"train_{task.name}.ckpt"
     side = folder / f"train_{task.name}.json"
