@@ -14,6 +14,9 @@ from typing import TYPE_CHECKING
 
 import click
 
+from host import protocol as P
+from host.faults import Faults
+from host.link import RECONNECT_S
 from sim.cli_errors import UserError, run_cli
 
 if TYPE_CHECKING:
@@ -23,6 +26,9 @@ if TYPE_CHECKING:
     from host.run_recording import RunRecorder
     from host.twin import PlantLink
     from sim.truss import Truss
+
+
+F = Faults()  # the emulator's fault defaults, defined once
 
 
 def parse_mask(text: str) -> int:
@@ -68,15 +74,17 @@ def cli() -> None:
     help="run this firmware ELF in the simavr harness as the device [env TRUSS_SIL_FIRMWARE]",
 )
 @click.option("--harness", help="simavr harness binary (default build/firmware/truss-fw-sim)")
-@click.option("--board-channels", default=8, show_default=True, help="channels HELLO reports")
-@click.option("--drop", default=0.0, help="rate of bytes lost (both directions)")
-@click.option("--corrupt", default=0.0, help="rate of bytes with one bit flipped")
-@click.option("--delay", default=0.0, help="rate of bytes that stall the stream")
-@click.option("--delay-ms", default=20.0, show_default=True, help="length of one stall")
+@click.option(
+    "--board-channels", default=P.CHANNELS, show_default=True, help="channels HELLO reports"
+)
+@click.option("--drop", default=F.drop, help="rate of bytes lost (both directions)")
+@click.option("--corrupt", default=F.corrupt, help="rate of bytes with one bit flipped")
+@click.option("--delay", default=F.delay, help="rate of bytes that stall the stream")
+@click.option("--delay-ms", default=F.delay_ms, show_default=True, help="length of one stall")
 @click.option("--silent-after", type=float, help="stop sending after this many seconds")
 @click.option("--silent-for", type=float, help="... for this long (default: for good)")
 @click.option("--reset-after", type=float, help="reset the device once after this many seconds")
-@click.option("--seed", default=0, show_default=True, help="seed of the fault injection")
+@click.option("--seed", default=F.seed, show_default=True, help="seed of the fault injection")
 @click.option(
     "--friction-scale",
     default=1.0,
@@ -112,15 +120,15 @@ def sil(
     from export.design_files import find_truss
     from host.designs import load_policy_file, plant_design
     from host.plant import Plant
-    from host.sil import Emulator, Faults
+    from host.sil import Emulator
     from sim.engine import Variation
     from sim.truss import load_truss
 
     for name, rate in (("drop", drop), ("corrupt", corrupt), ("delay", delay)):
         if not 0.0 <= rate <= 1.0:
             raise UserError(f"--{name} {rate} is not a rate in 0..1")
-    if not 1 <= board_channels <= 8:
-        raise UserError(f"--board-channels {board_channels} is outside 1..8")
+    if not 1 <= board_channels <= P.CHANNELS:
+        raise UserError(f"--board-channels {board_channels} is outside 1..{P.CHANNELS}")
     scales = {
         "friction": friction_scale,
         "mass": mass_scale,
@@ -161,7 +169,7 @@ def port_option(f: Callable) -> Callable:
     """--port and --reconnect, shared by every command that talks to a device."""
     f = click.option(
         "--reconnect",
-        default=3.0,
+        default=RECONNECT_S,
         show_default=True,
         help="seconds to try reopening a port that disappeared",
     )(f)
@@ -173,8 +181,9 @@ def control_options(f: Callable) -> Callable:
     f = click.option(
         "--deadman",
         "deadman_ms",
-        type=click.IntRange(50, 2000),
-        help="deadman timeout in ms for this session (default: the device's, 500)",
+        type=click.IntRange(P.DEADMAN_MIN_MS, P.DEADMAN_MAX_MS),
+        help=f"deadman timeout in ms for this session (default: the device's, "
+        f"{P.DEADMAN_DEFAULT_MS})",
     )(f)
     return click.option(
         "--clear", is_flag=True, help="clear a latched ESTOP or watchdog fault first"
@@ -445,7 +454,6 @@ def play(
 @port_option
 def info(port: str, reconnect: float) -> None:
     """Print what the device's HELLO and STATUS say."""
-    from host import protocol as P
     from host.link import vent_on_exit
 
     with vent_on_exit(open_link(port, reconnect)) as link:
@@ -509,7 +517,6 @@ def monitor(port: str, reconnect: float, interval: float, count: int | None) -> 
     """Stream STATUS: mask, faults, uptime and counters, one line each."""
     import time
 
-    from host import protocol as P
     from host.link import vent_on_exit
 
     with vent_on_exit(open_link(port, reconnect)) as link:

@@ -29,6 +29,9 @@ import serial
 from host import protocol as P
 from host.device import DeviceClient, DeviceError, NoReplyError
 
+RECONNECT_S = 3.0
+"""Seconds a link tries to reopen a port that disappeared, unless told otherwise."""
+
 
 class LinkLost(DeviceError):
     """The port disappeared and did not come back within the reconnect time."""
@@ -64,7 +67,7 @@ class DeviceLink(DeviceClient):
         self,
         url: str,
         *,
-        reconnect_s: float = 3.0,
+        reconnect_s: float = RECONNECT_S,
         keepalive_s: float | None = None,
         reply_timeout: float = 0.05,
         retries: int = 20,

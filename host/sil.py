@@ -55,14 +55,14 @@ import termios
 import time
 import tty
 from collections import deque
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
 import numpy as np
 
+from host.faults import Faults
 from host.plant import Plant
-from host.protocol import RESET_CAUSES
+from host.protocol import CHANNELS, RESET_CAUSES
 from host.sil_core import RESET_EXTERNAL, RESET_POWER_ON, RESET_WATCHDOG, DeviceCore
 from sim.errors import TrussError
 
@@ -86,25 +86,6 @@ def port_socket(port: str) -> Path:
 
 class EmulatorError(TrussError, RuntimeError):
     """The emulator cannot start or its firmware harness failed."""
-
-
-@dataclass(frozen=True)
-class Faults:
-    """Fault injection. Rates are per byte and apply to both directions of the wire."""
-
-    drop: float = 0.0  # a byte is lost
-    corrupt: float = 0.0  # one random bit of a byte flips
-    delay: float = 0.0  # the stream stalls for delay_ms before this byte
-    delay_ms: float = 20.0
-    silent_after_s: float | None = None  # from then on the device sends nothing ...
-    silent_for_s: float | None = None  # ... for this long (None: for good)
-    reset_after_s: float | None = None  # the device resets once, cause "external"
-    seed: int = 0
-
-    @property
-    def on_wire(self) -> bool:
-        """Whether any fault touches the byte stream (firmware mode then needs a proxy pty)."""
-        return bool(self.drop or self.corrupt or self.delay or self.silent_after_s is not None)
 
 
 class ByteChannel:
@@ -317,7 +298,7 @@ class Emulator:
         faults: Faults | None = None,
         link_path: str | None = None,
         out: TextIO | None = None,
-        board_channels: int = 8,
+        board_channels: int = CHANNELS,
         board: int = 1,
         firmware: str | None = None,
         harness: str | None = None,

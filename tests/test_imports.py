@@ -1,10 +1,13 @@
 """The project's modules import each other without a cycle, and the host stays clear of the
 co-design package and torch. Read from the source with `ast`: every import statement counts,
-the ones inside functions (lazy imports) and under `TYPE_CHECKING` too."""
+the ones inside functions (lazy imports) and under `TYPE_CHECKING` too. And `truss-host`
+starts light."""
 
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -128,3 +131,17 @@ def test_host_imports_neither_codesign_nor_torch() -> None:
             if torch:
                 bad.append(f"{' -> '.join(chain)} imports {', '.join(torch)}")
     assert not bad, "the host must import neither codesign nor torch:\n" + "\n".join(bad)
+
+
+def test_truss_host_starts_without_numpy() -> None:
+    """`truss-host` loads numpy (and with it the simulator and the emulator) only in the
+    commands that need them: a command started right after another one must say HELLO within
+    the device's deadman (500 ms), or it finds a latched deadman fault."""
+    heavy = ("numpy", "rerun", "onnxruntime", "torch", "codesign")
+    code = (
+        "import sys, host.cli\n"
+        f"print(sorted({{m.split('.')[0] for m in sys.modules}} & {set(heavy)!r}))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]", f"importing host.cli loads {r.stdout.strip()}"

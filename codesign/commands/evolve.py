@@ -23,7 +23,7 @@ import click
 
 from codesign.cluster import ClusterLost, open_evaluator, parse_scheduler
 from codesign.rollouts import DEFAULT_CHUNK_SIZE
-from codesign.search import SearchConfig, format_measures, run_search
+from codesign.search import SPECIALIST_GENERATIONS, SearchConfig, format_measures, run_search
 from sim.cli_errors import UserError
 from sim.errors import SettingError
 from sim.truss import load_truss
@@ -76,7 +76,7 @@ def _stopped_by(lost: ClusterLost, generation: int, out: Path) -> ClusterLost:
 @click.option(
     "--generations",
     type=int,
-    default=None,
+    default=D.generations,
     help="At most this many GA generations, the specialist phase included "
     "[default: as many as the budget pays for].",
 )
@@ -84,9 +84,9 @@ def _stopped_by(lost: ClusterLost, generation: int, out: Path) -> ClusterLost:
     "--specialists",
     "specialist_generations",
     type=int,
-    default=None,
-    help="Single-task generations per task before the multi-task ones [default: 16, "
-    "or with --generations at most generations / (2 x tasks)].",
+    default=D.specialist_generations,
+    help="Single-task generations per task before the multi-task ones [default: "
+    f"{SPECIALIST_GENERATIONS}, or with --generations at most generations / (2 x tasks)].",
 )
 @click.option(
     "--loop",

@@ -6,10 +6,14 @@ import click
 import numpy as np
 
 from codesign.checks import settle_test
+from codesign.rollouts import RECORD_EVERY_S, start_pose
 from sim.engine import Simulator, rollout, settled_start
 from sim.jsonio import atomic_write_bytes
 from sim.motion import motion
 from sim.truss import Truss, load_truss
+
+SECONDS = 12.0  # simulated without --seconds and without a task
+SAMPLE_SECONDS = 0.1  # recording interval without --sample-seconds and without a task
 
 
 def parse_pattern(text: str, n_channels: int) -> np.ndarray:
@@ -59,7 +63,10 @@ def default_channels(truss: Truss) -> np.ndarray:
     "--step-seconds", type=float, default=None, help="Seconds per pattern step [truss default]."
 )
 @click.option(
-    "--seconds", type=float, default=None, help="Simulated duration [12 s, or the task's]."
+    "--seconds",
+    type=float,
+    default=None,
+    help=f"Simulated duration [{SECONDS:g} s, or the task's].",
 )
 @click.option(
     "--channels",
@@ -80,7 +87,8 @@ def default_channels(truss: Truss) -> np.ndarray:
     "--sample-seconds",
     type=float,
     default=None,
-    help="Recording interval [0.1 s; with --task 0.25 s, the frames the GA measures tasks on].",
+    help=f"Recording interval [{SAMPLE_SECONDS:g} s; with --task {RECORD_EVERY_S:g} s, the frames "
+    "the GA measures tasks on].",
 )
 @click.option(
     "--out", type=click.Path(dir_okay=False), default=None, help="Write times/positions to .npz."
@@ -130,17 +138,13 @@ def simulate(
         get_task(task)
     else:
         pat = parse_pattern(pattern, truss.n_channels)
-    seconds = seconds or 12.0
+    seconds = seconds or SECONDS
     if sample_seconds is None:
-        from codesign.rollouts import RECORD_EVERY_S
-
-        sample_seconds = RECORD_EVERY_S if task else 0.1
+        sample_seconds = RECORD_EVERY_S if task else SAMPLE_SECONDS
     sim = Simulator(truss, channels[None], contraction=contraction)
     if contraction is None:
         sim.reset(settled_start(truss))
     else:
-        from codesign.rollouts import start_pose
-
         sim.reset(start_pose(truss, sim, contraction))
     traj = rollout(sim, pat[None], seconds, step_seconds, record_every_s=sample_seconds)
     pos = traj.positions[:, 0]
