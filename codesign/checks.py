@@ -40,7 +40,6 @@ collapse. Stiff beams (1e4 N/m) hold a sound truss within millimetres: the table
 of its 0.55 m, the quadruped example 0.4 % of its 0.28 m, the small truss 0.1 %; a truss
 that folds under its own weight sags tens of percent. 10 % is ten times the table's sag."""
 RANK_TOL = 1e-9  # singular values below this fraction of the largest are zero
-MOVING_FRAC = 0.05  # a joint moves in a mechanism when its share is this fraction of the most
 SHOW = 8  # joints named in one line at most
 
 

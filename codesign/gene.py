@@ -4,7 +4,7 @@ A `Gene` holds a channel for every orbit of the half graph (`codesign.half_graph
 open-loop valve sequence per task (n_steps x n_channels bits, looped during a rollout) and,
 optionally, a contraction setting per orbit (1..levels, equal on both mirror beams). Every
 gene this module makes is buildable: each channel is one connected piece and the map is
-mirror-symmetric (`sim.buildable.check_buildable` holds; the property tests check it).
+mirror-symmetric (`sim.buildable.channel_problems` finds nothing; the property tests check it).
 
 Choices where the paper's pseudo-code is loose:
 

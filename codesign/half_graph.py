@@ -49,10 +49,6 @@ class HalfGraph:
         full[..., self.mates] = np.where(self.self_orbit, h, self.channel_mirror[h])
         return full
 
-    def fold(self, full: np.ndarray) -> np.ndarray:
-        """Half-graph assignment (H,) of a full channel map (the representatives' channels)."""
-        return np.asarray(full, dtype=np.int64)[..., self.reps]
-
     def expand_beams(self, per_orbit: np.ndarray, fill: int = 1) -> np.ndarray:
         """Per-beam values (..., E) copied from per-orbit values (..., H) to both mirror beams,
         `fill` on passive beams (used for contraction settings, which mirror unchanged)."""

@@ -33,7 +33,6 @@ class HeldOut:
     met: int  # worlds in which the task's goal (`Task.met`) is reached
     nominal_met: bool
     nominal_objective: float
-    mean_objective: float  # over the worlds, falls included at their penalty
     forward_mean_m: float  # the walk's travel (forward only; nan otherwise)
     forward_nominal_m: float
 
@@ -80,7 +79,6 @@ def held_out(
                 int(met[1:].sum()),
                 bool(met[0]),
                 float(obj[0]),
-                float(obj[1:].mean()),
                 float(fwd[1:].mean()),
                 float(fwd[0]),
             )

@@ -93,15 +93,6 @@ def fast_non_dominated_sort(F: np.ndarray, violation: np.ndarray | None = None) 
     return fronts
 
 
-def ranks(F: np.ndarray, violation: np.ndarray | None = None) -> np.ndarray:
-    """Return each row's front number (0 = non-dominated), for tournaments and reporting."""
-    F = _as_objectives(F)
-    rank = np.empty(len(F), dtype=int)
-    for k, front in enumerate(fast_non_dominated_sort(F, violation)):
-        rank[front] = k
-    return rank
-
-
 def _first_occurrences(F: np.ndarray) -> np.ndarray:
     """Return the sorted indices of the first occurrence of every distinct row of ``F``."""
     _, first = np.unique(F, axis=0, return_index=True)

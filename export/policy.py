@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 
 from export.design_files import ChannelMap, channels_from_dict
-from sim.errors import TrussError
 from sim.jsonio import FileFormatError
 from sim.observation import (
     ACTION_ENCODING,
@@ -69,10 +68,6 @@ _GRAPH_FIELD = 7  # ModelProto.graph
 
 class PolicyFormatError(FileFormatError):
     """A policy file is unusable; the message says which file and why."""
-
-
-class DeviceMismatchError(TrussError, ValueError):
-    """The policy was made for a device with another number of channels."""
 
 
 def _varint(buf: bytes, i: int) -> tuple[int, int]:
@@ -167,14 +162,6 @@ class Policy:
     def channels(self) -> np.ndarray:
         """Channel of every beam (E,), -1 for passive beams."""
         return self.channel_map.channels
-
-    def check_device(self, n_channels: int) -> None:
-        """Raise DeviceMismatchError unless the device drives exactly this policy's channels."""
-        if int(n_channels) != self.n_channels:
-            raise DeviceMismatchError(
-                f"{self.path}: policy drives {self.n_channels} channels but the device reports "
-                f"{n_channels}"
-            )
 
     def run(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         """All outputs for observations (B, D) or (D,): logits, action (int64), valves (bool)."""

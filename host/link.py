@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import serial
@@ -49,15 +49,11 @@ class Terminated(BaseException):
 class LinkHealth:
     """Counters for the status line and the recording."""
 
-    round_trips: int = 0
     last_rtt_ms: float = 0.0
-    max_rtt_ms: float = 0.0
     keepalives: int = 0
-    keepalive_misses: int = 0  # keep-alive STATUS requests that got no reply (noisy line)
     reconnects: int = 0
     device: P.StatusInfo | None = None
     device_at: float = 0.0  # monotonic time of the last STATUS
-    notes: list[str] = field(default_factory=list)
 
 
 class DeviceLink(DeviceClient):
@@ -93,7 +89,6 @@ class DeviceLink(DeviceClient):
         self._deadman_ms: int | None = None  # this session's deadman, when set_deadman chose it
 
     def note(self, msg: str) -> None:
-        self.health.notes.append(msg)
         self.on_note(msg)
 
     # --------------------------------------------------------------- reading
@@ -187,9 +182,7 @@ class DeviceLink(DeviceClient):
                 reply = super().request(msg, expect, retries, **kw)
             rtt = (time.perf_counter() - t0) * 1000.0
             h = self.health
-            h.round_trips += 1
             h.last_rtt_ms = rtt
-            h.max_rtt_ms = max(h.max_rtt_ms, rtt)
             if isinstance(reply, P.StatusInfo):
                 self._check_status(reply)
             return reply
@@ -300,8 +293,7 @@ class DeviceLink(DeviceClient):
                 continue
             try:
                 st = self.request(P.Status(), P.StatusInfo, retries=0)
-            except NoReplyError:
-                self.health.keepalive_misses += 1
+            except NoReplyError:  # a noisy line lost this keep-alive; the next one tries again
                 continue
             except DeviceError as exc:
                 self._background_error = exc

@@ -249,7 +249,6 @@ FAULT_ESTOP = DESCRIPTION.value("faults", "estop")
 FAULT_WATCHDOG = DESCRIPTION.value("faults", "watchdog")
 FAULT_NAMES = {bit: name for name, bit in DESCRIPTION.faults.items()}
 
-RESET_UNKNOWN = DESCRIPTION.value("reset_causes", "unknown")
 RESET_POWER_ON = DESCRIPTION.value("reset_causes", "power_on")
 RESET_EXTERNAL = DESCRIPTION.value("reset_causes", "external")
 RESET_BROWN_OUT = DESCRIPTION.value("reset_causes", "brown_out")

@@ -96,7 +96,6 @@ class ByteChannel:
         self.rng = rng
         self.queue: deque[tuple[float, int]] = deque()
         self.free_at = 0.0
-        self.dropped = self.corrupted = self.delayed = 0
 
     def push(self, data: bytes, now: float) -> None:
         f = self.f
@@ -108,14 +107,11 @@ class ByteChannel:
         bits = self.rng.integers(0, 8, len(data))
         for i, b in enumerate(data):
             if u[i, 0] < f.drop:
-                self.dropped += 1
                 continue
             if u[i, 1] < f.corrupt:
                 b ^= 1 << int(bits[i])
-                self.corrupted += 1
             if u[i, 2] < f.delay:
                 self.free_at = max(now, self.free_at) + f.delay_ms / 1000.0
-                self.delayed += 1
             self.queue.append((max(now, self.free_at), b))
 
     def pop_due(self, now: float) -> bytes:

@@ -80,10 +80,6 @@ class DeviceCore:
         self.rx_frames += 1
         return self._dispatch(frame, now_ms)
 
-    def note_overrun(self, n: int) -> None:
-        """Count n bytes lost before the parser saw them."""
-        self.overruns += n
-
     def tick(self, now_ms: int) -> bool:
         """Check the deadman; True when it just tripped (every valve vented, fault latched)."""
         if self.deadman_armed and (now_ms - self.last_valid_ms) % 2**32 > self.deadman_ms:

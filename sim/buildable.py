@@ -20,13 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.errors import TrussError
 from sim.mirror import beam_mirror
 from sim.truss import Truss
-
-
-class ChannelMapError(TrussError, ValueError):
-    """A channel assignment is not buildable; the message names the beam or channel."""
 
 
 def channel_pieces(truss: Truss, channels: np.ndarray, channel: int) -> list[np.ndarray]:
@@ -91,11 +86,3 @@ def channel_problems(truss: Truss, channels: np.ndarray) -> list[str]:
                 )
                 break
     return out
-
-
-def check_buildable(truss: Truss, channels: np.ndarray, where: str = "channels") -> None:
-    """Raise ChannelMapError naming the first problem when the channel map is not buildable."""
-    problems = channel_problems(truss, channels)
-    if problems:
-        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-        raise ChannelMapError(f"{where}: {problems[0]}{more}")

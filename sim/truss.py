@@ -103,11 +103,6 @@ class Truss:
         return np.linalg.norm(self.nodes[self.beams[:, 1]] - self.nodes[self.beams[:, 0]], axis=1)
 
     @cached_property
-    def active_beams(self) -> np.ndarray:
-        """Indices of the beams that have an actuator."""
-        return np.flatnonzero(~self.passive)
-
-    @cached_property
     def channel_mirror(self) -> np.ndarray:
         """Channel -> its mirrored channel (an involution)."""
         m = np.arange(self.n_channels)

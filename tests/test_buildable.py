@@ -5,10 +5,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pytest
 
 from codesign.half_graph import half_graph
-from sim.buildable import ChannelMapError, channel_problems, check_buildable
+from sim.buildable import channel_problems
 from sim.mirror import beam_mirror
 from sim.truss import load_truss
 
@@ -40,8 +39,6 @@ def test_channel_problems_name_the_broken_rule() -> None:
     asym[e] = SMALL.channel_mirror[asym[e]]
     probs = channel_problems(SMALL, asym)
     assert any("mirror beam" in p for p in probs)
-    with pytest.raises(ChannelMapError, match="channels"):
-        check_buildable(SMALL, asym)
 
 
 def test_disconnected_channel_is_refused() -> None:

@@ -16,14 +16,13 @@ import host.cli
 from codesign.build_sheet import BuildSheetError
 from codesign.cluster import ClusterError, ClusterLost, WorkerMismatch
 from codesign.gene import GrowthError
-from export.policy import DeviceMismatchError, PolicyFormatError
+from export.policy import PolicyFormatError
 from host.designs import PlantMismatchError
 from host.device import CommandRejected, DeviceError, HandshakeError, NoReplyError
 from host.link import DeviceFaulted, LinkLost, Terminated
 from host.protocol import ProtocolError
 from host.sil import EmulatorError
 from host.twin import PlantLinkError
-from sim.buildable import ChannelMapError
 from sim.cli_errors import UserError
 from sim.engine import SimulationError
 from sim.errors import SettingError, TrussError
@@ -152,13 +151,11 @@ def test_real_commands_refuse_bad_input_in_one_line(monkeypatch, capsys, tmp_pat
         SimulationError,
         ObservationError,
         SymmetryError,
-        ChannelMapError,
         BuildSheetError,
         GrowthError,
         ClusterError,
         ClusterLost,
         WorkerMismatch,
-        DeviceMismatchError,
         DeviceError,
         NoReplyError,
         HandshakeError,
@@ -176,7 +173,7 @@ def test_our_error_types_derive_from_the_base(cls) -> None:
 
 
 def test_the_base_keeps_what_callers_catch() -> None:
-    for cls in (FileFormatError, SettingError, SimulationError, ChannelMapError):
+    for cls in (FileFormatError, SettingError, SimulationError, SymmetryError):
         assert issubclass(cls, ValueError)
     assert issubclass(ClusterError, OSError)
     assert issubclass(EmulatorError, RuntimeError) and issubclass(PlantLinkError, RuntimeError)

@@ -66,14 +66,6 @@ def test_env_action_opens_exactly_the_encoded_channels() -> None:
         np.testing.assert_array_equal(obs[v["offset"] : v["offset"] + v["size"]], expect)
 
 
-def _random_run(env_step, n_envs: int, steps: int, seed: int) -> list:
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(steps):
-        out.append(env_step(rng.integers(0, 1 << SMALL.n_channels, n_envs)))
-    return out
-
-
 def test_vectorised_equals_single_envs_exactly_across_autoreset() -> None:
     cfg = EnvConfig(control_period_s=1.0, episode_seconds=3.0, randomize=True)
     n, seed = 3, 11

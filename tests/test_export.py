@@ -20,7 +20,6 @@ from codesign.tasks import get_task  # noqa: E402
 from export.design_files import _channels_doc, channel_map  # noqa: E402
 from export.onnx_export import export_policy  # noqa: E402
 from export.policy import (  # noqa: E402
-    DeviceMismatchError,
     PolicyFormatError,
     load_policy,
 )
@@ -102,9 +101,6 @@ def test_metadata_round_trip(exported) -> None:
     assert p.metadata["format"] == "truss-policy/1"
     assert "bit i" in p.metadata["bit_order"]
     assert {"torch", "onnx", "truss-toolkit"} <= set(p.producer)
-    p.check_device(3)
-    with pytest.raises(DeviceMismatchError, match="3 channels but the device reports 6"):
-        p.check_device(6)
 
 
 def _rewrite(src: Path, dst: Path, **changes: str | None) -> Path:
@@ -205,7 +201,6 @@ def test_loader_runs_without_torch() -> None:
         out = p.run(np.array(g["observations"], dtype=np.float32))
         assert (out["action"] == np.array(g["actions"])).all()
         assert (out["valves"] == np.array(g["valves"], dtype=bool)).all()
-        p.check_device(3)
         assert "torch" not in sys.modules or sys.modules["torch"] is None
         print("ok", len(g["actions"]))
         """

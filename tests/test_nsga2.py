@@ -170,7 +170,7 @@ def test_front_properties(F: np.ndarray) -> None:
             assert not any(dominates(F[j], F[i]) for j in later)
             if k > 0:
                 assert any(dominates(F[j], F[i]) for j in fronts[k - 1])
-    rank = nsga2.ranks(F)
+    rank = nsga2.rank_and_crowding(F)[0]
     for k, front in enumerate(fronts):
         assert np.all(rank[front] == k)
 
@@ -218,7 +218,7 @@ def test_select_keeps_best_fronts(F: np.ndarray, data: st.DataObject) -> None:
     rejected = np.setdiff1d(np.arange(len(F)), kept)
     if n_keep == 0 or len(rejected) == 0:
         return
-    rank = nsga2.ranks(F)
+    rank = nsga2.rank_and_crowding(F)[0]
     cut = rank[kept].max()
     assert np.all(rank[rejected] >= cut)
     front = np.flatnonzero(rank == cut)
@@ -390,6 +390,6 @@ def test_violation_is_checked() -> None:
     with pytest.raises(ValueError, match="one entry per row"):
         nsga2.select(F, 1, violation=np.zeros(2))
     with pytest.raises(ValueError, match=">= 0"):
-        nsga2.ranks(F, np.array([0.0, -1.0, 0.0]))
+        nsga2.rank_and_crowding(F, np.array([0.0, -1.0, 0.0]))
     with pytest.raises(ValueError, match="finite"):
-        nsga2.ranks(F, np.array([0.0, np.nan, 0.0]))
+        nsga2.rank_and_crowding(F, np.array([0.0, np.nan, 0.0]))

@@ -37,7 +37,7 @@ def test_pipeline_end_to_end_on_the_small_truss(tmp_path):
     code = (
         "import sys; sys.modules['torch'] = None; sys.modules['codesign'] = None\n"
         "from export.policy import load_policy\n"
-        f"p = load_policy({str(onnx)!r}); p.check_device({truss.n_channels})\n"
+        f"p = load_policy({str(onnx)!r})\n"
         "import numpy as np; print(p(np.zeros((1, p.observation_size), np.float32)).shape)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -60,7 +60,6 @@ class ProcessTarget:
 
     command: tuple[str, ...] | None
     ready: object
-    reports_pins: bool = True
 
 
 TARGETS = {
