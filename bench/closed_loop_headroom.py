@@ -23,9 +23,8 @@ import numpy as np
 
 from codesign.design_folder import Design, env_config, load_design
 from codesign.env import TrussBatch
-from codesign.policy_eval import EVAL_EPISODES, EVAL_SEED
 from codesign.tasks import get_task
-from codesign.worlds import EVALUATION_RANGES
+from codesign.worlds import EVAL_SEED, EVAL_WORLDS, EVALUATION_RANGES
 from sim.observation import encode_valves, observation_layout
 
 STOP_DEG = 88.0
@@ -40,10 +39,10 @@ def _worlds(design: Design, task_name: str) -> TrussBatch:
         design.channel_map.channels,
         task,
         cfg,
-        EVAL_EPISODES,
+        EVAL_WORLDS,
         design.channel_map.contraction,
     )
-    seeds = np.random.SeedSequence(EVAL_SEED).spawn(EVAL_EPISODES)
+    seeds = np.random.SeedSequence(EVAL_SEED).spawn(EVAL_WORLDS)
     core.reset([np.random.default_rng(s) for s in seeds])
     return core
 

@@ -3,7 +3,7 @@ would refuse or trip over, each finding one line naming the part.
 
 - Mirror symmetry (when the file names a plane): every joint has a mirror joint within the
   tolerance, every beam a mirror beam, and mirror beams are both passive or both active
-  (`sim.symmetry`, which the GA and the file loaders use).
+  (`sim.mirror`, which the GA and the file loaders use).
 - Layout: channel growing, the GA's own start (`codesign.gene.grow_channels`), finds a
   buildable channel map; it cannot when active beams in or across the mirror plane have no
   self-mirrored channel, or no channel grows to them.
@@ -28,10 +28,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from codesign.gene import GrowthError, grow_channels
-from codesign.symmetry import half_graph
+from codesign.half_graph import half_graph
 from codesign.tasks import CONTACT_M, non_leg_nodes
 from sim.engine import settled_start
-from sim.symmetry import SymmetryError, beam_mirror, node_mirror
+from sim.mirror import SymmetryError, beam_mirror, node_mirror
 from sim.truss import Truss
 
 SAG_LIMIT_FRAC = 0.10
@@ -40,7 +40,6 @@ collapse. Stiff beams (1e4 N/m) hold a sound truss within millimetres: the table
 of its 0.55 m, the quadruped example 0.4 % of its 0.28 m, the small truss 0.1 %; a truss
 that folds under its own weight sags tens of percent. 10 % is ten times the table's sag."""
 RANK_TOL = 1e-9  # singular values below this fraction of the largest are zero
-MOVING_FRAC = 0.05  # a joint moves in a mechanism when its share is this fraction of the most
 SHOW = 8  # joints named in one line at most
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from codesign.env import EnvConfig
 from codesign.tasks import Task
 from export.design_files import ChannelMap, Sequence, load_design_channels, load_sequences
+from sim.errors import SettingError
 from sim.observation import encode_valves
 from sim.truss import Truss
 
@@ -35,7 +36,7 @@ class Design:
     def sequence(self, task: str) -> Sequence:
         """The open-loop sequence of `task`, with an error listing the ones the folder has."""
         if task not in self.sequences:
-            raise ValueError(
+            raise SettingError(
                 f"{self.folder / 'sequences.json'} has no sequence for task {task!r} "
                 f"(has: {', '.join(self.sequences)})"
             )
@@ -67,10 +68,18 @@ def open_loop_actions(seq: Sequence, n_steps: int, period: float | None = None) 
     """Action integers (n_steps,) that replay the sequence, looping its rows, at a control
     period that divides the sequence's step (default: the step itself)."""
     period = period or seq.step_seconds
-    per_row = seq.step_seconds / period
-    if abs(per_row - round(per_row)) > 1e-9 or round(per_row) < 1:
-        raise ValueError(
-            f"control period {period:g} s does not divide the sequence step {seq.step_seconds:g} s"
-        )
-    rows = (np.arange(n_steps) // round(per_row)) % len(seq.pattern)
+    per_row = rows_per_step(period, seq.step_seconds)
+    rows = (np.arange(n_steps) // per_row) % len(seq.pattern)
     return encode_valves(seq.pattern[rows])
+
+
+def rows_per_step(period: float, step_seconds: float) -> int:
+    """Control steps per sequence row; refuses a control period that does not divide the
+    sequence step, because the warm start, the anchor and the closing rollouts all replay
+    the sequence at that period."""
+    per_row = step_seconds / period
+    if abs(per_row - round(per_row)) > 1e-9 or round(per_row) < 1:
+        raise SettingError(
+            f"control period {period:g} s does not divide the sequence step {step_seconds:g} s"
+        )
+    return round(per_row)

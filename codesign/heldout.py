@@ -2,7 +2,7 @@
 never saw.
 
 The worlds are those of `truss-codesign evaluate` (`codesign.worlds.EVALUATION_RANGES`, one
-generator per episode spawned from `seed`, 2026 by default, as `policy_eval.run_episodes` draws
+generator per episode spawned from `seed` (`worlds.EVAL_SEED` by default), as `policy_eval.run_episodes` draws
 them), so the figures here and the evaluate command's open-loop column describe the same
 worlds. A search draws its own worlds from another stream (`worlds.draw_worlds`), never these.
 """
@@ -13,14 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from codesign.evaluate import RECORD_EVERY_S, simulate_task
+from codesign.rollouts import RECORD_EVERY_S, simulate_task
 from codesign.tasks import get_task
-from codesign.worlds import EVALUATION_RANGES, NOMINAL, draw_episode
+from codesign.worlds import EVAL_SEED, EVAL_WORLDS, EVALUATION_RANGES, NOMINAL, draw_episode
 from export.design_files import ChannelMap, Sequence
 from sim.truss import Truss
-
-HELD_OUT_SEED = 2026
-HELD_OUT_WORLDS = 50
 
 
 @dataclass(frozen=True)
@@ -33,12 +30,11 @@ class HeldOut:
     met: int  # worlds in which the task's goal (`Task.met`) is reached
     nominal_met: bool
     nominal_objective: float
-    mean_objective: float  # over the worlds, falls included at their penalty
     forward_mean_m: float  # the walk's travel (forward only; nan otherwise)
     forward_nominal_m: float
 
 
-def held_out_worlds(n: int = HELD_OUT_WORLDS, seed: int = HELD_OUT_SEED):
+def held_out_worlds(n: int = EVAL_WORLDS, seed: int = EVAL_SEED):
     """The n worlds of `evaluate` for `seed`."""
     seqs = np.random.SeedSequence(seed).spawn(n)
     return tuple(draw_episode(np.random.default_rng(s), EVALUATION_RANGES) for s in seqs)
@@ -48,8 +44,8 @@ def held_out(
     truss: Truss,
     cmap: ChannelMap,
     sequences: dict[str, Sequence],
-    n: int = HELD_OUT_WORLDS,
-    seed: int = HELD_OUT_SEED,
+    n: int = EVAL_WORLDS,
+    seed: int = EVAL_SEED,
 ) -> list[HeldOut]:
     """Each task of `sequences` played open loop in the nominal world and in n held-out
     worlds, all in one simulator call per task (float64)."""
@@ -80,7 +76,6 @@ def held_out(
                 int(met[1:].sum()),
                 bool(met[0]),
                 float(obj[0]),
-                float(obj[1:].mean()),
                 float(fwd[1:].mean()),
                 float(fwd[0]),
             )

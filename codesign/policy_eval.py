@@ -2,7 +2,7 @@
 table `truss-codesign evaluate` prints.
 
 A policy is evaluated by its argmax actions, as the exported policy acts. `evaluation` plays the
-open-loop sequence and the policy in the same worlds: the nominal start, and `EVAL_EPISODES`
+open-loop sequence and the policy in the same worlds: the nominal start, and `EVAL_WORLDS`
 perturbed ones drawn from `EVAL_SEED` with `codesign.worlds.EVALUATION_RANGES` by default.
 """
 
@@ -15,10 +15,7 @@ from codesign.design_folder import Design, env_config, open_loop_actions
 from codesign.env import EnvConfig, TrussBatch
 from codesign.policy_net import Agent
 from codesign.tasks import Task, fell
-from codesign.worlds import EVALUATION_RANGES
-
-EVAL_EPISODES = 50
-EVAL_SEED = 2026
+from codesign.worlds import EVAL_SEED, EVAL_WORLDS, EVALUATION_RANGES
 
 
 def run_episodes(
@@ -71,7 +68,7 @@ def evaluation(
     task: Task,
     policy: Agent,
     control_period_s: float,
-    episodes: int = EVAL_EPISODES,
+    episodes: int = EVAL_WORLDS,
     seed: int = EVAL_SEED,
 ) -> dict[str, dict[str, np.ndarray]]:
     """Measures of open-loop and policy, nominal (1 episode) and perturbed (`episodes` in one

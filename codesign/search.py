@@ -13,7 +13,7 @@ same seed gives the same design on any machine, under any load, with any worker 
 best it has.
 
 The objective of a design on a task is the worst over the run's worlds, and a fall in any
-world is a fall (`codesign.evaluate.worst_over_worlds`).
+world is a fall (`codesign.rollouts.worst_over_worlds`).
 
 Refinement (`refine_front`), after the GA:
 - candidates: the front's best design on each task, then the pick rule's first picks;
@@ -40,11 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
-from codesign.evaluate import EvalConfig, replay
 from codesign.ga import GA, GAConfig, front_of, pick, pick_order
 from codesign.gene import Gene, GeneSpec
+from codesign.half_graph import half_graph
 from codesign.refine import refine_sequences, screen_held
-from codesign.symmetry import half_graph
+from codesign.rollouts import EvalConfig, replay
 from codesign.tasks import fell, get_task, show_objective
 from codesign.worlds import draw_worlds
 from export.design_files import (
@@ -54,7 +54,8 @@ from export.design_files import (
     save_design_truss,
     save_sequences,
 )
-from sim.jsonio import atomic_write_json, read_json
+from sim.errors import SettingError
+from sim.jsonio import FileFormatError, atomic_write_json, read_json
 from sim.truss import Truss
 
 PARETO_FORMAT = "truss-pareto/1"
@@ -110,11 +111,11 @@ class SearchConfig:
     """Safety stop in wall minutes (0 = none); a run it cuts says so."""
 
     def validate(self) -> None:
-        """Raise ValueError naming the first setting out of range."""
+        """Raise SettingError naming the first setting out of range."""
         for t in self.tasks:
             get_task(t)
         if not self.tasks:
-            raise ValueError("tasks: at least one")
+            raise SettingError("tasks: at least one")
         checks = [
             ("population", self.population >= 4, "at least 4"),
             ("generations", self.generations is None or self.generations >= 1, "at least 1"),
@@ -128,7 +129,7 @@ class SearchConfig:
         ]
         for name, ok, want in checks:
             if not ok:
-                raise ValueError(f"{name}: {getattr(self, name, None)!r}, {want}")
+                raise SettingError(f"{name}: {getattr(self, name, None)!r}, {want}")
         pick(np.zeros((1, len(self.tasks))), self.tasks, self.rule)  # a bad rule, before work
 
     def schedule(self) -> tuple[int, int]:
@@ -435,7 +436,7 @@ def load_checkpoint(ga: GA, cfg: SearchConfig, out: Path) -> None:
     ckpt = out / "checkpoint.json"
     d = read_json(ckpt)
     if d.get("search", cfg.checked()) != cfg.checked():
-        raise ValueError(
+        raise FileFormatError(
             f"{ckpt}: made with other search settings {d['search']}; rerun "
             "without --resume or match them"
         )
@@ -522,7 +523,7 @@ def write_rrd(path: Path, truss: Truss, history: Path, cmap, trajs: dict) -> Non
             rec.log(f"objectives/{t}/best", rr.Scalars(s["best"]))
             rec.log(f"objectives/{t}/median", rr.Scalars(s["median"]))
     try:
-        from sim.rrlog import log_ground, log_trajectory
+        from sim.rerun_truss import log_ground, log_trajectory
     except ImportError:
         log_trajectory = None
     if log_trajectory is not None:

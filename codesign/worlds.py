@@ -6,7 +6,7 @@ One family serves the search, training and evaluation: `Randomization` holds the
 `truss-codesign evaluate` and the search's robust objectives use: random yaw and offset,
 friction +-30 %, actuator speed +-20 %. `draw_worlds` gives a search its fixed set of them.
 
-No gymnasium here: the search (`codesign.evaluate`) runs without the train extra.
+No gymnasium here: the search (`codesign.rollouts`) runs without the train extra.
 """
 
 from __future__ import annotations
@@ -64,6 +64,12 @@ class EpisodeDraw:
 
 
 NOMINAL = EpisodeDraw()
+
+EVAL_WORLDS = 50
+"""How many perturbed worlds `truss-codesign evaluate` (and `codesign.heldout`) plays."""
+EVAL_SEED = 2026
+"""The seed of those worlds; the search draws its own worlds on another stream, so these
+stay held out."""
 
 
 def draw_episode(rng: np.random.Generator, ranges: Randomization) -> EpisodeDraw:

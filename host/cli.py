@@ -1,8 +1,9 @@
 """`truss-host`: run policies and sequences on the valve board or the SIL emulator.
 
 Commands: `sil` (the emulator), `run` (closed loop with an ONNX policy), `play` (open-loop
-sequence), `info`, `valves`, `monitor`. Errors print as one line `error: ...`, exit code 1.
-Imports only sim, export's loaders, numpy, pyserial, onnxruntime, rerun and click.
+sequence), `info`, `valves`, `monitor`. Errors print as one line `error: ...`, exit code 1
+(`sim.cli_errors.run_cli`). Imports only sim, export's loaders, numpy, pyserial, onnxruntime,
+rerun and click.
 """
 
 from __future__ import annotations
@@ -13,43 +14,21 @@ from typing import TYPE_CHECKING
 
 import click
 
-from host.device import DeviceError
-from sim.jsonio import FileFormatError
+from host import protocol as P
+from host.faults import Faults
+from host.link import RECONNECT_S
+from sim.cli_errors import UserError, run_cli
 
 if TYPE_CHECKING:
     import numpy as np
 
     from host.link import DeviceLink
-    from host.rrlog import RunRecorder
+    from host.run_recording import RunRecorder
     from host.twin import PlantLink
     from sim.truss import Truss
 
 
-class UserError(click.ClickException):
-    """An error the user can act on; printed as one line."""
-
-
-def run_cli(group: click.Group) -> None:
-    """Run a click group, printing known errors as `error: ...` with exit code 1."""
-    from host.link import Terminated
-
-    try:
-        group.main(standalone_mode=False)
-    except click.exceptions.Abort:
-        click.echo("stopped by Ctrl-C", err=True)
-        sys.exit(130)
-    except Terminated as e:
-        click.echo(f"stopped by {e}", err=True)
-        sys.exit(143 if str(e) == "SIGTERM" else 129)
-    except click.UsageError as e:
-        e.show()
-        sys.exit(e.exit_code)
-    except click.ClickException as e:
-        click.echo(f"error: {e.format_message()}", err=True)
-        sys.exit(1)
-    except (DeviceError, FileFormatError, ValueError, OSError, RuntimeError) as e:
-        click.echo(f"error: {e}", err=True)
-        sys.exit(1)
+F = Faults()  # the emulator's fault defaults, defined once
 
 
 def parse_mask(text: str) -> int:
@@ -95,15 +74,17 @@ def cli() -> None:
     help="run this firmware ELF in the simavr harness as the device [env TRUSS_SIL_FIRMWARE]",
 )
 @click.option("--harness", help="simavr harness binary (default build/firmware/truss-fw-sim)")
-@click.option("--board-channels", default=8, show_default=True, help="channels HELLO reports")
-@click.option("--drop", default=0.0, help="rate of bytes lost (both directions)")
-@click.option("--corrupt", default=0.0, help="rate of bytes with one bit flipped")
-@click.option("--delay", default=0.0, help="rate of bytes that stall the stream")
-@click.option("--delay-ms", default=20.0, show_default=True, help="length of one stall")
+@click.option(
+    "--board-channels", default=P.CHANNELS, show_default=True, help="channels HELLO reports"
+)
+@click.option("--drop", default=F.drop, help="rate of bytes lost (both directions)")
+@click.option("--corrupt", default=F.corrupt, help="rate of bytes with one bit flipped")
+@click.option("--delay", default=F.delay, help="rate of bytes that stall the stream")
+@click.option("--delay-ms", default=F.delay_ms, show_default=True, help="length of one stall")
 @click.option("--silent-after", type=float, help="stop sending after this many seconds")
 @click.option("--silent-for", type=float, help="... for this long (default: for good)")
 @click.option("--reset-after", type=float, help="reset the device once after this many seconds")
-@click.option("--seed", default=0, show_default=True, help="seed of the fault injection")
+@click.option("--seed", default=F.seed, show_default=True, help="seed of the fault injection")
 @click.option(
     "--friction-scale",
     default=1.0,
@@ -139,15 +120,15 @@ def sil(
     from export.design_files import find_truss
     from host.designs import load_policy_file, plant_design
     from host.plant import Plant
-    from host.sil import Emulator, Faults
+    from host.sil import Emulator
     from sim.engine import Variation
     from sim.truss import load_truss
 
     for name, rate in (("drop", drop), ("corrupt", corrupt), ("delay", delay)):
         if not 0.0 <= rate <= 1.0:
             raise UserError(f"--{name} {rate} is not a rate in 0..1")
-    if not 1 <= board_channels <= 8:
-        raise UserError(f"--board-channels {board_channels} is outside 1..8")
+    if not 1 <= board_channels <= P.CHANNELS:
+        raise UserError(f"--board-channels {board_channels} is outside 1..{P.CHANNELS}")
     scales = {
         "friction": friction_scale,
         "mass": mass_scale,
@@ -188,7 +169,7 @@ def port_option(f: Callable) -> Callable:
     """--port and --reconnect, shared by every command that talks to a device."""
     f = click.option(
         "--reconnect",
-        default=3.0,
+        default=RECONNECT_S,
         show_default=True,
         help="seconds to try reopening a port that disappeared",
     )(f)
@@ -200,8 +181,9 @@ def control_options(f: Callable) -> Callable:
     f = click.option(
         "--deadman",
         "deadman_ms",
-        type=click.IntRange(50, 2000),
-        help="deadman timeout in ms for this session (default: the device's, 500)",
+        type=click.IntRange(P.DEADMAN_MIN_MS, P.DEADMAN_MAX_MS),
+        help=f"deadman timeout in ms for this session (default: the device's, "
+        f"{P.DEADMAN_DEFAULT_MS})",
     )(f)
     return click.option(
         "--clear", is_flag=True, help="clear a latched ESTOP or watchdog fault first"
@@ -282,7 +264,7 @@ def recorder_for(
     """A RunRecorder when --rrd or --spawn was given."""
     if not (rrd or spawn):
         return None
-    from host.rrlog import RunRecorder
+    from host.run_recording import RunRecorder
 
     return RunRecorder(truss, channels, rrd, spawn)
 
@@ -472,7 +454,6 @@ def play(
 @port_option
 def info(port: str, reconnect: float) -> None:
     """Print what the device's HELLO and STATUS say."""
-    from host import protocol as P
     from host.link import vent_on_exit
 
     with vent_on_exit(open_link(port, reconnect)) as link:
@@ -536,7 +517,6 @@ def monitor(port: str, reconnect: float, interval: float, count: int | None) -> 
     """Stream STATUS: mask, faults, uptime and counters, one line each."""
     import time
 
-    from host import protocol as P
     from host.link import vent_on_exit
 
     with vent_on_exit(open_link(port, reconnect)) as link:
@@ -555,8 +535,15 @@ def monitor(port: str, reconnect: float, interval: float, count: int | None) -> 
 
 
 def main() -> None:
-    """Entry point of `truss-host`."""
-    run_cli(cli)
+    """Entry point of `truss-host`: our errors as one line (`sim.cli_errors.run_cli`), SIGTERM and
+    SIGHUP (`host.link.Terminated`, raised inside `vent_on_exit`) as `stopped by SIGTERM`."""
+    from host.link import Terminated
+
+    try:
+        run_cli(cli, aborted="stopped by Ctrl-C")
+    except Terminated as e:
+        click.echo(f"stopped by {e}", err=True)
+        sys.exit(143 if str(e) == "SIGTERM" else 129)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,8 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
+from sim.errors import TrussError
+
 DESCRIPTION_PATH = Path(__file__).with_name("protocol.json")
 DESCRIPTION_FORMAT = "truss-protocol-description/1"
 HEADER_LEN = 3  # version, seq, type
@@ -247,7 +249,6 @@ FAULT_ESTOP = DESCRIPTION.value("faults", "estop")
 FAULT_WATCHDOG = DESCRIPTION.value("faults", "watchdog")
 FAULT_NAMES = {bit: name for name, bit in DESCRIPTION.faults.items()}
 
-RESET_UNKNOWN = DESCRIPTION.value("reset_causes", "unknown")
 RESET_POWER_ON = DESCRIPTION.value("reset_causes", "power_on")
 RESET_EXTERNAL = DESCRIPTION.value("reset_causes", "external")
 RESET_BROWN_OUT = DESCRIPTION.value("reset_causes", "brown_out")
@@ -265,7 +266,7 @@ E_BAD_MAGIC = DESCRIPTION.value("error_codes", "bad_magic")
 ERROR_CODES = {code: name for name, code in DESCRIPTION.error_codes.items()}
 
 
-class ProtocolError(Exception):
+class ProtocolError(TrussError):
     """Bytes that are not a valid frame, or a frame that is not a valid message."""
 
 

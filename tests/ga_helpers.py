@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from codesign.evaluate import EvalConfig, Evaluator
 from codesign.ga import GA, GAConfig
 from codesign.gene import GeneSpec
+from codesign.rollouts import EvalConfig, Evaluator
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task
 from sim.truss import load_truss
 

@@ -21,17 +21,17 @@ from click.testing import CliRunner
 distributed = pytest.importorskip("distributed")
 
 from codesign import cluster as cluster_mod  # noqa: E402
-from codesign.cli import _register, cli  # noqa: E402
+from codesign.cli import cli  # noqa: E402
 from codesign.cluster import (  # noqa: E402
     ClusterLost,
     DaskEvaluator,
     WorkerMismatch,
     parse_scheduler,
 )
-from codesign.evaluate import EvalConfig, Evaluator  # noqa: E402
 from codesign.ga import GA  # noqa: E402
 from codesign.gene import Gene, GeneSpec, random_gene  # noqa: E402
-from codesign.symmetry import half_graph  # noqa: E402
+from codesign.half_graph import half_graph  # noqa: E402
+from codesign.rollouts import EvalConfig, Evaluator  # noqa: E402
 from codesign.tasks import TASKS, get_task, register_task, tilt_task, turn_task  # noqa: E402
 from sim.truss import load_truss  # noqa: E402
 
@@ -77,7 +77,6 @@ def local_cluster():
 
 def _run_evolve(out: Path, *extra: str, gens: int = 6):
     """One evolve run of the small truss through the CLI; returns click's Result."""
-    _register()
     args = [
         "evolve",
         SMALL_PATH,

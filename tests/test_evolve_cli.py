@@ -118,9 +118,8 @@ def short_tasks():
 
 
 def _invoke(args: list[str]):
-    from codesign.cli import _register, cli
+    from codesign.cli import cli
 
-    _register()
     return CliRunner().invoke(cli, ["evolve", SMALL_PATH, *args], catch_exceptions=False)
 
 
@@ -161,7 +160,7 @@ def test_evolve_end_to_end_and_resume(tmp_path: Path, short_tasks) -> None:
     pareto = json.loads((out / "pareto.json").read_text())
     assert pareto["format"] == "truss-pareto/1" and pareto["members"]
     assert set(pareto["members"][pareto["chosen"]]["objectives"]) == set(TASK_NAMES)
-    from sim.rrlog import summarize_rrd
+    from sim.rerun_truss import summarize_rrd
 
     rrd = summarize_rrd(out / "evolve.rrd")
     assert rrd["/objectives/_ga_turn/best"]["rows"] == 3  # its specialist generation too

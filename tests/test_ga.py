@@ -16,7 +16,7 @@ from ga_helpers import (
 
 from codesign.ga import GA, GAConfig, pick, pick_order
 from codesign.gene import GeneSpec
-from sim.symmetry import channel_problems
+from sim.buildable import channel_problems
 
 
 @pytest.fixture(scope="module", autouse=True)

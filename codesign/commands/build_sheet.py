@@ -6,6 +6,8 @@ from __future__ import annotations
 import click
 import numpy as np
 
+from sim.cli_errors import UserError
+
 
 def parse_board(text: str | None) -> np.ndarray | None:
     """'X,Y,Z' in metres -> (3,) array; None stays None (the body's centre)."""
@@ -17,7 +19,7 @@ def parse_board(text: str | None) -> np.ndarray | None:
     except ValueError:
         xyz = np.zeros(0)
     if xyz.shape != (3,) or not np.isfinite(xyz).all():
-        raise ValueError(f"--board: expected X,Y,Z in metres (three numbers), got {text!r}")
+        raise UserError(f"--board: expected X,Y,Z in metres (three numbers), got {text!r}")
     return xyz
 
 
@@ -41,7 +43,7 @@ def parse_board(text: str | None) -> np.ndarray | None:
 def build_sheet_cmd(design_dir, out, truss_path, board) -> None:
     """Write the build sheet of DIR's channel map: joints with their ports in order, the air
     paths inside each joint, valve wiring and tubes, parts list."""
-    from codesign.build_sheet import write_build_sheet
+    from codesign.build_sheet_files import write_build_sheet
 
     sheet, paths = write_build_sheet(design_dir, out, truss_path, parse_board(board))
     tube = next(p for p in sheet.parts if p.part == "tube")

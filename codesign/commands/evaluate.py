@@ -7,12 +7,16 @@ from pathlib import Path
 
 import click
 
+from codesign.worlds import EVAL_SEED, EVAL_WORLDS
+
 
 @click.command()
 @click.argument("design_dir", metavar="DIR", type=click.Path(file_okay=False, exists=True))
 @click.option("--task", "task_name", required=True, help="Task name (forward, turn_left, ...).")
-@click.option("--episodes", type=int, default=50, show_default=True, help="Perturbed episodes.")
-@click.option("--seed", type=int, default=2026, show_default=True, help="Seed of the worlds.")
+@click.option(
+    "--episodes", type=int, default=EVAL_WORLDS, show_default=True, help="Perturbed episodes."
+)
+@click.option("--seed", type=int, default=EVAL_SEED, show_default=True, help="Seed of the worlds.")
 @click.option("--truss", "truss_path", default=None, help="Truss file [found from channels.json].")
 @click.option("--policy", "policy_path", default=None, help="Policy file [DIR/policy_<task>.pt].")
 def evaluate(design_dir, task_name, episodes, seed, truss_path, policy_path) -> None:

@@ -22,8 +22,10 @@ from pathlib import Path
 import click
 
 from codesign.cluster import ClusterLost, open_evaluator, parse_scheduler
-from codesign.evaluate import DEFAULT_CHUNK_SIZE
-from codesign.search import SearchConfig, format_measures, run_search
+from codesign.rollouts import DEFAULT_CHUNK_SIZE
+from codesign.search import SPECIALIST_GENERATIONS, SearchConfig, format_measures, run_search
+from sim.cli_errors import UserError
+from sim.errors import SettingError
 from sim.truss import load_truss
 
 D = SearchConfig()  # the defaults, defined once
@@ -74,7 +76,7 @@ def _stopped_by(lost: ClusterLost, generation: int, out: Path) -> ClusterLost:
 @click.option(
     "--generations",
     type=int,
-    default=None,
+    default=D.generations,
     help="At most this many GA generations, the specialist phase included "
     "[default: as many as the budget pays for].",
 )
@@ -82,9 +84,9 @@ def _stopped_by(lost: ClusterLost, generation: int, out: Path) -> ClusterLost:
     "--specialists",
     "specialist_generations",
     type=int,
-    default=None,
-    help="Single-task generations per task before the multi-task ones [default: 16, "
-    "or with --generations at most generations / (2 x tasks)].",
+    default=D.specialist_generations,
+    help="Single-task generations per task before the multi-task ones [default: "
+    f"{SPECIALIST_GENERATIONS}, or with --generations at most generations / (2 x tasks)].",
 )
 @click.option(
     "--loop",
@@ -187,7 +189,6 @@ def evolve(
 ) -> None:
     """Evolve channel maps and valve sequences of TRUSS for several tasks at once."""
     from codesign.checks import layout_problems
-    from codesign.cli import UserError
 
     truss = load_truss(truss_path)
     problems = layout_problems(truss)  # what would stop the GA, before any work
@@ -214,7 +215,7 @@ def evolve(
     )
     try:
         cfg.validate()
-    except ValueError as e:
+    except SettingError as e:
         raise click.BadParameter(str(e)) from None
     if scheduler is not None:
         parse_scheduler(scheduler)  # a bad address is an error line before any work

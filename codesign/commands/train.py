@@ -22,6 +22,8 @@ import numpy as np
 if TYPE_CHECKING:
     from codesign.ppo import PPOConfig
 
+from sim.cli_errors import UserError
+
 NUM_ENVS = 32  # envs of one batched simulator that PPO trains in
 MAX_DEFAULT_PERIOD_S = 1.0  # gaits (forward, turn_left)
 MAX_POSE_PERIOD_S = 0.25  # postures (lower, tilt: Task.pose)
@@ -156,8 +158,7 @@ def train(
     validate_every,
 ) -> None:
     """Train a closed-loop PPO policy for one task on the GA design in DIR."""
-    from codesign.cli import UserError
-    from codesign.design_folder import env_config, load_design
+    from codesign.design_folder import env_config, load_design, rows_per_step
     from codesign.env import TrussVecEnv
     from codesign.policy_eval import run_episodes
     from codesign.policy_files import save_policy
@@ -173,6 +174,7 @@ def train(
     task = get_task(task_name)
     step = design.sequence(task.name).step_seconds
     period = {"control_period_s": control_period or default_control_period(step, task.pose)}
+    rows_per_step(period["control_period_s"], step)
     cfg = env_config(design, task, randomize, reward=reward, **period)
     env = TrussVecEnv(
         design.truss,
@@ -185,6 +187,11 @@ def train(
     )
     updates = updates or default_updates(task.seconds)
     ppo = default_ppo_config(updates, seed, env.core.n_steps)
+    ppo = dataclasses.replace(ppo, torch_threads=threads)
+    try:  # what --updates and --threads make of the PPO settings
+        ppo.validate()
+    except ValueError as e:
+        raise UserError(str(e)) from None
     n_steps, step_s = env.core.n_steps, env.core.period
     anchored = not (no_warm_start or no_anchor)
     expert = expert or (POSE_EXPERT if task.pose else GAIT_EXPERT)
@@ -192,7 +199,7 @@ def train(
     if anchor_fade is not None and anchor_fade < 0:
         raise UserError(f"--anchor-fade must be >= 0, got {anchor_fade:g}")
     anchor = nominal_anchor(design, task, cfg, n_steps, step_s, fade) if anchored else None
-    trainer = Trainer(env, dataclasses.replace(ppo, torch_threads=threads), agent_factory(anchor))
+    trainer = Trainer(env, ppo, agent_factory(anchor))
     plan = None if no_warm_start else sequence_prior(design, task, n_steps, step_s)
     ckpt = folder / f"train_{task.name}.ckpt"
     side = folder / f"train_{task.name}.json"
@@ -337,7 +344,7 @@ def _write_rrd(
     """Learning curve on the `update` timeline, evaluation rollouts in 3D on `sim_time`."""
     import rerun as rr
 
-    from sim.rrlog import log_ground, log_trajectory, open_recording
+    from sim.rerun_truss import log_ground, log_trajectory, open_recording
 
     rec = open_recording("truss-train", path)
     for row in curve:

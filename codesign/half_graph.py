@@ -18,10 +18,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from sim.symmetry import beam_mirror, node_mirror, reflect
+from sim.mirror import beam_mirror, node_mirror
 from sim.truss import Truss
-
-__all__ = ["HalfGraph", "half_graph", "node_mirror", "beam_mirror", "reflect"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,10 +48,6 @@ class HalfGraph:
         full[..., self.reps] = h
         full[..., self.mates] = np.where(self.self_orbit, h, self.channel_mirror[h])
         return full
-
-    def fold(self, full: np.ndarray) -> np.ndarray:
-        """Half-graph assignment (H,) of a full channel map (the representatives' channels)."""
-        return np.asarray(full, dtype=np.int64)[..., self.reps]
 
     def expand_beams(self, per_orbit: np.ndarray, fill: int = 1) -> np.ndarray:
         """Per-beam values (..., E) copied from per-orbit values (..., H) to both mirror beams,
