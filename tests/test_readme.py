@@ -5,7 +5,6 @@ files, the emulator included."""
 
 from __future__ import annotations
 
-import os
 import re
 import shlex
 import subprocess
@@ -149,11 +148,11 @@ def test_the_readme_runs_a_committed_policy_on_the_emulator(tmp_path) -> None:
         run = [sil.port if a == "/dev/pts/N" else a for a in run_words]
         run = [link if a == "/tmp/plant.sock" else a for a in run]
         r = _run(run, cwd)
-        assert re.search(r"travel", r.stdout + r.stderr), r.stdout
+        moved = re.search(r"twin: moved ([-+][\d.]+) m forward", r.stdout)
+        assert moved and float(moved.group(1)) > 0.5, r.stdout  # the committed walk: 0.69 m
         assert (cwd / "forward_run.rrd").exists()
     finally:
         sil.stop()
-    assert os.path.exists(ROOT / "examples" / "table_policies" / "forward.onnx")
 
 
 def test_the_files_the_guides_name_exist() -> None:
