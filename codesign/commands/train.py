@@ -28,6 +28,9 @@ NUM_ENVS = 32  # envs of one batched simulator that PPO trains in
 MAX_DEFAULT_PERIOD_S = 1.0  # gaits (forward, turn_left)
 MAX_POSE_PERIOD_S = 0.25  # postures (lower, tilt: Task.pose)
 ANCHOR_FADE = 1.0
+"""Default width of the anchor's pull (`NominalAnchor.pull`): at the training worlds' typical
+deviation it is exp(-1) = 0.37, so the pinning lets go where the world departs from the
+nominal path (docs/experiments.md compares it with a pull that does not fade)."""
 GAIT_EXPERT, POSE_EXPERT = "rollout", "sequence"  # what the warm start imitates by default
 RESUME_KEYS = (
     "seed",
@@ -39,12 +42,9 @@ RESUME_KEYS = (
     "expert",
 )
 """Settings a resumed run must share with the run it continues."""
-"""Default width of the anchor's pull (`NominalAnchor.pull`): at the training worlds' typical
-deviation it is exp(-1) = 0.37, so the pinning lets go where the world departs from the
-nominal path (measured against a pull that does not fade: docs/experiments.md)."""
 SIM_SECONDS_BUDGET = 75_000.0
-"""Default training budget in simulated truss-seconds (all envs together): about 12 minutes
-alone on one core of this 2-core machine (two runs side by side take about as long)."""
+"""Default training budget in simulated truss-seconds (all envs together); docs/policies.md
+gives what it costs in wall time."""
 
 
 def default_updates(task_seconds: float, num_envs: int = NUM_ENVS) -> int:
@@ -86,7 +86,7 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
     step reacts to a perturbed world, which one acting once per step could not do measurably
     better than the sequence. A posture is corrected in small moves (one 0.25 s switch moves
     a beam 6 mm, a 1 s one 24 mm); a gait learns worse from the 4x longer episodes of
-    0.25 s steps (measured on the table, docs/policies.md)."""
+    0.25 s steps (docs/policies.md)."""
     cap = MAX_POSE_PERIOD_S if pose else MAX_DEFAULT_PERIOD_S
     return step_seconds / math.ceil(step_seconds / cap - 1e-9)
 
