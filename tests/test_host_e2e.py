@@ -455,9 +455,11 @@ def test_missing_port_is_one_error_line():
     assert len(lines) == 1 and lines[0].startswith("error: cannot open /dev/does-not-exist")
 
 
-@pytest.mark.skipif(
+FIRMWARE_BUILT = pytest.mark.skipif(
     not (HARNESS.exists() and ELF.exists()), reason="firmware harness not built (make firmware)"
 )
+
+
 def harness_keeps_time(sil) -> None:
     """Skip when simavr runs well below real time: on an overloaded machine it falls behind
     and then catches up in bursts of simulated time, which the firmware's deadman rightly
@@ -495,6 +497,7 @@ def check_fil_run(sil, r: subprocess.CompletedProcess) -> None:
     assert r.returncode == 0, r.stderr
 
 
+@FIRMWARE_BUILT
 def test_run_and_play_against_the_firmware_in_the_loop(sil_factory, tmp_path):
     # simavr needs most of a core to keep real time: a slow plant leaves it that core. On a
     # loaded machine simavr still falls behind and, catching up, compresses wall time into
@@ -541,9 +544,7 @@ def test_run_and_play_against_the_firmware_in_the_loop(sil_factory, tmp_path):
     assert step_masks(r.stdout) == [0b001, 0b011, 0b110]
 
 
-@pytest.mark.skipif(
-    not (HARNESS.exists() and ELF.exists()), reason="firmware harness not built (make firmware)"
-)
+@FIRMWARE_BUILT
 def test_firmware_in_the_loop_through_a_faulty_wire(sil_factory):
     sil = sil_factory(
         "--truss",
@@ -576,9 +577,7 @@ def test_firmware_in_the_loop_through_a_faulty_wire(sil_factory):
     assert set(pins) <= set(masks) | {0}
 
 
-@pytest.mark.skipif(
-    not (HARNESS.exists() and ELF.exists()), reason="firmware harness not built (make firmware)"
-)
+@FIRMWARE_BUILT
 def test_conformance_suite_passes_with_the_firmware_in_the_loop():
     env = {**os.environ, "TRUSS_SIL_FIRMWARE": str(ELF)}
     r = subprocess.run(
