@@ -326,9 +326,10 @@ class GA:
             self.spec_task, self.spec_gen = k + 1, 0
         return pool
 
-    def _seeded_start(self) -> Pool:
-        """The first multi-task loop after the specialist phase: the specialists, their
-        other tasks now simulated, and random genes up to the population size."""
+    def _specialist_seeds(self) -> list[Gene]:
+        """The specialists in the elite pool as whole genes: each keeps the channels and the
+        sequence of the task it was evolved for and gets random sequences for the others.
+        Empties the elite pool."""
         seeds = []
         for g, f in zip(self.elites.genes, self.elites.F, strict=True):
             (k,) = np.flatnonzero(~np.isnan(f))
@@ -336,8 +337,34 @@ class GA:
             full.sequences[k] = g.sequences[0]
             seeds.append(Gene(g.half.copy(), full.sequences, g.contraction))
         self.elites = Pool(F=np.zeros((0, len(self.spec.tasks))))
+        return seeds
+
+    def _seeded_start(self) -> Pool:
+        """The first multi-task loop after the specialist phase: the specialists, their
+        other tasks now simulated, and random genes up to the population size."""
+        seeds = self._specialist_seeds()
         fill = max(0, self.cfg.population - len(seeds))
         return self._evaluate(seeds + self.random_genes(fill))
+
+    def end_specialists_early(self) -> int:
+        """Close a specialist phase that a safety stop cut short, so the run has designs to
+        write: the best of the task in progress join the specialists found so far, all are
+        simulated on every task, and they form the front. Returns how many were simulated
+        (0 when no specialist generation has finished). The checkpoint is not updated: a
+        resume continues the phase where it was cut."""
+        if not self.in_specialists:
+            return 0
+        if self.spec_gen > 0:
+            k, K = self.spec_task, len(self.spec.tasks)
+            self.elites = self.elites + self._survive_on(
+                self.survivors, max(1, self.n_keep // K), k
+            )
+        seeds = self._specialist_seeds()
+        if not seeds:
+            return 0
+        new = self._evaluate(seeds)
+        self.archive = front_of(self.archive + new, self.cfg.archive_size, self.rng)
+        return len(seeds)
 
     def _start_loop(self) -> Pool | None:
         """Begin an exploration loop: returns the freshly evaluated pool, or None when the

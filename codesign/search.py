@@ -599,6 +599,13 @@ def run_search(
             ga.load_state(read_json(ckpt))
         else:
             ga.archive = ga.archive.take(np.zeros(0, dtype=np.int64))
+    if outcome.stopped == "max-minutes" and not len(ga.archive):
+        n = ga.end_specialists_early()
+        if n:
+            echo(
+                f"cut in the specialist phase: its {n} best designs so far, simulated on "
+                "every task, are the front"
+            )
     if not len(ga.archive):
         return ga, outcome
     if outcome.interrupted is None and not outcome.stopped and cfg.refine_budget(ga.rollouts):

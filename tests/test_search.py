@@ -161,8 +161,7 @@ def _search(out: Path, workers: int, budget: int = 400, **kw) -> tuple[GA, objec
         worlds=2,
         refine_rounds=2,
         refine_candidates=1,
-        specialist_generations=1,
-        **kw,
+        **{"specialist_generations": 1, **kw},
     )
     out.mkdir(parents=True, exist_ok=True)
     with Evaluator(SMALL, cfg.eval_config(3), workers=workers) as ev:
@@ -189,6 +188,29 @@ def test_a_bigger_budget_runs_longer_and_a_generation_cap_stops_it(tmp_path: Pat
     assert big.generation > small.generation and big.rollouts > small.rollouts
     capped, _ = _search(tmp_path / "c", workers=1, budget=10**6, generations=4)
     assert capped.generation == 4  # 2 specialist generations (1 per task), 2 multi-task
+
+
+def test_a_safety_stop_in_the_specialist_phase_still_writes_a_design(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """--max-minutes striking in the second task's specialist phase: the specialists so far
+    are simulated on every task and the pick among them is written, marked as cut."""
+    checks = {"n": 0}
+
+    def strikes_at_the_fourth_check(self) -> bool:  # after 3 specialist generations
+        checks["n"] += 1
+        self.struck = self.struck or checks["n"] >= 4
+        return self.struck
+
+    monkeypatch.setattr(Stops, "timed_out", strikes_at_the_fourth_check)
+    ga, outcome = _search(tmp_path / "cut", workers=1, budget=10**6, specialist_generations=2)
+    assert ga.generation == 3 and ga.in_specialists  # forward's 2, then 1 of turn's
+    assert outcome.stopped == "max-minutes" and outcome.measures is not None
+    assert len(ga.archive) >= 1 and not np.isnan(ga.archive.F).any()
+    pareto = json.loads((tmp_path / "cut" / "pareto.json").read_text())
+    chosen = pareto["members"][pareto["chosen"]]["objectives"]
+    assert set(chosen) == set(TASK_NAMES)
+    assert (tmp_path / "cut" / "channels.json").exists()
 
 
 def test_the_refinement_spends_its_share_of_what_the_ga_spent() -> None:
