@@ -1,4 +1,6 @@
-"""Options shared by the test suites."""
+"""Options and fixtures shared by the test suites."""
+
+import pytest
 
 
 def pytest_addoption(parser):
@@ -11,3 +13,13 @@ def pytest_addoption(parser):
         "emulator) or board (a real board on --port)",
     )
     group.addoption("--port", default=None, help="serial port of a real board (--target board)")
+
+
+@pytest.fixture(scope="module")
+def short_tasks():
+    """Short versions of the table tasks (`ga_helpers.TASK_NAMES`), registered for a module."""
+    from ga_helpers import register_short_tasks, unregister_short_tasks
+
+    register_short_tasks()
+    yield
+    unregister_short_tasks()

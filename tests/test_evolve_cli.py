@@ -12,9 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from click.testing import CliRunner
-from ga_helpers import SMALL, SMALL_PATH, TASK_NAMES, register_short_tasks, unregister_short_tasks
+from ga_helpers import SMALL, SMALL_PATH, TASK_NAMES
 
 from codesign.commands import evolve as evolve_cmd
 from codesign.ga import GA
@@ -108,13 +107,6 @@ def test_no_posture_phase_without_a_posture_task(tmp_path):
     r = _evolve(Path("examples/small.json"), tmp_path / "run2", "--tasks", "forward,lower", *brief)
     assert r.returncode == 0, r.stderr
     assert "held states of candidate 1" in r.stdout  # the triage runs when a posture is asked
-
-
-@pytest.fixture
-def short_tasks():
-    register_short_tasks()
-    yield
-    unregister_short_tasks()
 
 
 def _invoke(args: list[str]):

@@ -8,22 +8,15 @@ import numpy as np
 import pytest
 from ga_helpers import (
     SMALL,
-    register_short_tasks,
     run_generations,
     small_ga,
-    unregister_short_tasks,
 )
 
 from codesign.ga import GA, GAConfig, pick, pick_order
 from codesign.gene import GeneSpec
 from sim.buildable import channel_problems
 
-
-@pytest.fixture(scope="module", autouse=True)
-def short_tasks():
-    register_short_tasks()
-    yield
-    unregister_short_tasks()
+pytestmark = pytest.mark.usefixtures("short_tasks")
 
 
 def _fingerprint(ga: GA) -> tuple:

@@ -8,10 +8,8 @@ import pytest
 from ga_helpers import (
     SMALL,
     TASK_NAMES,
-    register_short_tasks,
     run_generations,
     small_ga,
-    unregister_short_tasks,
 )
 
 import codesign.refine as refine
@@ -19,12 +17,7 @@ from codesign.ga import GA, GAConfig
 from codesign.gene import Gene, GeneSpec
 from codesign.refine import constant_patterns, double_flips, refine_sequences, single_flips
 
-
-@pytest.fixture(scope="module", autouse=True)
-def short_tasks():
-    register_short_tasks()
-    yield
-    unregister_short_tasks()
+pytestmark = pytest.mark.usefixtures("short_tasks")
 
 
 def test_refinement_never_worsens_and_its_objectives_are_real() -> None:
