@@ -72,7 +72,8 @@ def run() -> list[dict]:
                 "name": f"ga table designs/s, {name}, {setup}",
                 "value": n_eval / t,
                 "unit": "designs/s",
-                "detail": f"{n_eval} designs x {sim_s:g} s simulated (4 tasks, float32), "
+                "detail": f"{n_eval} designs x {sim_s:g} s simulated (4 tasks, nominal world, "
+                f"{EvalConfig(TASKS).dtype}), "
                 f"median of {REPEATS}; {60.0 / (t + overhead):.1f} generations/min "
                 f"with the GA's {overhead * 1e3:.0f} ms",
             }
