@@ -156,16 +156,17 @@ def test_the_readme_runs_a_committed_policy_on_the_emulator(tmp_path) -> None:
 
 
 def test_the_files_the_guides_name_exist() -> None:
-    """A module or file named in the README or docs/ exists, so a rename cannot leave the
+    """A module or file named in the READMEs or docs/ exists, so a rename cannot leave the
     guides pointing at nothing."""
     named = re.compile(
-        r"`?((?:sim|codesign|host|export|bench|firmware|tests|examples|docs)/[\w/.-]+\.\w+)"
+        r"(?<![\w/.-])((?:sim|codesign|host|export|bench|firmware|tests|examples|docs)/[\w/.-]+\.\w+)"
     )
     missing = []
-    for doc in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+    guides = [ROOT / "README.md", ROOT / "host" / "README.md", ROOT / "firmware" / "README.md"]
+    for doc in [*guides, *sorted((ROOT / "docs").glob("*.md"))]:
         if doc.name == "experiments.md":  # a log: it names files as they were
             continue
         for path in named.findall(doc.read_text()):
             if not (ROOT / path).exists():
-                missing.append(f"{doc.name}: {path}")
+                missing.append(f"{doc.relative_to(ROOT)}: {path}")
     assert not missing, missing
