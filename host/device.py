@@ -24,6 +24,13 @@ from sim.errors import SettingError, TrussError
 
 M = TypeVar("M", bound=P.Message)
 
+try:  # pyserial drains a POSIX port with termios, whose error is no SerialException
+    import termios
+
+    PORT_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, termios.error)
+except ImportError:  # Windows
+    PORT_ERRORS = (serial.SerialException,)
+
 DEFAULT_BAUD = 115200
 
 
@@ -254,7 +261,7 @@ class DeviceClient:
         try:
             self._port.write(data)
             self._port.flush()
-        except serial.SerialException as exc:
+        except PORT_ERRORS as exc:
             raise DeviceError(f"{self.url}: write failed: {exc}") from None
 
     def _read_replies(self) -> list[tuple[P.Frame, P.Message]]:
@@ -262,7 +269,7 @@ class DeviceClient:
         the port's timeout); bytes that are no valid message count in stats.bad_frames."""
         try:
             data = self._port.read(max(1, self._port.in_waiting))
-        except serial.SerialException as exc:
+        except PORT_ERRORS as exc:
             raise DeviceError(f"{self.url}: read failed: {exc}") from None
         replies = []
         for raw in self._splitter.feed(data):

@@ -168,3 +168,18 @@ def test_bad_arguments_are_refused_before_sending(fake):
         c.set_valves(256)
     with pytest.raises(ValueError, match="deadman 10 ms is outside 50..2000"):
         c.config(10)
+
+
+def test_a_port_that_fails_to_drain_is_a_device_error(fake, monkeypatch):
+    """pyserial drains a POSIX port with termios.tcdrain, whose I/O error (a pty whose other
+    side closed) is no SerialException: it must still be a DeviceError, which the link
+    takes for a lost port and reconnects on."""
+    termios = pytest.importorskip("termios")
+    c = connected(fake)
+
+    def gone():
+        raise termios.error(5, "Input/output error")
+
+    monkeypatch.setattr(fake, "flush", gone)
+    with pytest.raises(D.DeviceError, match="write failed"):
+        c.set_valves(1)
