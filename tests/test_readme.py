@@ -125,14 +125,17 @@ OFFLINE = [
 ]
 
 
+def test_the_readme_shows_commands_on_committed_files() -> None:
+    assert len(OFFLINE) >= 4  # check, two simulations, the build sheet
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("words", OFFLINE, ids=[" ".join(w[1:3]) for w in OFFLINE])
 def test_readme_commands_on_committed_files_run_as_shown(words, tmp_path) -> None:
-    assert len(OFFLINE) >= 4  # check, two simulations, the build sheet
     cwd = _workdir(tmp_path)
     _run(words, cwd)
     for i, w in enumerate(words):
-        if w in ("--out", "--rrd") and not w.endswith("/"):
+        if w in ("--out", "--rrd"):
             assert (cwd / words[i + 1]).exists(), f"{shlex.join(words)} wrote no {words[i + 1]}"
 
 
