@@ -46,15 +46,17 @@ VARIANTS = {
 }
 
 
-def score_pick(truss, ga: GA, i: int) -> dict:
+def score_pick(truss, ga: GA, i: int, cfg: SearchConfig) -> dict:
     """Floors reached (robust), nominal goals met and held-out goal shares of member i."""
     tasks = ga.spec.tasks
     floor = pick_scales(truss, tasks)[2]
     F = ga.archive.F[i]
-    cmap, seqs = design_files(truss, ga.archive.genes[i], tasks)
+    worlds = cfg.eval_config(ga.seed).worlds
+    cmap, seqs = design_files(truss, ga.archive.genes[i], tasks, worlds)
     nominal = {}
     for t in tasks:
-        m = replay(truss, cmap.channels, seqs[t].pattern, t, contraction=cmap.contraction)[1]
+        s = seqs[t]
+        m = replay(truss, cmap.channels, s.pattern, t, s.seconds, cmap.contraction)[1]
         nominal[t] = bool(get_task(t).met({k: np.array([v]) for k, v in m.items()})[0])
     held = {h.task: h.met / h.worlds for h in held_out(truss, cmap, seqs)}
     return {
@@ -82,7 +84,7 @@ def ablate(run: Path, names: list[str]) -> dict:
             else:
                 chosen = pick(ga.archive.F, cfg.tasks, cfg.rule, *pick_scales(truss, cfg.tasks))
             out[name] = {
-                **score_pick(truss, ga, chosen),
+                **score_pick(truss, ga, chosen, cfg),
                 "rollouts": counting.count,
                 "seconds": time.perf_counter() - t0,
             }

@@ -13,6 +13,7 @@ OUT/seeds.json keeps the figures.
 
 from __future__ import annotations
 
+import resource
 import subprocess
 import sys
 import time
@@ -27,8 +28,9 @@ from sim.jsonio import atomic_write_json, read_json
 BIN = Path(sys.executable).parent
 
 
-def run_seed(truss: str, seed: int, out: Path, extra: list[str]) -> float:
-    """One evolve run into `out`; its wall time in seconds."""
+def run_seed(truss: str, seed: int, out: Path, extra: list[str]) -> tuple[float, float]:
+    """One evolve run into `out`; its wall time and CPU time (all its processes) in
+    seconds. The CPU time says what the run cost when other work shared the machine."""
     args = [
         str(BIN / "truss-codesign"),
         "evolve",
@@ -40,10 +42,15 @@ def run_seed(truss: str, seed: int, out: Path, extra: list[str]) -> float:
         "--no-rrd",
         *extra,
     ]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _children_cpu()
     with (out.parent / f"{out.name}.log").open("w") as log:
         subprocess.run(args, check=True, stdout=log, stderr=subprocess.STDOUT)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _children_cpu() - c0
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def summarize(folder: Path) -> dict:
@@ -63,6 +70,7 @@ def summarize(folder: Path) -> dict:
             "forward_nominal_m": None if np.isnan(h.forward_nominal_m) else h.forward_nominal_m,
             "max_tilt_deg": replay[h.task]["max_tilt_deg"],
             "robust_objective": pareto["members"][pareto["chosen"]]["objectives"][h.task],
+            "seconds": seqs[h.task].seconds,
         }
     return {"rollouts": pareto["rollouts"], "generations": pareto["generations"], "tasks": rows}
 
@@ -70,8 +78,9 @@ def summarize(folder: Path) -> dict:
 def table(results: dict[int, dict]) -> str:
     """Markdown rows: per seed and task, nominal and held-out figures."""
     lines = [
-        "| seed | wall | task | nominal | met | largest tilt | held-out falls | held-out met |",
-        "|---|---|---|---|---|---|---|---|",
+        "| seed | wall (CPU) | task | plays | nominal | met | largest tilt | held-out falls "
+        "| held-out met |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for seed, r in sorted(results.items()):
         for t, x in r["tasks"].items():
@@ -82,7 +91,8 @@ def table(results: dict[int, dict]) -> str:
                 )
                 extra = f" (mean {x['forward_mean_m']:.3f} m = {ratio:.0%} of nominal)"
             lines.append(
-                f"| {seed} | {r.get('wall_s', float('nan')) / 60:.1f} min | {t} | "
+                f"| {seed} | {r.get('wall_s', float('nan')) / 60:.1f} min "
+                f"({r.get('cpu_s', float('nan')) / 60:.1f}) | {t} | {x.get('seconds', 0):g} s | "
                 f"{x['nominal_objective']:.3f} | {'met' if x['nominal_met'] else 'MISSED'} | "
                 f"{x['max_tilt_deg']:.1f} deg | {x['held_out_falls']} | "
                 f"{x['held_out_met']:.0%}{extra} |"
@@ -111,9 +121,15 @@ def main(argv: list[str]) -> int:
     for s in seeds:
         folder = out / f"seed{s}"
         wall = results.get(s, {}).get("wall_s")
+        cpu = results.get(s, {}).get("cpu_s")
         if not (folder / "pareto.json").exists():
-            wall = run_seed(truss, s, folder, extra)
-        results[s] = {**summarize(folder), "wall_s": wall if wall is not None else float("nan")}
+            wall, cpu = run_seed(truss, s, folder, extra)
+        nan = float("nan")
+        results[s] = {
+            **summarize(folder),
+            "wall_s": nan if wall is None else wall,
+            "cpu_s": nan if cpu is None else cpu,
+        }
         atomic_write_json(saved, {str(k): v for k, v in results.items()})
         print("\n".join(table({s: results[s]}).splitlines()[2:]), flush=True)
     print(table({s: results[s] for s in seeds}))

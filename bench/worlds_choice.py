@@ -7,7 +7,8 @@ Takes the final front of an `evolve` run (pareto.json), plays every member's seq
 the nominal world, in the first max(K) worlds of the run's own stream
 (`worlds.draw_worlds`) and in the 50 held-out worlds of `evaluate` (`codesign.heldout`), in
 one simulator call per task. For each K (default 0 1 2 4 8) and task it counts the members
-whose worst over the nominal world and the first K worlds reaches the task's floor
+whose worst over the nominal world and the first K worlds reaches the task's floor (for a
+task that stops, at the stop that worst is best at, as the search saves it)
 ("passed") and how many of those meet the task's goal in >= 90 % of the held-out worlds
 ("held"). A K whose passed members hold is enough; a smaller K that passes members that do
 not hold lets the search fit the nominal world.
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from codesign.heldout import held_out_worlds
-from codesign.rollouts import RECORD_EVERY_S, simulate_task
+from codesign.rollouts import RECORD_EVERY_S, simulate_task, stop_frames
 from codesign.tasks import get_task
 from codesign.worlds import draw_worlds
 from export.design_files import channel_map
@@ -63,14 +64,21 @@ def main(argv: list[str]) -> int:
             record_every_s=RECORD_EVERY_S,
             worlds=worlds,
         )
-        m = task.measure(truss, traj)
-        obj = np.where(m["fallen"], -task.fall_penalty, m["score"]).reshape(len(members), W)
-        met = task.met(m).reshape(len(members), W)[:, len(own) :]
-        holds = met.mean(axis=1) >= SHARE
+        # at every stop of the task (the last frame alone unless it stops): (stops, members, W)
+        ms = task.measure_at(truss, traj, [int(f) for f in stop_frames(task, traj)])
+        n = len(members)
+        obj = np.stack(
+            [np.where(m["fallen"], -task.fall_penalty, m["score"]).reshape(n, W) for m in ms]
+        )
+        met = np.stack([task.met(m).reshape(n, W)[:, len(own) :] for m in ms])
         floor = task.floor_for(truss)
         cells = []
         for k in ks:
-            passed = obj[:, : k + 1].min(axis=1) >= floor
+            worst = obj[:, :, : k + 1].min(axis=2)  # (stops, members)
+            stop = worst.argmax(axis=0)  # each member's stop, as the search would save it
+            rows = np.arange(n)
+            passed = worst[stop, rows] >= floor
+            holds = met[stop, rows].mean(axis=1) >= SHARE
             cells.append(f"{int(passed.sum()):>9d}/{int((passed & holds).sum()):<4d}")
         print(f"{t:10s} " + "  ".join(f"{c:>18s}" for c in cells), flush=True)
     return 0

@@ -53,11 +53,13 @@ def load_design(folder: str | Path, truss_path: str | None = None) -> Design:
 
 
 def env_config(design: Design, task: Task, randomize: bool, **overrides: Any) -> EnvConfig:
-    """The env of a design's task: control period = the sequence's step, float32 physics."""
+    """The env of a design's task: control period = the sequence's step, episodes as long as
+    the sequence plays (a turn's sequence may stop before the task's time limit), float32
+    physics."""
     seq = design.sequence(task.name)
     base = dict(
         control_period_s=seq.step_seconds,
-        episode_seconds=task.seconds,
+        episode_seconds=seq.seconds,
         randomize=randomize,
         dtype="float32",
     )

@@ -58,7 +58,7 @@ def held_out(
             truss,
             cmap.channels[None],
             seq.pattern[None],
-            task.seconds,
+            seq.seconds,
             con,
             dtype=np.float64,
             record_every_s=RECORD_EVERY_S,

@@ -166,11 +166,64 @@ def evaluate_chunks(
 def worst_over_worlds(task: Task, truss: Truss, traj: Trajectory, n_worlds: int) -> np.ndarray:
     """Objective (B,) of B designs each rolled out in `n_worlds` worlds (trajectory rows
     b * n_worlds + w): the task's fall penalty if it fell in any world, else its worst
-    honest score (an honest score may lie below the penalty: a tilted lowering's cost)."""
-    m = task.measure(truss, traj)
-    fallen = np.asarray(m["fallen"]).reshape(-1, n_worlds).any(axis=1)
-    worst = np.asarray(m["score"]).reshape(-1, n_worlds).min(axis=1)
-    return np.where(fallen, -task.fall_penalty, worst)
+    honest score (an honest score may lie below the penalty: a tilted lowering's cost).
+    For a task that `stops`, the best over its stops of that (`stop_objectives`)."""
+    return stop_objectives(task, truss, traj, n_worlds)[1].max(axis=0)
+
+
+def stop_frames(task: Task, traj: Trajectory) -> np.ndarray:
+    """Frame indices at which the task's sequence may end: the last frame, and for a task that
+    `stops` every frame that ends a pattern row (a multiple of `traj.step_s`) before it."""
+    last = len(traj.times) - 1
+    if not task.stops or traj.step_s is None:
+        return np.array([last])
+    rows = np.asarray(traj.times) / traj.step_s
+    ends = np.flatnonzero((np.abs(rows - np.round(rows)) < 1e-6) & (rows > 0.5))
+    return np.union1d(ends, [last])
+
+
+def stop_objectives(
+    task: Task, truss: Truss, traj: Trajectory, n_worlds: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(times (K,), objectives (K, B)): at each of the task's stops (`stop_frames`), the
+    objective of B designs in `n_worlds` worlds each had their rollouts ended there, a fall
+    in any world a fall. The stop is one for all worlds: an open-loop sequence cannot know
+    which world it is in."""
+    frames = stop_frames(task, traj)
+    out = np.empty((len(frames), len(traj.z_min) // n_worlds))
+    for i, m in enumerate(task.measure_at(truss, traj, [int(f) for f in frames])):
+        fallen = np.asarray(m["fallen"]).reshape(-1, n_worlds).any(axis=1)
+        worst = np.asarray(m["score"]).reshape(-1, n_worlds).min(axis=1)
+        out[i] = np.where(fallen, -task.fall_penalty, worst)
+    return np.asarray(traj.times)[frames], out
+
+
+def sequence_seconds(
+    truss: Truss,
+    channels: np.ndarray,
+    pattern: np.ndarray,
+    task_name: str,
+    worlds: tuple[EpisodeDraw, ...] = (NOMINAL,),
+    contraction: np.ndarray | None = None,
+) -> float:
+    """How long one design's sequence of `task_name` plays: the task's seconds, or for a task
+    that `stops` the stop with the best objective over `worlds` (the search's own worlds, so
+    that the saved sequence is the one the search scored), the earliest of equals."""
+    task = get_task(task_name)
+    if not task.stops:
+        return float(task.seconds)
+    traj = simulate_task(
+        truss,
+        np.asarray(channels)[None],
+        np.asarray(pattern, dtype=bool)[None],
+        task.seconds,
+        None if contraction is None else np.asarray(contraction)[None],
+        dtype=np.float64,
+        record_every_s=RECORD_EVERY_S,
+        worlds=worlds,
+    )
+    times, obj = stop_objectives(task, truss, traj, len(worlds))
+    return float(times[int(np.argmax(obj[:, 0]))])
 
 
 def evaluate_batch(

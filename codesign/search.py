@@ -44,9 +44,9 @@ from codesign.ga import GA, GAConfig, front_of, pick, pick_order
 from codesign.gene import Gene, GeneSpec
 from codesign.half_graph import half_graph
 from codesign.refine import refine_sequences, screen_held
-from codesign.rollouts import EvalConfig, replay
+from codesign.rollouts import EvalConfig, replay, sequence_seconds
 from codesign.tasks import fell, get_task, show_objective
-from codesign.worlds import draw_worlds
+from codesign.worlds import NOMINAL, EpisodeDraw, draw_worlds
 from export.design_files import (
     Sequence,
     channel_map,
@@ -207,13 +207,28 @@ def pick_scales(truss: Truss, tasks: tuple[str, ...]) -> tuple[np.ndarray, ...]:
     )
 
 
-def design_files(truss: Truss, gene: Gene, tasks: tuple[str, ...]):
-    """ChannelMap and per-task Sequences of one gene."""
+def gene_channel_map(truss: Truss, gene: Gene):
+    """The validated ChannelMap of one gene."""
     hg = half_graph(truss)
     con = None if gene.contraction is None else hg.expand_beams(gene.contraction, fill=1)
-    cmap = channel_map(truss, hg.expand(gene.half), con)
+    return channel_map(truss, hg.expand(gene.half), con)
+
+
+def design_files(
+    truss: Truss,
+    gene: Gene,
+    tasks: tuple[str, ...],
+    worlds: tuple[EpisodeDraw, ...] = (NOMINAL,),
+):
+    """ChannelMap and per-task Sequences of one gene; a task that stops plays until the stop
+    that scores best over `worlds` (the search's, `codesign.rollouts.sequence_seconds`)."""
+    cmap = gene_channel_map(truss, gene)
     seqs = {
-        t: Sequence(gene.sequences[k], get_task(t).seconds, truss.step_seconds)
+        t: Sequence(
+            gene.sequences[k],
+            sequence_seconds(truss, cmap.channels, gene.sequences[k], t, worlds, cmap.contraction),
+            truss.step_seconds,
+        )
         for k, t in enumerate(tasks)
     }
     return cmap, seqs
@@ -466,24 +481,31 @@ def write_results(
         else chosen_index
     )
     chosen = front.genes[i]
-    cmap, seqs = design_files(truss, chosen, tasks)
+    cmap, seqs = design_files(truss, chosen, tasks, cfg.eval_config(ga.seed).worlds)
     save_channels(out / "channels.json", truss, cmap)
     save_sequences(out / "sequences.json", truss, cmap, seqs)
     members = []
     for g, f in zip(front.genes, front.F, strict=True):
-        cm, sq = design_files(truss, g, tasks)
+        cm = gene_channel_map(truss, g)
         members.append(
             {
                 "objectives": dict(zip(tasks, f.tolist(), strict=True)),
                 "channels": cm.channels.tolist(),
                 "contraction": None if cm.contraction is None else cm.contraction.tolist(),
-                "sequences": {t: s.pattern.astype(int).tolist() for t, s in sq.items()},
+                "sequences": {
+                    t: np.asarray(g.sequences[k]).astype(int).tolist() for k, t in enumerate(tasks)
+                },
             }
         )
     measures, trajs = {}, {}
     for t in tasks:
         trajs[t], measures[t] = replay(
-            truss, cmap.channels, seqs[t].pattern, t, contraction=cmap.contraction
+            truss,
+            cmap.channels,
+            seqs[t].pattern,
+            t,
+            seconds=seqs[t].seconds,
+            contraction=cmap.contraction,
         )
     atomic_write_json(
         out / "pareto.json",

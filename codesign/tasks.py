@@ -94,54 +94,76 @@ def body_measures(truss: Truss, traj: Trajectory, hold_s: float = 0.0) -> Measur
     """Physical measures (B,) of every design's rollout, shared by all tasks; the `held_*`
     ones over the frames of the last `hold_s` seconds (the last frame alone when 0), travel
     over the frames of the last `traj.cycle_s` (the last frame alone when None)."""
+    return body_measures_at(truss, traj, [len(traj.times) - 1], hold_s)[0]
+
+
+def body_measures_at(
+    truss: Truss, traj: Trajectory, ends: list[int], hold_s: float = 0.0
+) -> list[Measures]:
+    """`body_measures` of the rollout had it ended at each frame index of `ends`, computed
+    from one pass over the frames (`Trajectory.until` is the rollout ended there; its
+    `z_min` is the whole rollout's, so every end counts a touch of the ground)."""
     pos = np.asarray(traj.positions, dtype=np.float64)  # (T, B, V, 3)
-    start, end = pos[0], pos[-1]
+    start = pos[0]
     body, top = body_nodes(truss), top_nodes(truss)
     times = np.asarray(traj.times, dtype=np.float64)
-
-    headings = headings_deg(truss, pos)  # (T, B)
-    heading = headings[-1]
-    cycle = np.zeros(len(times), dtype=bool)
-    if traj.cycle_s is not None:  # one frame per phase of the last cycle
-        cycle = times > times[-1] - traj.cycle_s + 1e-9
-    cycle[-1] = True
-    forward, lateral = np.mean([travel_m(truss, start, p) for p in pos[cycle]], axis=0)
-
+    last = max(ends)
+    headings = headings_deg(truss, pos[: last + 1])  # (T, B)
+    max_abs_heading = np.maximum.accumulate(np.abs(headings), axis=0)
+    tops = pos[: last + 1, :, top]
+    tilts = tilt_of(np.broadcast_to(start[None][:, :, top], tops.shape), tops)
+    max_tilts = np.maximum.accumulate(tilts, axis=0)
     h0 = start[:, top, 2].mean(axis=1)
-    h1 = end[:, top, 2].mean(axis=1)
-    tilts = tilt_of(np.broadcast_to(start[None][:, :, top], pos[:, :, top].shape), pos[:, :, top])
-    tilt = tilts[-1]
-    held = times >= times[-1] - hold_s - 1e-9
-    drops = h0[None] - pos[held][:, :, top, 2].mean(axis=2)
-    body_tilt = tilt_of(start[:, body], end[:, body]) if len(body) >= 3 else np.zeros_like(h0)
-
+    drops = h0[None] - tops[..., 2].mean(axis=2)  # (T, B)
     nonleg = non_leg_nodes(truss)
     if len(nonleg):
         clearance = np.asarray(traj.z_min, dtype=np.float64)[:, nonleg].min(axis=1)
     else:
         clearance = np.full(h0.shape, np.inf)
     contact = clearance < CONTACT_M
-    fallen = contact | (body_tilt > FALLEN_TILT_DEG) | ~np.isfinite(end).all(axis=(1, 2))
-    return {
-        "forward_m": forward,
-        "lateral_m": lateral,
-        "heading_deg": heading,
-        "max_abs_heading_deg": np.abs(headings).max(axis=0),
-        "tilt_deg": tilt,
-        "max_tilt_deg": tilts.max(axis=0),
-        "held_tilt_min_deg": tilts[held].min(axis=0),
-        "held_tilt_max_deg": tilts[held].max(axis=0),
-        "held_drop_m": drops.min(axis=0),
-        "height_m": h1,
-        "start_height_m": h0,
-        "drop_m": h0 - h1,
-        "drop_frac": (h0 - h1) / np.maximum(h0, 1e-9),
-        "body_tilt_deg": body_tilt,
-        "clearance_m": clearance,
-        "nonleg_contact": contact,
-        "fallen": fallen,
-        "duration_s": np.full(h0.shape, float(traj.times[-1] - traj.times[0])),
-    }
+    travel: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    out = []
+    for k in ends:
+        t_end = times[k]
+        cycle = np.zeros(k + 1, dtype=bool)
+        if traj.cycle_s is not None:  # one frame per phase of the last cycle
+            cycle = times[: k + 1] > t_end - traj.cycle_s + 1e-9
+        cycle[k] = True
+        for i in np.flatnonzero(cycle):
+            if i not in travel:
+                travel[i] = travel_m(truss, start, pos[i])
+        forward, lateral = np.mean([travel[i] for i in np.flatnonzero(cycle)], axis=0)
+        end = pos[k]
+        held = times[: k + 1] >= t_end - hold_s - 1e-9
+        if len(body) >= 3:
+            body_tilt = tilt_of(start[:, body], end[:, body])
+        else:
+            body_tilt = np.zeros_like(h0)
+        fallen = contact | (body_tilt > FALLEN_TILT_DEG) | ~np.isfinite(end).all(axis=(1, 2))
+        h1 = end[:, top, 2].mean(axis=1)
+        out.append(
+            {
+                "forward_m": forward,
+                "lateral_m": lateral,
+                "heading_deg": headings[k],
+                "max_abs_heading_deg": max_abs_heading[k],
+                "tilt_deg": tilts[k],
+                "max_tilt_deg": max_tilts[k],
+                "held_tilt_min_deg": tilts[: k + 1][held].min(axis=0),
+                "held_tilt_max_deg": tilts[: k + 1][held].max(axis=0),
+                "held_drop_m": drops[: k + 1][held].min(axis=0),
+                "height_m": h1,
+                "start_height_m": h0,
+                "drop_m": h0 - h1,
+                "drop_frac": (h0 - h1) / np.maximum(h0, 1e-9),
+                "body_tilt_deg": body_tilt,
+                "clearance_m": clearance,
+                "nonleg_contact": contact,
+                "fallen": fallen,
+                "duration_s": np.full(h0.shape, float(t_end - times[0])),
+            }
+        )
+    return out
 
 
 @dataclass(frozen=True)
@@ -160,7 +182,10 @@ class Task:
     task that asks for a posture rather than a gait (lower, tilt): refinement then also tries
     holding every constant valve state. `goal` states the task's target in words and
     `target(measures) -> (B,) bool` checks it on physical measures (`met` adds: not fallen),
-    for reports that say met or missed.
+    for reports that say met or missed. A task that `stops` (turn_left) is one whose open-loop
+    sequence may end at any row end within `seconds`, because a turn that has turned far
+    enough is done: the search scores a design's best such end
+    (`codesign.rollouts.stop_objectives`) and saves its sequence to play that long.
     """
 
     name: str
@@ -175,6 +200,7 @@ class Task:
     enough: float = np.inf  # objective beyond which a user gains nothing, for picking
     floor: Callable[[Truss], float] | None = None  # objective that does the task at all
     hold_s: float = 0.0  # the held_* measures span the last hold_s seconds
+    stops: bool = False  # the sequence may end at any row end within `seconds` (see below)
     goal: str = ""  # the target in words
     target: Callable[[Measures], np.ndarray] | None = None  # which designs reach the goal
 
@@ -190,11 +216,16 @@ class Task:
 
     def measure(self, truss: Truss, traj: Trajectory) -> Measures:
         """Physical measures (B,) per design, including this task's own errors and score."""
-        m = body_measures(truss, traj, self.hold_s)
-        if self.extra is not None:
-            m.update(self.extra(m))
-        m["score"] = np.asarray(self.score(m), dtype=np.float64)
-        return m
+        return self.measure_at(truss, traj, [len(traj.times) - 1])[0]
+
+    def measure_at(self, truss: Truss, traj: Trajectory, ends: list[int]) -> list[Measures]:
+        """`measure` of the rollout had it ended at each frame index of `ends`."""
+        out = body_measures_at(truss, traj, ends, self.hold_s)
+        for m in out:
+            if self.extra is not None:
+                m.update(self.extra(m))
+            m["score"] = np.asarray(self.score(m), dtype=np.float64)
+        return out
 
     def objective(self, truss: Truss, traj: Trajectory) -> np.ndarray:
         """Maximised objective (B,) in `units`, `-fall_penalty` for fallen designs."""
@@ -239,6 +270,7 @@ HEADING_COST_M_PER_DEG = 0.05  # forward score lost per degree of drift beyond t
 LEVEL_SLACK_DEG = 4.0  # tabletop tilt allowed for free while lowering (target: within 5)
 LEVEL_COST_M_PER_DEG = 0.05  # drop score lost per degree of tilt beyond the slack
 FORWARD_SECONDS = 24.0  # the forward task's rollout
+TURN_SECONDS = 60.0  # the turn's time limit; its sequence may stop sooner (`Task.stops`)
 FORWARD_FLOOR_M_PER_MIN = 0.5  # a walk slower than this does not count as walking
 LOWER_FLOOR_FRAC = 0.2  # lowering less than this fraction of the standing height does not count
 HOLD_SECONDS = 2.0  # a posture (lower, tilt) counts only when held over the rollout's last 2 s
@@ -324,14 +356,17 @@ def forward_task(
 def turn_task(
     target_deg: float = 90.0,
     name: str = "turn_left",
-    seconds: float = 36.0,
+    seconds: float = TURN_SECONDS,
     tolerance_deg: float = 10.0,
     level_limit_deg: float = WALK_LEVEL_LIMIT_DEG,
 ) -> Task:
-    """Turn in place to `target_deg` (positive = left) keeping the tabletop within
-    `level_limit_deg` of level; objective = -|heading error| in deg, less the tilt cost of
-    `_level_kept`. Picking counts errors below half the tolerance as equally good (a margin
-    for the world not being the nominal one)."""
+    """Turn in place to `target_deg` (positive = left) within `seconds`, keeping the tabletop
+    within `level_limit_deg` of level; objective = -|heading error| in deg, less the tilt
+    cost of `_level_kept`. The sequence stops at the row end the search finds best
+    (`Task.stops`), so a slow level turn stops when it has turned far enough instead of
+    having to turn at the one rate that lands on the target at `seconds`. Picking counts
+    errors below half the tolerance as equally good (a margin for the world not being the
+    nominal one)."""
     resolution, fall_penalty, cost = 1.0, 720.0, TURN_LEVEL_COST_DEG_PER_DEG
 
     def score(m: Measures) -> np.ndarray:
@@ -344,6 +379,7 @@ def turn_task(
         floor=lambda truss: -tolerance_deg,
         name=name,
         seconds=seconds,
+        stops=True,
         description=f"turn {target_deg:g} degrees {'left' if target_deg >= 0 else 'right'} "
         f"keeping the tabletop within {level_limit_deg:g} degrees of level; score = minus the "
         f"heading error minus {cost:g} degree per degree of the largest tabletop tilt beyond "
@@ -354,7 +390,7 @@ def turn_task(
         resolution=resolution,
         fall_penalty=fall_penalty,
         extra=lambda m: {"turn_error_deg": np.abs(m["heading_deg"] - target_deg)},
-        goal=f"{target_deg:g} +- {tolerance_deg:g} deg in {seconds:g} s, tabletop within "
+        goal=f"{target_deg:g} +- {tolerance_deg:g} deg within {seconds:g} s, tabletop within "
         f"{level_limit_deg:g} deg of level",
         target=lambda m: (
             (m["turn_error_deg"] <= tolerance_deg) & (m["max_tilt_deg"] <= level_limit_deg)

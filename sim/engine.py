@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import os
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -445,6 +445,18 @@ class Trajectory:
     valves: np.ndarray  # (T, B, C) bool, the valve state during the interval ending at times[t]
     z_min: np.ndarray  # (B, V) lowest height each joint reached, m
     cycle_s: float | None = None  # period of the looped pattern, s; None: no cycle
+    step_s: float | None = None  # how long each pattern row is held, s; None: no pattern
+
+    def until(self, frame: int) -> Trajectory:
+        """The rollout as it would have been had it ended at `frame` (a frame index): its
+        frames up to that one. `z_min` stays the whole rollout's (the frames do not keep it),
+        so a prefix counts as fallen when the whole rollout touched the ground."""
+        return replace(
+            self,
+            times=self.times[: frame + 1],
+            positions=self.positions[: frame + 1],
+            valves=self.valves[: frame + 1],
+        )
 
     @property
     def final(self) -> np.ndarray:
@@ -495,6 +507,7 @@ def rollout(
         valves=np.stack(valves),
         z_min=sim.z_min.T.astype(np.float64),
         cycle_s=float(pat.shape[1] * step_s),
+        step_s=float(step_s),
     )
 
 

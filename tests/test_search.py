@@ -318,7 +318,38 @@ def test_the_nominal_replay_equals_what_the_search_saw_in_the_nominal_world() ->
     for g, f in zip(genes, nominal, strict=True):
         cmap, seqs = design_files(SMALL, g, TASK_NAMES)
         for k, t in enumerate(TASK_NAMES):
-            assert replay(SMALL, cmap.channels, seqs[t].pattern, t)[1]["objective"] == f[k]
+            s = seqs[t]
+            assert replay(SMALL, cmap.channels, s.pattern, t, s.seconds)[1]["objective"] == f[k]
+
+
+def test_a_saved_turn_plays_until_the_stop_the_search_scored() -> None:
+    from codesign.rollouts import replay
+    from codesign.search import design_files
+
+    # a turn of one degree in three rows (3 s each): random gaits of the small truss turn
+    # further by the end
+    register_task(turn_task(1.0, name="_se_nudge", seconds=9.0))
+    try:
+        tasks = ("_se_forward", "_se_nudge")
+        rng = np.random.default_rng(5)
+        spec = GeneSpec(tasks=tasks, n_steps=2)
+        genes = [random_gene(half_graph(SMALL), spec, rng) for _ in range(8)]
+        worlds = draw_worlds(3, 2)
+        robust = evaluate_batch(SMALL, genes, EvalConfig(tasks, worlds=worlds))
+        stopped = 0
+        for g, f in zip(genes, robust, strict=True):
+            cmap, seqs = design_files(SMALL, g, tasks, worlds)
+            turn = seqs["_se_nudge"]
+            rows = turn.seconds / turn.step_seconds
+            assert turn.seconds <= 9.0 and rows == pytest.approx(round(rows))  # a row end
+            assert seqs["_se_forward"].seconds == 3.0  # forward never stops
+            stopped += turn.seconds < 9.0
+            # the nominal replay of the saved length scores at least the robust objective
+            nominal = replay(SMALL, cmap.channels, turn.pattern, "_se_nudge", turn.seconds)[1]
+            assert nominal["objective"] >= f[1] - 1e-9
+        assert stopped >= 1  # designs that turned far enough early stop early
+    finally:
+        TASKS.pop("_se_nudge", None)
 
 
 def test_held_out_worlds_are_evaluates_and_the_nominal_one_is_the_replay() -> None:
@@ -342,5 +373,7 @@ def test_held_out_worlds_are_evaluates_and_the_nominal_one_is_the_replay() -> No
         assert r.worlds == 6 and 0 <= r.falls <= 6 and 0 <= r.met <= 6
         assert (
             r.nominal_objective
-            == replay(SMALL, cmap.channels, seqs[r.task].pattern, r.task)[1]["objective"]
+            == replay(SMALL, cmap.channels, seqs[r.task].pattern, r.task, seqs[r.task].seconds)[1][
+                "objective"
+            ]
         )

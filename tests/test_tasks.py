@@ -332,3 +332,69 @@ def test_goals_are_checked_on_physical_measures_and_a_fall_misses_every_one() ->
     assert get_task("tilt").met(tilt).tolist() == [True, False]
     for t in ("forward", "turn_left", "lower", "tilt"):
         assert get_task(t).goal
+
+
+def _turning(rates: list[float], step_s: float = 6.0) -> Trajectory:
+    """The table turning in place at `rates` (deg/s), one design per rate, over 24 s in 3 s
+    frames, played as pattern rows of `step_s`."""
+    times = np.arange(0.0, 24.0 + 1e-9, 3.0)
+    pos = np.stack([np.stack([_rot_z(START, r * t) for r in rates]) for t in times])
+    return Trajectory(
+        times=times,
+        positions=pos,
+        valves=np.zeros((len(times), len(rates), TABLE.n_channels), dtype=bool),
+        z_min=pos[..., 2].min(axis=0),
+        cycle_s=4 * step_s,
+        step_s=step_s,
+    )
+
+
+def test_a_turn_may_stop_at_any_row_end_and_scores_its_best_stop() -> None:
+    from codesign.rollouts import stop_frames, stop_objectives, worst_over_worlds
+
+    turn = get_task("turn_left")
+    tr = _turning([5.0])  # 90 degrees at 18 s, 120 at the end
+    assert list(stop_frames(turn, tr)) == [2, 4, 6, 8]  # 6, 12, 18 and 24 s
+    times, obj = stop_objectives(turn, TABLE, tr, 1)
+    assert list(times) == [6.0, 12.0, 18.0, 24.0]
+    assert obj[:, 0] == pytest.approx([-60.0, -30.0, 0.0, -30.0], abs=1e-6)
+    assert worst_over_worlds(turn, TABLE, tr, 1)[0] == pytest.approx(0.0, abs=1e-6)
+    assert turn.objective(TABLE, tr)[0] == pytest.approx(-30.0, abs=1e-6)  # a rollout: its end
+    # forward does not stop: its objective is its last frame's
+    fwd = get_task("forward")
+    assert list(stop_frames(fwd, tr)) == [8]
+    assert worst_over_worlds(fwd, TABLE, tr, 1) == pytest.approx(fwd.objective(TABLE, tr))
+
+
+def test_one_stop_serves_every_world_of_a_design() -> None:
+    """An open-loop sequence cannot stop when its own world has turned enough: the stop
+    is chosen for the worst world, shared by all."""
+    from codesign.rollouts import worst_over_worlds
+
+    turn = get_task("turn_left")
+    tr = _turning([5.0, 7.5])  # one design in two worlds: 90 degrees at 18 s and at 12 s
+    # at 12 s the worlds are 30 and 0 off, at 18 s 0 and 45 off: the best common stop is 12 s
+    assert worst_over_worlds(turn, TABLE, tr, 2)[0] == pytest.approx(-30.0, abs=1e-6)
+    assert worst_over_worlds(turn, TABLE, tr, 1) == pytest.approx([0.0, 0.0], abs=1e-6)
+
+
+def test_a_trajectory_ended_early_keeps_its_frames_up_to_there() -> None:
+    tr = _turning([5.0])
+    short = tr.until(4)
+    assert list(short.times) == [0.0, 3.0, 6.0, 9.0, 12.0]
+    assert np.array_equal(short.positions, tr.positions[:5])
+    assert short.step_s == 6.0 and short.cycle_s == tr.cycle_s
+
+
+def test_measures_at_several_ends_are_those_of_the_rollout_ended_there() -> None:
+    sim = Simulator(TABLE, np.tile(np.arange(TABLE.n_beams) % 6, (2, 1)), dtype=np.float64)
+    sim.reset(START)
+    pat = np.random.default_rng(3).random((2, 4, TABLE.n_channels)) < 0.5
+    tr = rollout(sim, pat, 6.0, step_seconds=0.5, record_every_s=0.25)
+    task = get_task("lower")  # held measures over the last 2 s too
+    ends = [4, 9, 24]
+    for k, m in zip(ends, task.measure_at(TABLE, tr, ends), strict=True):
+        alone = task.measure(TABLE, tr.until(k))
+        assert set(m) == set(alone)
+        for name in m:
+            assert np.array_equal(m[name], alone[name]), name
