@@ -185,7 +185,7 @@ def train(
         design.channel_map.contraction,
         seed=seed,
     )
-    updates = updates or default_updates(task.seconds)
+    updates = updates or default_updates(cfg.episode_seconds)
     ppo = default_ppo_config(updates, seed, env.core.n_steps)
     ppo = dataclasses.replace(ppo, torch_threads=threads)
     try:  # what --updates and --threads make of the PPO settings
