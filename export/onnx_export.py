@@ -1,10 +1,11 @@
 """Export a trained policy to a self-contained `truss-policy/1` ONNX file (see `export.policy`).
 
-Torch and onnx are imported inside `export_policy` only, so importing this module (and the
-rest of `export/`) never needs them. The graph maps raw observations `obs` [batch, D] float32
-to `logits` [batch, 2**C], the deterministic `action` [batch] int64 (argmax) and its `valves`
-[batch, C] bool with bit i of the action = channel i; the observation normalisation is part
-of the module that is exported, so it lives inside the graph.
+Torch and onnx are imported inside the functions that need them, so importing this module
+(and the rest of `export/`) never needs them. The graph maps raw observations `obs`
+[batch, D] float32 to `logits` [batch, 2**C], the deterministic `action` [batch] int64
+(argmax) and its `valves` [batch, C] bool with bit i of the action = channel i; the
+observation normalisation is part of the module that is exported, so it lives inside the
+graph.
 """
 
 from __future__ import annotations
@@ -40,8 +41,10 @@ def policy_metadata(
     task: str,
     control_period_s: float,
     episode_seconds: float,
+    goal: bool = False,
 ) -> dict[str, str]:
-    """The metadata_props of a policy file (every value a string), except `graph_sha256`."""
+    """The metadata_props of a policy file (every value a string), except `graph_sha256`;
+    `goal`: the policy's observation ends with the goal field."""
     cmap: ChannelMap = channels_from_dict(channel_map_doc, truss, "channel map")
     producer = {
         "truss-toolkit": _version("truss-toolkit"),
@@ -53,8 +56,9 @@ def policy_metadata(
     return {
         "format": POLICY_FORMAT,
         "task": task,
-        "observation_layout": json.dumps(observation_layout(truss)),
-        "observation_size": str(observation_size(truss)),
+        "observation_layout": json.dumps(observation_layout(truss, goal)),
+        "observation_size": str(observation_size(truss, goal)),
+        "goal": "true" if goal else "false",
         "n_channels": str(truss.n_channels),
         "action_encoding": ACTION_ENCODING,
         "bit_order": BIT_ORDER,
@@ -76,17 +80,18 @@ def export_policy(
     task: str,
     control_period_s: float,
     episode_seconds: float,
+    goal: bool = False,
 ) -> dict[str, str]:
-    """Write `actor` (a torch module: raw obs (B, D) -> logits (B, 2**C)) as a policy file.
+    """Write `actor` (a torch module: raw obs (B, D) -> logits (B, 2**C)) as a policy file;
+    `goal`: its observation ends with the goal field (D counts it).
 
-    Returns the metadata written. The file is checked with `onnx.checker` before it replaces
-    `path` (atomically).
+    Returns the metadata written (`write_policy_model`).
     """
     import onnx
     import torch
 
-    C, D = truss.n_channels, observation_size(truss)
-    meta = policy_metadata(truss, channel_map_doc, task, control_period_s, episode_seconds)
+    C, D = truss.n_channels, observation_size(truss, goal)
+    meta = policy_metadata(truss, channel_map_doc, task, control_period_s, episode_seconds, goal)
 
     class PolicyGraph(torch.nn.Module):
         """Raw observations -> logits, argmax action and its valve bits."""
@@ -120,9 +125,22 @@ def export_policy(
                 dynamo=False,
             )
         model = onnx.load(str(raw))
+    model.doc_string = f"truss policy for task {task!r} on truss {truss.name!r} ({truss.hash})"
+    return write_policy_model(model, path, meta)
+
+
+def write_policy_model(model: Any, path: str | os.PathLike, meta: dict[str, str]) -> dict[str, str]:
+    """Seal an ONNX ModelProto (input `obs`, outputs `logits`, `action`, `valves`) with the
+    metadata `meta` (`policy_metadata`) and its graph's checksum, and write it to `path`.
+
+    Returns the metadata written. The file is checked with `onnx.checker` before it replaces
+    `path` (atomically).
+    """
+    import onnx
+
+    meta = dict(meta)
     model.producer_name = "truss-toolkit"
     model.producer_version = _version("truss-toolkit")
-    model.doc_string = f"truss policy for task {task!r} on truss {truss.name!r} ({truss.hash})"
     del model.metadata_props[:]
     meta["graph_sha256"] = graph_sha256(model.SerializeToString())
     onnx.helper.set_model_props(model, meta)

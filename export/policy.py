@@ -5,8 +5,11 @@ A policy file is self-contained: besides the graph (raw observation -> `logits`,
 
     format               "truss-policy/1"
     task                 task name, e.g. "forward"
-    observation_layout   JSON of `sim.observation.observation_layout` (format truss-obs/1)
+    observation_layout   JSON of `sim.observation.observation_layout` (format truss-obs/2;
+                         truss-obs/1, without a goal, is read too)
     observation_size     D, the length of the `obs` input
+    goal                 "true" when the policy takes a goal (the layout's `goal` field),
+                         else "false"; absent (files written before it) means "false"
     n_channels           C, the number of valves the policy drives
     action_encoding      "discrete-bits": action in 0..2**C-1
     bit_order            bit i of the action integer is channel i (LSB = channel 0)
@@ -37,6 +40,7 @@ from sim.jsonio import FileFormatError
 from sim.observation import (
     ACTION_ENCODING,
     BIT_ORDER,
+    ObservationError,
     build_observation,
     check_layout,
     observation_size,
@@ -156,6 +160,7 @@ class Policy:
     episode_seconds: float
     observation_layout: dict[str, Any]
     observation_size: int
+    goal: bool  # the observation ends with the goal field (`sim.observation`)
     producer: dict[str, Any]
 
     @property
@@ -188,10 +193,15 @@ class Policy:
         valves: np.ndarray,
         progress: np.ndarray,
         start_positions: np.ndarray | None = None,
+        goal: np.ndarray | None = None,
     ) -> np.ndarray:
-        """The observation vectors this policy expects (`sim.observation.build_observation`)."""
+        """The observation vectors this policy expects (`sim.observation.build_observation`;
+        `goal` (B, 2) in the start frame, given exactly when the policy takes one)."""
+        if (goal is not None) != self.goal:
+            need = "takes a goal: give one" if self.goal else "takes no goal"
+            raise ObservationError(f"{self.path}: the policy {need}")
         return build_observation(
-            self.truss, positions, velocities, valves, progress, start_positions
+            self.truss, positions, velocities, valves, progress, start_positions, goal
         )
 
 
@@ -245,9 +255,18 @@ def load_policy(path: str | os.PathLike) -> Policy:
         )
     layout = _json(meta, "observation_layout", where)
     try:
-        check_layout(layout, truss)
+        goal = check_layout(layout, truss)
     except ValueError as e:
         raise PolicyFormatError(f"{where}: {e}") from None
+    said = meta.get("goal", "false")
+    if said not in ("true", "false"):
+        raise PolicyFormatError(f"{where}: metadata goal is {said!r}, expected 'true' or 'false'")
+    if (said == "true") != goal:
+        raise PolicyFormatError(
+            f"{where}: metadata goal is {said!r} but the observation layout has "
+            f"{'a' if goal else 'no'} goal field"
+        )
+    with_goal = "with the goal field" if goal else "without a goal field"
     try:
         n_channels = int(meta["n_channels"])
         size = int(meta["observation_size"])
@@ -259,9 +278,10 @@ def load_policy(path: str | os.PathLike) -> Policy:
         raise PolicyFormatError(
             f"{where}: n_channels is {n_channels} but the embedded truss has {truss.n_channels}"
         )
-    if size != observation_size(truss):
+    if size != observation_size(truss, goal):
         raise PolicyFormatError(
-            f"{where}: observation_size is {size}, the truss needs {observation_size(truss)}"
+            f"{where}: observation_size is {size}, the layout ({with_goal}) has "
+            f"{observation_size(truss, goal)}"
         )
     if meta["action_encoding"] != ACTION_ENCODING or meta["bit_order"] != BIT_ORDER:
         raise PolicyFormatError(
@@ -272,9 +292,14 @@ def load_policy(path: str | os.PathLike) -> Policy:
         raise PolicyFormatError(f"{where}: control period and episode length must be positive")
     inputs = session.get_inputs()
     outputs = [o.name for o in session.get_outputs()]
-    if len(inputs) != 1 or inputs[0].name != INPUT_NAME or inputs[0].shape[-1] != size:
+    if len(inputs) != 1 or inputs[0].name != INPUT_NAME or len(inputs[0].shape) != 2:
         got = [(i.name, i.shape) for i in inputs]
         raise PolicyFormatError(f"{where}: expected one input 'obs' [batch, {size}], got {got}")
+    if inputs[0].shape[-1] != size:
+        raise PolicyFormatError(
+            f"{where}: the model's input 'obs' takes {inputs[0].shape[-1]} values, the "
+            f"observation layout ({with_goal}) has {size}"
+        )
     if tuple(outputs) != OUTPUT_NAMES:
         raise PolicyFormatError(f"{where}: expected outputs {list(OUTPUT_NAMES)}, got {outputs}")
     return Policy(
@@ -289,5 +314,6 @@ def load_policy(path: str | os.PathLike) -> Policy:
         episode_seconds=seconds,
         observation_layout=layout,
         observation_size=size,
+        goal=goal,
         producer=_json(meta, "producer", where),
     )

@@ -272,7 +272,22 @@ def recorder_for(
 @cli.command()
 @port_option
 @click.option("--policy", "policy_path", required=True, type=click.Path(dir_okay=False))
-@click.option("--steps", type=int, help="control steps (default: the policy's episode)")
+@click.option(
+    "--steps",
+    type=int,
+    help="control steps (default: the policy's episode; a goal run's time limits)",
+)
+@click.option(
+    "--goal",
+    "goal_text",
+    metavar="X,Y",
+    help="the goal of a policy that takes one: metres in the start frame (x forward, y left)",
+)
+@click.option(
+    "--goal-file",
+    type=click.Path(dir_okay=False),
+    help="waypoints file (truss-goals/1), the goals one after another, instead of --goal",
+)
 @click.option("--rrd", type=click.Path(dir_okay=False), help="write a rerun recording here")
 @click.option("--spawn", is_flag=True, help="stream to a rerun viewer instead")
 @click.option(
@@ -296,6 +311,8 @@ def run(
     deadman_ms: int | None,
     policy_path: str,
     steps: int | None,
+    goal_text: str | None,
+    goal_file: str | None,
     rrd: str | None,
     spawn: bool,
     observer: str,
@@ -305,7 +322,7 @@ def run(
     """Closed loop: run an ONNX policy on the device, observing through the digital twin."""
     from host.designs import load_policy_file
     from host.link import vent_on_exit
-    from host.runner import run_policy
+    from host.runner import run_policy, run_steps
     from host.twin import PlantLink
 
     if rrd and spawn:
@@ -314,7 +331,10 @@ def run(
         raise UserError("--observer plant needs --link PATH (the SIL emulator's --link)")
     if steps is not None and steps < 1:
         raise UserError(f"--steps {steps}: give at least 1")
+    if goal_text is not None and goal_file is not None:
+        raise UserError("give --goal or --goal-file, not both")
     policy = load_policy_file(policy_path)
+    waypoints = goal_waypoints(policy.goal, policy_path, goal_text, goal_file)
     plant = PlantLink(link_path) if link_path else None
     emulator = emulator_for(
         port, plant, policy.truss, policy.channel_map.hash, f"the policy {policy_path}"
@@ -323,12 +343,15 @@ def run(
     recorder = recorder_for(policy.truss, policy.channels, rrd, spawn)
     try:
         with vent_on_exit(open_link(port, reconnect, policy.n_channels, clear, deadman_ms)) as link:
-            n = steps or max(1, round(policy.episode_seconds / policy.control_period))
+            n = run_steps(policy, steps, waypoints)
+            plan = f"{n} steps" if waypoints is None else f"{len(waypoints)} waypoints, {n} steps"
             click.echo(
-                f"run: {policy.task} policy, {n} steps of {policy.control_period:g} s at "
+                f"run: {policy.task} policy, {plan} of {policy.control_period:g} s at "
                 f"{speed:g}x, observer {observer}, on {port} ({describe(link)})"
             )
-            result = run_policy(link, policy, steps, speed, observer, plant, recorder)
+            result = run_policy(
+                link, policy, steps, speed, observer, plant, recorder, waypoints=waypoints
+            )
         summarize(result)
     finally:
         if recorder is not None:
@@ -337,8 +360,33 @@ def run(
             plant.close()
 
 
+def goal_waypoints(
+    takes_goal: bool, policy_path: str, goal_text: str | None, goal_file: str | None
+) -> np.ndarray | None:
+    """The run's waypoints (N, 2) from --goal or --goal-file (None without either), refused
+    when the policy takes no goal, or takes one and neither is given."""
+    from sim.goals import load_goal_file, parse_goal
+
+    given = goal_text is not None or goal_file is not None
+    if takes_goal and not given:
+        raise UserError(
+            f"the policy {policy_path} takes a goal: give --goal X,Y (metres in the start "
+            "frame) or --goal-file WAYPOINTS.json"
+        )
+    if given and not takes_goal:
+        option = "--goal" if goal_text is not None else "--goal-file"
+        raise UserError(
+            f"the policy {policy_path} takes no goal (its observation has no goal field): "
+            f"leave out {option}"
+        )
+    if goal_text is not None:
+        return parse_goal(goal_text, "--goal")[None]
+    return None if goal_file is None else load_goal_file(goal_file)
+
+
 def summarize(result) -> None:
-    """The run's closing lines: steps, loop timing medians, device counters."""
+    """The run's closing lines: steps, loop timing medians, travel, a goal run's waypoints,
+    device counters."""
     med = result.timing_medians()
     parts = ", ".join(f"{k} {v:.2f} ms" for k, v in med.items())
     click.echo(f"done: {len(result.steps)} steps; median {parts}")
@@ -348,6 +396,9 @@ def summarize(result) -> None:
                 f"{who}: moved {m['forward_m']:+.4f} m forward, {m['left_m']:+.4f} m left, "
                 f"turned {m['heading_deg']:+.1f} deg"
             )
+    if result.goals is not None:
+        for line in result.goals.report():
+            click.echo(line)
     st = result.final_status
     if st is not None:
         click.echo(

@@ -1,7 +1,9 @@
 """rerun recording of a host run: the twin's truss in 3D (`twin/...`), the plant's truth beside
 it when the SIL emulator reports it (`plant/...`), valve masks commanded and acknowledged
 (`valves/commanded`, `valves/acked`), loop timing (`timing/*_ms`) and link counters
-(`link/*`), on two timelines: `step` (control step) and `wall_time` (seconds since start)."""
+(`link/*`), and for a goal-conditioned run its waypoints, the goal under way and the body
+centre's path on the floor (`goal/...`), on two timelines: `step` (control step) and
+`wall_time` (seconds since start)."""
 
 from __future__ import annotations
 
@@ -15,6 +17,12 @@ from sim.rerun_truss import log_ground, log_truss, open_recording
 from sim.truss import Truss
 
 PLANT_OFFSET_M = np.array([0.0, 0.6, 0.0])  # the plant is drawn beside the twin, not on it
+
+
+def _on_floor(xy: np.ndarray) -> np.ndarray:
+    """World x, y (N, 2) -> points (N, 3) on the floor."""
+    xy = np.asarray(xy, dtype=np.float32).reshape(-1, 2)
+    return np.concatenate([xy, np.zeros((len(xy), 1), np.float32)], axis=1)
 
 
 class RunRecorder:
@@ -67,6 +75,32 @@ class RunRecorder:
             self.rec.log(f"timing/{name}_ms", rr.Scalars(float(ms)))
         for name, value in link.items():
             self.rec.log(f"link/{name}", rr.Scalars(float(value)))
+
+    def log_waypoints(self, points: np.ndarray, beside_plant: bool = False) -> None:
+        """A goal run's waypoints (N, 2), world x, y, at `goal/waypoints` from step 0; drawn
+        beside the plant, as `plant/...` is, when the run observes the plant."""
+        if beside_plant:
+            self.rec.log("goal", rr.Transform3D(translation=PLANT_OFFSET_M), static=True)
+        self._time(0, 0.0)
+        self.rec.log(
+            "goal/waypoints", rr.Points3D(_on_floor(points), radii=0.02, colors=[255, 255, 255])
+        )
+
+    def log_goal(
+        self, step: int, wall_time: float, current: np.ndarray | None, path: np.ndarray
+    ) -> None:
+        """The goal the policy observes at this step, world x, y (2,) (`goal/current`, cleared
+        once the run is done: None), and the body centre's path so far (K, 2) (`goal/path`)."""
+        self._time(step, wall_time)
+        if current is None:
+            self.rec.log("goal/current", rr.Clear(recursive=False))
+        else:
+            self.rec.log(
+                "goal/current", rr.Points3D(_on_floor(current), radii=0.035, colors=[255, 200, 0])
+            )
+        self.rec.log(
+            "goal/path", rr.LineStrips3D([_on_floor(path)], radii=0.004, colors=[255, 200, 0])
+        )
 
     def log_event(self, step: int, wall_time: float, text: str) -> None:
         """A note on the timeline (link lost, reconnected, device reset, end of run)."""

@@ -4,7 +4,8 @@ Each control step: observe (twin or plant), decide (policy or sequence row), com
 device and wait for its ack, step the twin with the acknowledged mask, log, print a status
 line, then sleep to the next period. Periods are wall-clock seconds divided by `speed`
 (match the SIL emulator's `--speed`; 1 for a real board). The caller owns the link and vents
-it on every exit path (`host.link.vent_on_exit`).
+it on every exit path (`host.link.vent_on_exit`). A goal-conditioned policy walks waypoints
+(`host.goals_run`): each step's observation holds the one under way.
 """
 
 from __future__ import annotations
@@ -19,12 +20,14 @@ import numpy as np
 
 from host import protocol as P
 from host.device import NoReplyError
+from host.goals_run import GoalRun
 from host.link import DeviceFaulted, DeviceLink
 from host.plant import valves_to_mask
 from host.run_recording import RunRecorder
-from host.twin import PlantLink, PlantObserver, Twin
+from host.twin import PlantLink, PlantObserver, Twin, observe
 from sim.errors import SettingError
 from sim.motion import motion
+from sim.observation import start_frame_to_world, travel
 
 
 @dataclass
@@ -46,6 +49,7 @@ class RunResult:
     # max_abs_heading_deg), as the tasks measure them, over the poses of every step.
     twin_motion: dict[str, float] | None = None
     plant_motion: dict[str, float] | None = None
+    goals: GoalRun | None = None  # a goal-conditioned run's waypoints, reached or not
 
     def timing_medians(self) -> dict[str, float]:
         """Median milliseconds per step of each part of the loop."""
@@ -253,6 +257,16 @@ class Loop:
         return self.result
 
 
+def run_steps(policy: Any, steps: int | None, waypoints: np.ndarray | None = None) -> int:
+    """Control steps of a run: `steps`, else for a goal run as many as its time limits allow
+    (`GoalRun.max_steps`), else the policy's episode."""
+    if steps is not None:
+        return steps
+    if waypoints is not None:
+        return GoalRun(waypoints).max_steps(policy.control_period)
+    return max(1, round(policy.episode_seconds / policy.control_period))
+
+
 def run_policy(
     link: DeviceLink,
     policy: Any,
@@ -263,14 +277,26 @@ def run_policy(
     recorder: RunRecorder | None = None,
     status: StatusLine | None = None,
     on_step: Callable[[StepRecord], None] | None = None,
+    waypoints: np.ndarray | None = None,
 ) -> RunResult:
-    """Closed loop: observation -> policy -> SET_VALVES -> ack -> twin, every control period."""
+    """Closed loop: observation -> policy -> SET_VALVES -> ack -> twin, every control period.
+
+    A goal-conditioned policy (`policy.goal`) needs `waypoints` (N, 2), metres in the start
+    frame, and a policy without a goal takes none. Before each step the observed body centre
+    moves the run on through its waypoints (`host.goals_run.GoalRun`); the run ends when the
+    last is reached or a leg's time runs out (before that step), or after `steps`
+    (`run_steps`). `RunResult.goals` holds the account."""
     truss = policy.truss
     cmap = policy.channel_map
+    if policy.goal and waypoints is None:
+        raise SettingError(f"{policy.path}: the policy takes a goal; give it waypoints")
+    if not policy.goal and waypoints is not None:
+        raise SettingError(f"{policy.path}: the policy takes no goal, and no waypoints")
+    route = None if waypoints is None else GoalRun(waypoints)
     twin = Twin(truss, cmap.channels, cmap.contraction)
     period = policy.control_period
     n_episode = max(1, round(policy.episode_seconds / period))
-    n = steps if steps is not None else n_episode
+    n = run_steps(policy, steps, waypoints)
     if observer == "plant":
         if plant is None:
             raise SettingError("--observer plant needs the SIL emulator's --link socket")
@@ -279,27 +305,56 @@ def run_policy(
         source = None
     else:
         raise SettingError(f"observer must be 'twin' or 'plant', got {observer!r}")
+    observed: Twin | PlantObserver = twin if source is None else source
+    start = twin.start[0] if source is None else source.start
     loop = Loop(link, twin, period, speed, recorder, plant, status)
+
+    def world(points: np.ndarray) -> np.ndarray:  # start frame -> world x, y
+        return start_frame_to_world(truss, np.asarray(points)[None], start[None])[0]
+
+    def log_goal(k: int) -> None:
+        if recorder is not None and route is not None:
+            current = route.current
+            recorder.log_goal(
+                k,
+                time.monotonic() - loop.t0,
+                None if current is None else world(current[None])[0],
+                world(np.stack(route.path)),
+            )
+
+    if recorder is not None and route is not None:
+        recorder.log_waypoints(world(route.waypoints), beside_plant=source is not None)
     for k in range(n):
         started = time.perf_counter()
         progress = min(1.0, k / n_episode)
         t = time.perf_counter()
-        plant_state = None
-        if source is not None:
-            obs = source.observation(twin.mask, progress)
-            plant_state = source.last
-        else:
-            obs = twin.observation(progress)
+        pos, vel = observed.state()
+        plant_state = None if source is None else source.last
+        goal = None
+        if route is not None:
+            route.update(k * period, travel(truss, pos[None], start[None])[0])
+            if route.done:
+                break
+            goal = route.current
+        obs = observe(truss, pos, vel, twin.mask, progress, start, goal)
         t_obs = (time.perf_counter() - t) * 1000.0
         t = time.perf_counter()
         mask = valves_to_mask(policy(obs))
         t_policy = (time.perf_counter() - t) * 1000.0
         acked, t_link = loop.command(mask)
         timing = {"observe": t_obs, "policy": t_policy, "link": t_link}
+        log_goal(k)
         loop.finish_step(k, n, mask, acked, timing, started, plant_state)
         if on_step is not None:
             on_step(loop.result.steps[-1])
-    return loop.end()
+    if route is not None and not route.done:  # the steps ran out: the final pose counts
+        pos, _ = observed.state()
+        route.update(len(loop.result.steps) * period, travel(truss, pos[None], start[None])[0])
+        route.stop()
+    result = loop.end()
+    log_goal(len(result.steps))
+    result.goals = route
+    return result
 
 
 def play_sequence(

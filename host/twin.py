@@ -41,10 +41,11 @@ class Twin:
         """Joint positions and velocities (V, 3)."""
         return self.sim.positions[0], self.sim.velocities[0]
 
-    def observation(self, progress: float) -> np.ndarray:
-        """The policy's observation vector (D,) float32 from the twin's state."""
+    def observation(self, progress: float, goal: np.ndarray | None = None) -> np.ndarray:
+        """The policy's observation vector (D,) float32 from the twin's state; `goal` (2,) in
+        the start frame for a policy that takes one."""
         pos, vel = self.state()
-        return observe(self.truss, pos, vel, self.mask, progress, self.start[0])
+        return observe(self.truss, pos, vel, self.mask, progress, self.start[0], goal)
 
 
 def observe(
@@ -54,11 +55,14 @@ def observe(
     mask: int,
     progress: float,
     start: np.ndarray,
+    goal: np.ndarray | None = None,
 ) -> np.ndarray:
-    """`sim.observation.build_observation` for one truss state (D,)."""
+    """`sim.observation.build_observation` for one truss state (D,), with the goal field when
+    `goal` (2,) is given."""
     valves = mask_to_valves(mask, truss.n_channels)[None]
+    goals = None if goal is None else np.asarray(goal)[None]
     return build_observation(
-        truss, positions[None], velocities[None], valves, np.array([progress]), start[None]
+        truss, positions[None], velocities[None], valves, np.array([progress]), start[None], goals
     )[0]
 
 
@@ -146,7 +150,8 @@ def emulator_info(port: str, plant: PlantLink | None = None) -> dict | None:
 
 
 class PlantObserver:
-    """Observations from the plant's true state (SIL only); valves from the acked mask."""
+    """The plant's true state (SIL only) as the observation's source: `state()` reads it like
+    `Twin.state()`, from the pose `start` the plant had when the run began."""
 
     def __init__(self, truss: Truss, link: PlantLink) -> None:
         self.truss = truss
@@ -154,6 +159,7 @@ class PlantObserver:
         self.start = link.state()["positions"]
         self.last: dict | None = None
 
-    def observation(self, mask: int, progress: float) -> np.ndarray:
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint positions and velocities (V, 3) of the plant now; the whole reply in `last`."""
         self.last = s = self.link.state()
-        return observe(self.truss, s["positions"], s["velocities"], mask, progress, self.start)
+        return s["positions"], s["velocities"]

@@ -6,10 +6,12 @@ the task measures, and every layer that needs it may import `sim` (the GA/RL sid
 never import `codesign/` or torch). One function serves all of them, so the vector a policy
 was trained on is, bit for bit, the vector the host feeds it.
 
-Layout `truss-obs/1` (the paper's state s_t = {V', U', absolute parts, valves, progress},
-made translation- and yaw-invariant): the body frame has its origin on the floor under the
-midpoint of the truss's centre beam, its x axis along the truss's front turned by the centre
-beam's yaw (the angle its horizontal direction has turned from the build geometry), z up.
+Layout `truss-obs/2` (the paper's state s_t = {V', U', absolute parts, valves, progress},
+made translation- and yaw-invariant, and for a goal-conditioned policy the goal): the body
+frame has its origin on the floor under the midpoint of the truss's centre beam (the body
+centre), its x axis along the truss's front turned by the centre beam's yaw (the angle its
+horizontal direction has turned from the build geometry), z up. The start frame is the body
+frame of the episode's first pose.
 
     rel_pos   (V, 3)  joint positions in the body frame, m; z is the height above the floor
                       (the absolute part of the paper's V_t that stays meaningful anywhere)
@@ -19,11 +21,19 @@ beam's yaw (the angle its horizontal direction has turned from the build geometr
                       frame (forward, left), m
     valves    (C,)    current valve state, 1 = pressurised
     progress  (1,)    elapsed fraction of the episode, 0 at the start, 1 at the end
+    goal      (2,)    only for a policy that takes a goal: the goal point in the current body
+                      frame (forward, left), m
 
 `heading` and `travel` need the episode's start pose (`start_positions`); they are what lets
 a turning or walking policy know how far it has got, which a purely body-frame state cannot.
-Rows are flattened in this order, C order within a field. `observation_layout(truss)` gives
-the same as data, with offsets, for the ONNX metadata.
+The goal is given in the start frame (x along the start pose's front, y to its left, origin at
+the start's body centre: the frame `travel` is measured in) and observed in the current body
+frame: goal_body = R(-turn) @ (goal_start - travel), turn = the yaw since the start.
+Rows are flattened in this order, C order within a field. `observation_layout(truss, goal)`
+gives the same as data, with offsets, for the ONNX metadata.
+
+`truss-obs/1` is the same layout without the goal field; `check_layout` still reads it (the
+policies exported before the goal field), `observation_layout` writes `truss-obs/2`.
 
 Actions: a Discrete(2**C) integer a encodes the valve vector with bit i of a = channel i
 (least significant bit = channel 0), as in the paper.
@@ -38,7 +48,8 @@ import numpy as np
 from sim.errors import TrussError
 from sim.truss import Truss
 
-OBS_FORMAT = "truss-obs/1"
+OBS_FORMAT = "truss-obs/2"
+OBS_FORMATS_READ = ("truss-obs/1", OBS_FORMAT)  # /1: the same fields, never a goal
 ACTION_ENCODING = "discrete-bits"
 BIT_ORDER = "bit i of the action integer is channel i (least significant bit = channel 0)"
 
@@ -47,9 +58,9 @@ class ObservationError(TrussError, ValueError):
     """Arrays of the wrong shape, or a layout that does not fit the truss."""
 
 
-def _fields(truss: Truss) -> list[tuple[str, tuple[int, ...], str, str]]:
+def _fields(truss: Truss, goal: bool) -> list[tuple[str, tuple[int, ...], str, str]]:
     v, c = truss.n_nodes, truss.n_channels
-    return [
+    fields = [
         ("rel_pos", (v, 3), "m", "joint positions in the body frame; z = height above floor"),
         ("rel_vel", (v, 3), "m/s", "joint velocities in the body frame"),
         ("heading", (2,), "1", "cos, sin of the centre beam's yaw since the episode start"),
@@ -57,17 +68,21 @@ def _fields(truss: Truss) -> list[tuple[str, tuple[int, ...], str, str]]:
         ("valves", (c,), "1", "current valve state, 1 = pressurised, index = channel"),
         ("progress", (1,), "1", "elapsed fraction of the episode"),
     ]
+    if goal:
+        fields.append(("goal", (2,), "m", "goal point in the current body frame (forward, left)"))
+    return fields
 
 
-def observation_size(truss: Truss) -> int:
-    """Length D of the observation vector for `truss`."""
-    return 6 * truss.n_nodes + 5 + truss.n_channels
+def observation_size(truss: Truss, goal: bool = False) -> int:
+    """Length D of the observation vector for `truss`, with the goal field when `goal`."""
+    return 6 * truss.n_nodes + 5 + truss.n_channels + (2 if goal else 0)
 
 
-def observation_layout(truss: Truss) -> dict[str, Any]:
-    """The layout as a JSON-able document: fields with offsets, sizes, shapes and units."""
+def observation_layout(truss: Truss, goal: bool = False) -> dict[str, Any]:
+    """The layout as a JSON-able document: fields with offsets, sizes, shapes and units; the
+    `goal` field last when `goal`."""
     fields, offset = [], 0
-    for name, shape, units, about in _fields(truss):
+    for name, shape, units, about in _fields(truss, goal):
         size = int(np.prod(shape))
         fields.append(
             {
@@ -92,20 +107,29 @@ def observation_layout(truss: Truss) -> dict[str, Any]:
     }
 
 
-def check_layout(layout: Any, truss: Truss) -> None:
-    """Refuse a layout document that is not `truss-obs/1` for this truss, naming the mismatch."""
+def check_layout(layout: Any, truss: Truss) -> bool:
+    """Whether a layout document (`truss-obs/1` or `/2`) for this truss has the goal field;
+    refuses, naming the mismatch, one of another format or that does not fit the truss."""
     if not isinstance(layout, dict):
         raise ObservationError("observation layout: expected a JSON object")
-    if layout.get("format") != OBS_FORMAT:
+    fmt = layout.get("format")
+    if fmt not in OBS_FORMATS_READ:
         raise ObservationError(
-            f"observation layout: format {layout.get('format')!r}, this code builds {OBS_FORMAT!r}"
+            f"observation layout: format {fmt!r}, this code reads {' or '.join(OBS_FORMATS_READ)}"
         )
-    ours = observation_layout(truss)
+    fields = layout.get("fields")
+    goal = isinstance(fields, list) and any(
+        isinstance(f, dict) and f.get("name") == "goal" for f in fields
+    )
+    if goal and fmt != OBS_FORMAT:
+        raise ObservationError(f"observation layout: {fmt} has no goal field, this one has")
+    ours = observation_layout(truss, goal)
     for key in ("size", "n_nodes", "n_channels", "center_beam", "fields"):
         if layout.get(key) != ours[key]:
             raise ObservationError(
                 f"observation layout: {key} is {layout.get(key)!r}, the truss needs {ours[key]!r}"
             )
+    return goal
 
 
 def _center_frame(truss: Truss, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -126,6 +150,46 @@ def _rotate_xy(xy: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.stack([c * x - s * y, s * x + c * y], axis=-1)
 
 
+def _poses(
+    truss: Truss, positions: np.ndarray, start_positions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Checked (B, V, 3) float64 arrays of the current and the start poses."""
+    pos = np.asarray(positions, dtype=np.float64)
+    V = truss.n_nodes
+    if pos.ndim != 3 or pos.shape[1:] != (V, 3):
+        raise ObservationError(f"positions: expected (B, {V}, 3), got {pos.shape}")
+    start = np.asarray(start_positions, dtype=np.float64)
+    if start.shape != pos.shape:
+        raise ObservationError(f"start_positions: expected {pos.shape}, got {start.shape}")
+    return pos, start
+
+
+def travel(truss: Truss, positions: np.ndarray, start_positions: np.ndarray) -> np.ndarray:
+    """The body centre of poses (B, V, 3) in the start frame of `start_positions` (B, V, 3):
+    (B, 2) metres along the start's front and to its left (the `travel` field)."""
+    pos, start = _poses(truss, positions, start_positions)
+    center, _ = _center_frame(truss, pos)
+    center0, yaw0 = _center_frame(truss, start)
+    front_yaw = np.arctan2(truss.front[1], truss.front[0])
+    return _rotate_xy((center - center0)[:, None, :], -(yaw0 + front_yaw))[:, 0]
+
+
+def start_frame_to_world(
+    truss: Truss, points: np.ndarray, start_positions: np.ndarray
+) -> np.ndarray:
+    """World (x, y) (B, N, 2) of points (B, N, 2) given in the start frame of
+    `start_positions` (B, V, 3): the inverse of `travel`, for drawing goals."""
+    start = np.asarray(start_positions, dtype=np.float64)
+    xy = np.asarray(points, dtype=np.float64)
+    if start.ndim != 3 or xy.ndim != 3 or xy.shape[0] != start.shape[0] or xy.shape[2] != 2:
+        raise ObservationError(
+            f"points: expected ({start.shape[0]}, N, 2) for starts {start.shape}, got {xy.shape}"
+        )
+    center0, yaw0 = _center_frame(truss, start)
+    front_yaw = np.arctan2(truss.front[1], truss.front[0])
+    return center0[:, None, :] + _rotate_xy(xy, yaw0 + front_yaw)
+
+
 def build_observation(
     truss: Truss,
     positions: np.ndarray,
@@ -133,17 +197,18 @@ def build_observation(
     valves: np.ndarray,
     progress: np.ndarray,
     start_positions: np.ndarray | None = None,
+    goal: np.ndarray | None = None,
 ) -> np.ndarray:
     """Observation vectors (B, D) float32 of B trusses (see the module docstring).
 
     positions, velocities (B, V, 3) world frame; valves (B, C); progress (B,);
-    start_positions (B, V, 3) the episode's first pose (None: the current pose is the start).
+    start_positions (B, V, 3) the episode's first pose (None: the current pose is the start);
+    goal (B, 2) the goal point in the start frame, for a policy that takes one (None: the
+    observation has no goal field).
     """
-    pos = np.asarray(positions, dtype=np.float64)
+    pos, start = _poses(truss, positions, positions if start_positions is None else start_positions)
     vel = np.asarray(velocities, dtype=np.float64)
-    V, C = truss.n_nodes, truss.n_channels
-    if pos.ndim != 3 or pos.shape[1:] != (V, 3):
-        raise ObservationError(f"positions: expected (B, {V}, 3), got {pos.shape}")
+    C = truss.n_channels
     B = pos.shape[0]
     if vel.shape != pos.shape:
         raise ObservationError(f"velocities: expected {pos.shape}, got {vel.shape}")
@@ -153,12 +218,12 @@ def build_observation(
     prog = np.asarray(progress, dtype=np.float64).reshape(-1)
     if prog.shape != (B,):
         raise ObservationError(f"progress: expected ({B},), got {prog.shape}")
-    start = pos if start_positions is None else np.asarray(start_positions, dtype=np.float64)
-    if start.shape != pos.shape:
-        raise ObservationError(f"start_positions: expected {pos.shape}, got {start.shape}")
+    g = None if goal is None else np.asarray(goal, dtype=np.float64)
+    if g is not None and g.shape != (B, 2):
+        raise ObservationError(f"goal: expected ({B}, 2), got {g.shape}")
 
     center, yaw = _center_frame(truss, pos)
-    center0, yaw0 = _center_frame(truss, start)
+    _, yaw0 = _center_frame(truss, start)
     front_yaw = np.arctan2(truss.front[1], truss.front[0])
     rel = np.empty_like(pos)
     rel[..., :2] = _rotate_xy(pos[..., :2] - center[:, None, :], -(yaw + front_yaw))
@@ -167,16 +232,18 @@ def build_observation(
     rvel[..., :2] = _rotate_xy(vel[..., :2], -(yaw + front_yaw))
     rvel[..., 2] = vel[..., 2]
     turn = yaw - yaw0
-    travel = _rotate_xy((center - center0)[:, None, :], -(yaw0 + front_yaw))[:, 0]
+    moved = travel(truss, pos, start)
+    goal_body = [] if g is None else [_rotate_xy((g - moved)[:, None, :], -turn)[:, 0]]
     obs = np.concatenate(
         [
             rel.reshape(B, -1),
             rvel.reshape(B, -1),
             np.cos(turn)[:, None],
             np.sin(turn)[:, None],
-            travel,
+            moved,
             val.astype(np.float64),
             prog[:, None],
+            *goal_body,
         ],
         axis=1,
     )

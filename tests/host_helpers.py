@@ -1,8 +1,9 @@
 """Helpers of the host end-to-end tests: start `truss-host sil`, collect its report lines,
-run host commands."""
+run host commands, and write a goal-conditioned policy without torch."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -21,6 +22,8 @@ HARNESS = ROOT / "build" / "firmware" / "truss-fw-sim"
 ELF = ROOT / "build" / "firmware" / "truss-fw.elf"
 LINE = re.compile(r"^(PINS|RESET|RXEND) t_us=(\d+)(?: mask=0x([0-9a-fA-F]+))?(?: cause=(\S+))?")
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+GOAL_AHEAD_MASK = 0b101  # what `write_goal_policy`'s policy commands for a goal ahead
+GOAL_ELSE_MASK = 0b010  # ... and for a goal level with the body centre or behind it
 
 
 def truss_host() -> list[str]:
@@ -165,3 +168,63 @@ def dedup(seq: list[int]) -> list[int]:
 def is_subsequence(small: list[int], big: list[int]) -> bool:
     it = iter(big)
     return all(any(x == y for y in it) for x in small)
+
+
+def write_goal_policy(path: Path, size: int | None = None, goal: bool = True) -> Path:
+    """A goal-conditioned policy for examples/small.json with the small policy's channel map,
+    built with `onnx.helper` (no torch) and sealed with the metadata `export.onnx_export`
+    writes (`goal`: the metadata's goal flag and layout). It commands `GOAL_AHEAD_MASK` when
+    the observed goal is ahead (its forward coordinate, the observation's second last value,
+    is above 0), else `GOAL_ELSE_MASK`. `size`: the input's length (default: the layout's)."""
+    import numpy as np
+    from onnx import TensorProto, helper, numpy_helper
+
+    from export.onnx_export import OPSET, policy_metadata, write_policy_model
+    from export.policy import load_policy
+    from sim.observation import observation_size
+
+    small = load_policy(POLICY)
+    truss, C = small.truss, small.n_channels
+    D = observation_size(truss, goal) if size is None else size
+
+    def const(name: str, value) -> object:
+        return helper.make_node("Constant", [], [name], value=numpy_helper.from_array(value, name))
+
+    def bits(mask: int) -> np.ndarray:
+        return ((mask >> np.arange(C)) & 1).astype(np.float32)[None]
+
+    def logits(mask: int) -> np.ndarray:
+        return np.where(np.arange(1 << C) == mask, 1.0, 0.0).astype(np.float32)[None]
+
+    nodes = [
+        const("index", np.array(D - 2, dtype=np.int64)),
+        const("zero", np.array(0.0, dtype=np.float32)),
+        const("axes", np.array([1], dtype=np.int64)),
+        const("logits_ahead", logits(GOAL_AHEAD_MASK)),
+        const("logits_else", logits(GOAL_ELSE_MASK)),
+        const("valves_ahead", bits(GOAL_AHEAD_MASK)),
+        const("valves_else", bits(GOAL_ELSE_MASK)),
+        helper.make_node("Gather", ["obs", "index"], ["forward"], axis=1),
+        helper.make_node("Greater", ["forward", "zero"], ["ahead1"]),
+        helper.make_node("Unsqueeze", ["ahead1", "axes"], ["ahead"]),
+        helper.make_node("Where", ["ahead", "logits_ahead", "logits_else"], ["logits"]),
+        helper.make_node("ArgMax", ["logits"], ["action"], axis=1, keepdims=0),
+        helper.make_node("Where", ["ahead", "valves_ahead", "valves_else"], ["bits"]),
+        helper.make_node("Cast", ["bits"], ["valves"], to=TensorProto.BOOL),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "goal_sign",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", D])],
+        [
+            helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["batch", 1 << C]),
+            helper.make_tensor_value_info("action", TensorProto.INT64, ["batch"]),
+            helper.make_tensor_value_info("valves", TensorProto.BOOL, ["batch", C]),
+        ],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)])
+    model.ir_version = 8
+    cmap_doc = json.loads(small.metadata["channel_map"])
+    meta = policy_metadata(truss, cmap_doc, "goto", 1.0, 6.0, goal)
+    write_policy_model(model, path, meta)
+    return path
