@@ -344,7 +344,10 @@ def run(
     try:
         with vent_on_exit(open_link(port, reconnect, policy.n_channels, clear, deadman_ms)) as link:
             n = run_steps(policy, steps, waypoints)
-            plan = f"{n} steps" if waypoints is None else f"{len(waypoints)} waypoints, {n} steps"
+            plan = f"{n} steps"
+            if waypoints is not None:  # the last waypoint reached or a time limit ends it sooner
+                w = len(waypoints)
+                plan = f"{w} waypoint{'s' if w > 1 else ''}, at most {n} steps"
             click.echo(
                 f"run: {policy.task} policy, {plan} of {policy.control_period:g} s at "
                 f"{speed:g}x, observer {observer}, on {port} ({describe(link)})"
@@ -366,6 +369,7 @@ def goal_waypoints(
     """The run's waypoints (N, 2) from --goal or --goal-file (None without either), refused
     when the policy takes no goal, or takes one and neither is given."""
     from sim.goals import load_goal_file, parse_goal
+    from sim.jsonio import FileFormatError
 
     given = goal_text is not None or goal_file is not None
     if takes_goal and not given:
@@ -381,7 +385,12 @@ def goal_waypoints(
         )
     if goal_text is not None:
         return parse_goal(goal_text, "--goal")[None]
-    return None if goal_file is None else load_goal_file(goal_file)
+    if goal_file is None:
+        return None
+    try:
+        return load_goal_file(goal_file)
+    except FileFormatError as e:
+        raise UserError(f"--goal-file {e}") from None
 
 
 def summarize(result) -> None:

@@ -228,3 +228,51 @@ def write_goal_policy(path: Path, size: int | None = None, goal: bool = True) ->
     meta = policy_metadata(truss, cmap_doc, "goto", 1.0, 6.0, goal)
     write_policy_model(model, path, meta)
     return path
+
+
+def write_goal_wrapper(path: Path, inner: Path) -> Path:
+    """A goal-conditioned policy file around the goal-free policy `inner` (a `truss-obs/1` or
+    `/2` file without a goal field), built with `onnx.helper` (no torch): its input `obs` is
+    the inner observation with the goal field after it, a Slice drops the goal and the inner
+    graph decides, so the file acts exactly as `inner` whatever the goal. The metadata is
+    `inner`'s (truss, channel map, control period, episode) with the goal layout and task
+    `goto`. It stands in for a trained goto policy where a test needs one that walks: waypoints
+    along the line `inner` walks are reached one after another."""
+    import numpy as np
+    import onnx
+    from onnx import helper, numpy_helper
+
+    from export.onnx_export import policy_metadata, write_policy_model
+    from export.policy import load_policy
+
+    base = load_policy(inner)
+    if base.goal:
+        raise ValueError(f"{inner}: the policy already takes a goal; wrap one that does not")
+    model = onnx.load(str(inner))
+    graph = model.graph
+    (obs,) = graph.input
+    plain = "obs_without_goal"
+    for node in graph.node:
+        node.input[:] = [plain if name == obs.name else name for name in node.input]
+    D = base.observation_size
+    graph.initializer.extend(
+        [
+            numpy_helper.from_array(np.array([0], dtype=np.int64), "goal_cut_starts"),
+            numpy_helper.from_array(np.array([D], dtype=np.int64), "goal_cut_ends"),
+            numpy_helper.from_array(np.array([1], dtype=np.int64), "goal_cut_axes"),
+        ]
+    )
+    cut = helper.make_node(
+        "Slice",
+        [obs.name, "goal_cut_starts", "goal_cut_ends", "goal_cut_axes"],
+        [plain],
+        name="drop_goal",
+    )
+    graph.node.insert(0, cut)
+    obs.type.tensor_type.shape.dim[1].dim_value = D + 2
+    cmap_doc = json.loads(base.metadata["channel_map"])
+    meta = policy_metadata(
+        base.truss, cmap_doc, "goto", base.control_period, base.episode_seconds, goal=True
+    )
+    write_policy_model(model, path, meta)
+    return path

@@ -3,6 +3,7 @@ control steps, a faulty wire, a killed host, a pulled link, and the recording re
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -26,6 +27,8 @@ from host_helpers import (
     spawn_host,
     start_sil,
     step_masks,
+    write_goal_policy,
+    write_goal_wrapper,
 )
 
 from sim.rerun_truss import summarize_rrd
@@ -798,3 +801,197 @@ def test_printed_travel_and_heading_are_the_tasks_measures(sil_factory, tmp_path
         assert left == pytest.approx(m["lateral_m"][0], abs=tol), who
         assert heading == pytest.approx(m["heading_deg"][0], abs=0.1 if who == "twin" else 2.0)
     assert printed["twin"][0] != 0.0
+
+
+# Waypoints along the line the committed table forward policy walks. Measured on the emulator
+# (the twin, 1 s steps; the plant within 4 cm): the body centre is 0.131 m forward after 2
+# steps, 0.503 m after 12 (one gait cycle, with back-and-forth in between) and 0.716 m after
+# 24, the end of its episode; it then holds still at 0.734 m. Each waypoint lies 0.25 m past
+# the one before (beyond REACHED_M, 0.15 m: no two are reached at one pose), and each is
+# within reach at the end of a gait cycle or before.
+TABLE_WAYPOINTS = [[0.25, 0.0], [0.5, 0.0], [0.75, 0.0]]
+GOAL_SPEED = "10"
+
+
+def _strips(path: Path, entity: str) -> list[np.ndarray]:
+    """The line strips logged at `entity`, in logging order: one (K, 3) array per row."""
+    from rerun.chunk import RrdReader
+
+    out = []
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path != entity:
+            continue
+        rb = chunk.to_record_batch()
+        if "LineStrips3D:strips" in rb.schema.names:
+            rows = rb.column("LineStrips3D:strips").to_pylist()
+            out += [np.asarray(r[0], dtype=np.float64) for r in rows if r]
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("observer", ["twin", "plant"])
+def test_goal_run_reaches_three_waypoints_in_a_row_on_the_emulated_table(
+    sil_factory, tmp_path, observer
+):
+    """`run --goal-file` walks the table through three waypoints, one after another, and
+    records them, the goal under way and the path. The goal policy is the committed forward
+    policy behind a goal input it ignores (`write_goal_wrapper`): what is tested is the host's
+    part, the waypoints' sequencing, their account and their recording, not a goto policy."""
+    from sim.goals import REACHED_M
+    from sim.observation import start_frame_to_world
+    from sim.rerun_truss import read_points
+    from sim.truss import load_truss
+
+    policy = write_goal_wrapper(tmp_path / "goto.onnx", TABLE_POLICY)
+    goals = tmp_path / "line.json"
+    goals.write_text(json.dumps({"format": "truss-goals/1", "waypoints": TABLE_WAYPOINTS}))
+    sock = str(tmp_path / "plant.sock")
+    sil = sil_factory("--policy", str(policy), "--speed", GOAL_SPEED, "--link", sock)
+    rrd = tmp_path / "goto.rrd"
+    r = host(
+        "run",
+        "--port",
+        sil.port,
+        "--policy",
+        str(policy),
+        "--goal-file",
+        str(goals),
+        "--link",
+        sock,
+        "--observer",
+        observer,
+        "--rrd",
+        str(rrd),
+    )
+    assert r.returncode == 0, r.stderr
+    head = re.match(r"run: goto policy, 3 waypoints, at most (\d+) steps of 1 s", r.stdout)
+    assert head, r.stdout[:300]
+    n = len(step_masks(r.stdout))
+    assert 0 < n < int(head.group(1)) and f"done: {n} steps" in r.stdout
+    lines = r.stdout.splitlines()
+    report = lines[lines.index(f"goal: reached waypoint 3 of 3, the last, after {n:.1f} s") :]
+    for k, (x, y) in enumerate(TABLE_WAYPOINTS):
+        assert report[k + 1].startswith(f"waypoint {k + 1} ({x:+.3f}, {y:+.3f}) m: reached after ")
+        closest = float(re.search(r"closest ([\d.]+) m", report[k + 1]).group(1))
+        assert closest <= REACHED_M
+    assert (
+        sum(float(re.search(r"reached after ([\d.]+) s", line).group(1)) for line in report[1:4])
+        == n
+    )
+    assert "valves vented" in r.stdout
+
+    summary = summarize_rrd(rrd)
+    for entity in ("/goal/waypoints", "/goal/current", "/goal/path"):
+        assert entity in summary, f"{entity} missing from {sorted(summary)}"
+        assert {"step", "wall_time"} <= summary[entity]["timelines"]
+    # The waypoints are drawn where they are in the world: in the start frame of the observed
+    # body (its first recorded frame), on the floor, beside the plant when it is observed.
+    assert ("/goal" in summary) == (observer == "plant")
+    truss = load_truss(ROOT / "examples" / "table.json")
+    _, frames = read_points(rrd, f"{observer}/joints", "step")
+    origin, *world = start_frame_to_world(
+        truss, np.array([[0.0, 0.0], *TABLE_WAYPOINTS])[None], frames[:1]
+    )[0]
+    world = np.array(world)
+    _, drawn = read_points(rrd, "goal/waypoints", "step")
+    assert drawn.shape == (1, 3, 3)
+    np.testing.assert_allclose(drawn[0, :, :2], world, atol=2e-3)
+    np.testing.assert_array_equal(drawn[0, :, 2], 0.0)
+    # The goal under way: each waypoint in turn, then cleared when the run ends.
+    steps, current = read_points(rrd, "goal/current", "step")
+    order = [int(np.argmin(np.linalg.norm(world - c[0, :2], axis=1))) for c in current]
+    assert dedup(order) == [0, 1, 2]
+    np.testing.assert_allclose(current[:, 0, :2], world[order], atol=1e-5)
+    assert steps[-1] == n - 1  # the last step observed the last waypoint; then it is cleared
+    # The path: one more centre per step; it ends within reach of the last waypoint.
+    path = _strips(rrd, "/goal/path")
+    assert [len(p) for p in path] == [*range(1, n + 1), n + 1]
+    np.testing.assert_array_equal(path[-1][:, 2], 0.0)
+    np.testing.assert_allclose(path[-1][0, :2], origin, atol=2e-3)  # the start's centre
+    assert np.linalg.norm(path[-1][-1, :2] - world[2]) <= REACHED_M + 1e-6
+
+
+@pytest.mark.slow
+def test_goal_run_out_of_reach_ends_timed_out_or_stopped(sil_factory, tmp_path):
+    """The last waypoint out of the policy's reach: without --steps the run ends when its
+    leg's time limit (`sim.goals.time_limit_s`) runs out, with --steps when they run out, and
+    says which, waypoint by waypoint. The small goal policy holds one valve state while the
+    goal is ahead, and the small truss does not walk on one: a goal 0.6 m ahead stays out of
+    reach (the centre comes within 0.574 m, measured); the start, the first waypoint, is
+    reached at once."""
+    from sim.goals import time_limit_s
+
+    policy = write_goal_policy(tmp_path / "goto.onnx")
+    goals = tmp_path / "far.json"
+    goals.write_text(json.dumps({"format": "truss-goals/1", "waypoints": [[0, 0], [0.6, 0]]}))
+    sil = sil_factory("--policy", str(policy), "--speed", "40")
+    limit = time_limit_s(0.6)  # 192 s: 4.8 s of wall time at 40x
+    r = host("run", "--port", sil.port, "--policy", str(policy), "--goal-file", str(goals))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("run: goto policy, 2 waypoints, at most ")
+    assert f"done: {limit:.0f} steps" in r.stdout  # the first waypoint took no step
+    tail = r.stdout[r.stdout.index("goal: ") :].splitlines()
+    assert tail[0] == "goal: waypoint 2 of 2 not reached within its time limit"
+    assert tail[1].startswith("waypoint 1 (+0.000, +0.000) m: reached after 0.0 s of 120 s")
+    assert tail[2].startswith(
+        f"waypoint 2 (+0.600, +0.000) m: not reached after {limit:.1f} s of {limit:.0f} s"
+    )
+    assert "valves vented" in r.stdout
+    assert sil.wait_pins(lambda p: p.mask == 0, 2.0, start=len(sil.pins()) - 1) is not None
+
+    r = host("run", "--port", sil.port, "--policy", str(policy), "--goal", "0.6,0", "--steps", "3")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("run: goto policy, 1 waypoint, at most 3 steps of 1 s")
+    tail = r.stdout[r.stdout.index("goal: ") :].splitlines()
+    assert tail[0] == "goal: the steps ran out on the way to waypoint 1 of 1"
+    assert tail[1].startswith("waypoint 1 (+0.600, +0.000) m: not reached after 3.0 s of 192 s")
+    assert "done: 3 steps" in r.stdout and "valves vented" in r.stdout
+
+
+def test_goal_options_are_refused_before_the_device_is_opened(tmp_path, monkeypatch, capsys):
+    """Bad goals, and goals a policy does not take, are one `error:` line naming the option or
+    the file and the part, and exit 1, before the port is opened (here a port that cannot
+    be). In process, through the command line's own error handling (`run_cli`)."""
+    from host.cli import cli
+    from sim.cli_errors import run_cli
+
+    goal_policy = str(write_goal_policy(tmp_path / "goto.onnx"))
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "truss-goals/1", "waypoints": [[0, 0], [1, "x"]]}))
+    cases = [
+        (["--policy", goal_policy], "the policy .*goto.onnx takes a goal: give --goal X,Y"),
+        (
+            ["--policy", str(POLICY), "--goal", "1,0"],
+            "the policy .* takes no goal .*: leave out --goal$",
+        ),
+        (
+            ["--policy", str(POLICY), "--goal-file", str(bad)],
+            "the policy .* takes no goal .*: leave out --goal-file$",
+        ),
+        (
+            ["--policy", goal_policy, "--goal", "1;0"],
+            "--goal '1;0': give the goal as X,Y, two numbers",
+        ),
+        (
+            ["--policy", goal_policy, "--goal", "1,0", "--goal-file", str(bad)],
+            "give --goal or --goal-file, not both$",
+        ),
+        (
+            ["--policy", goal_policy, "--goal-file", str(bad)],
+            rf"--goal-file {re.escape(str(bad))}: waypoints\[1\] is \[1, 'x'\]",
+        ),
+        (
+            ["--policy", goal_policy, "--goal-file", str(tmp_path / "none.json")],
+            "--goal-file .*none.json: file not found",
+        ),
+    ]
+    for args, message in cases:
+        monkeypatch.setattr(
+            sys, "argv", ["truss-host", "run", "--port", str(tmp_path / "no"), *args]
+        )
+        with pytest.raises(SystemExit) as e:
+            run_cli(cli)
+        out, err = capsys.readouterr()
+        assert e.value.code == 1 and out == "", (args, out)
+        (line,) = err.strip().splitlines()
+        assert re.match(f"error: {message}", line), (args, line)
