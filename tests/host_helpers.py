@@ -1,8 +1,9 @@
 """Helpers of the host end-to-end tests: start `truss-host sil`, collect its report lines,
-run host commands."""
+run host commands, and write a goal-conditioned policy without torch."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -21,6 +22,8 @@ HARNESS = ROOT / "build" / "firmware" / "truss-fw-sim"
 ELF = ROOT / "build" / "firmware" / "truss-fw.elf"
 LINE = re.compile(r"^(PINS|RESET|RXEND) t_us=(\d+)(?: mask=0x([0-9a-fA-F]+))?(?: cause=(\S+))?")
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+GOAL_AHEAD_MASK = 0b101  # what `write_goal_policy`'s policy commands for a goal ahead
+GOAL_ELSE_MASK = 0b010  # ... and for a goal level with the body centre or behind it
 
 
 def truss_host() -> list[str]:
@@ -165,3 +168,111 @@ def dedup(seq: list[int]) -> list[int]:
 def is_subsequence(small: list[int], big: list[int]) -> bool:
     it = iter(big)
     return all(any(x == y for y in it) for x in small)
+
+
+def write_goal_policy(path: Path, size: int | None = None, goal: bool = True) -> Path:
+    """A goal-conditioned policy for examples/small.json with the small policy's channel map,
+    built with `onnx.helper` (no torch) and sealed with the metadata `export.onnx_export`
+    writes (`goal`: the metadata's goal flag and layout). It commands `GOAL_AHEAD_MASK` when
+    the observed goal is ahead (its forward coordinate, the observation's second last value,
+    is above 0), else `GOAL_ELSE_MASK`. `size`: the input's length (default: the layout's)."""
+    import numpy as np
+    from onnx import TensorProto, helper, numpy_helper
+
+    from export.onnx_export import OPSET, policy_metadata, write_policy_model
+    from export.policy import load_policy
+    from sim.observation import observation_size
+
+    small = load_policy(POLICY)
+    truss, C = small.truss, small.n_channels
+    D = observation_size(truss, goal) if size is None else size
+
+    def const(name: str, value) -> object:
+        return helper.make_node("Constant", [], [name], value=numpy_helper.from_array(value, name))
+
+    def bits(mask: int) -> np.ndarray:
+        return ((mask >> np.arange(C)) & 1).astype(np.float32)[None]
+
+    def logits(mask: int) -> np.ndarray:
+        return np.where(np.arange(1 << C) == mask, 1.0, 0.0).astype(np.float32)[None]
+
+    nodes = [
+        const("index", np.array(D - 2, dtype=np.int64)),
+        const("zero", np.array(0.0, dtype=np.float32)),
+        const("axes", np.array([1], dtype=np.int64)),
+        const("logits_ahead", logits(GOAL_AHEAD_MASK)),
+        const("logits_else", logits(GOAL_ELSE_MASK)),
+        const("valves_ahead", bits(GOAL_AHEAD_MASK)),
+        const("valves_else", bits(GOAL_ELSE_MASK)),
+        helper.make_node("Gather", ["obs", "index"], ["forward"], axis=1),
+        helper.make_node("Greater", ["forward", "zero"], ["ahead1"]),
+        helper.make_node("Unsqueeze", ["ahead1", "axes"], ["ahead"]),
+        helper.make_node("Where", ["ahead", "logits_ahead", "logits_else"], ["logits"]),
+        helper.make_node("ArgMax", ["logits"], ["action"], axis=1, keepdims=0),
+        helper.make_node("Where", ["ahead", "valves_ahead", "valves_else"], ["bits"]),
+        helper.make_node("Cast", ["bits"], ["valves"], to=TensorProto.BOOL),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "goal_sign",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", D])],
+        [
+            helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["batch", 1 << C]),
+            helper.make_tensor_value_info("action", TensorProto.INT64, ["batch"]),
+            helper.make_tensor_value_info("valves", TensorProto.BOOL, ["batch", C]),
+        ],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)])
+    model.ir_version = 8
+    cmap_doc = json.loads(small.metadata["channel_map"])
+    meta = policy_metadata(truss, cmap_doc, "goto", 1.0, 6.0, goal)
+    write_policy_model(model, path, meta)
+    return path
+
+
+def write_goal_wrapper(path: Path, inner: Path) -> Path:
+    """A goal-conditioned policy file around the goal-free policy `inner` (a `truss-obs/1` or
+    `/2` file without a goal field), built with `onnx.helper` (no torch): its input `obs` is
+    the inner observation with the goal field after it, a Slice drops the goal and the inner
+    graph decides, so the file acts exactly as `inner` whatever the goal. The metadata is
+    `inner`'s (truss, channel map, control period, episode) with the goal layout and task
+    `goto`. It stands in for a trained goto policy where a test needs one that walks: waypoints
+    along the line `inner` walks are reached one after another."""
+    import numpy as np
+    import onnx
+    from onnx import helper, numpy_helper
+
+    from export.onnx_export import policy_metadata, write_policy_model
+    from export.policy import load_policy
+
+    base = load_policy(inner)
+    if base.goal:
+        raise ValueError(f"{inner}: the policy already takes a goal; wrap one that does not")
+    model = onnx.load(str(inner))
+    graph = model.graph
+    (obs,) = graph.input
+    plain = "obs_without_goal"
+    for node in graph.node:
+        node.input[:] = [plain if name == obs.name else name for name in node.input]
+    D = base.observation_size
+    graph.initializer.extend(
+        [
+            numpy_helper.from_array(np.array([0], dtype=np.int64), "goal_cut_starts"),
+            numpy_helper.from_array(np.array([D], dtype=np.int64), "goal_cut_ends"),
+            numpy_helper.from_array(np.array([1], dtype=np.int64), "goal_cut_axes"),
+        ]
+    )
+    cut = helper.make_node(
+        "Slice",
+        [obs.name, "goal_cut_starts", "goal_cut_ends", "goal_cut_axes"],
+        [plain],
+        name="drop_goal",
+    )
+    graph.node.insert(0, cut)
+    obs.type.tensor_type.shape.dim[1].dim_value = D + 2
+    cmap_doc = json.loads(base.metadata["channel_map"])
+    meta = policy_metadata(
+        base.truss, cmap_doc, "goto", base.control_period, base.episode_seconds, goal=True
+    )
+    write_policy_model(model, path, meta)
+    return path
