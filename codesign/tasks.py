@@ -270,7 +270,9 @@ HEADING_COST_M_PER_DEG = 0.05  # forward score lost per degree of drift beyond t
 LEVEL_SLACK_DEG = 4.0  # tabletop tilt allowed for free while lowering (target: within 5)
 LEVEL_COST_M_PER_DEG = 0.05  # drop score lost per degree of tilt beyond the slack
 FORWARD_SECONDS = 24.0  # the forward task's rollout
-TURN_SECONDS = 60.0  # the turn's time limit; its sequence may stop sooner (`Task.stops`)
+TURN_SECONDS = (
+    36.0  # the turn's rollout; its sequence may stop at an earlier row end (`Task.stops`)
+)
 FORWARD_FLOOR_M_PER_MIN = 0.5  # a walk slower than this does not count as walking
 LOWER_FLOOR_FRAC = 0.2  # lowering less than this fraction of the standing height does not count
 HOLD_SECONDS = 2.0  # a posture (lower, tilt) counts only when held over the rollout's last 2 s
