@@ -138,11 +138,8 @@ class Simulator:
         fr, ks, sp, ms = (
             per_design(getattr(var, n), n) for n in ("friction", "stiffness", "speed", "mass")
         )
-        self.masses = node_masses(truss.n_nodes, truss.beams, p)[:, None] * ms[None, :]  # (V, B)
-        worst = Physics(**{**p.__dict__, "stiffness_n_per_m": p.stiffness_n_per_m * ks.max()})
-        self.stability_bound = stable_time_step(
-            truss.n_nodes, truss.beams, node_masses(truss.n_nodes, truss.beams, p) * ms.min(), worst
-        )
+        self._base_masses = node_masses(truss.n_nodes, truss.beams, p)
+        self.stability_bound = self._stability_bound(ks, ms)
         dt = time_step or p.time_step_s or default_time_step(self.stability_bound)
         if dt > self.stability_bound:
             raise SimulationError(
@@ -151,12 +148,13 @@ class Simulator:
             )
         self.dt = float(dt)
         f = self.dtype.type
-        self._k = (p.stiffness_n_per_m * ks).astype(self.dtype)  # (B,)
+        cols = self._physics_columns(fr, ks, sp, ms)
+        self.masses = cols["masses"]  # (V, B)
+        self._k = cols["k"]  # (B,)
+        self._step_len = cols["step_len"]  # (B,)
+        self._mu = cols["mu"]  # (B,)
+        self._dtm = cols["dtm"][:, None, :]  # (V, 1, B)
         self._c_dt = f(p.axial_damping_n_s_per_m / dt)
-        self._step_len = (truss.actuator.speed_m_per_s * sp * dt).astype(self.dtype)  # (B,)
-        self._mu = fr * p.friction  # (B,)
-        self._mu = self._mu.astype(self.dtype)
-        self._dtm = (dt / self.masses)[:, None, :].astype(self.dtype)  # (V, 1, B)
         self._damp = f(1.0 - p.drag_per_s * dt)
         self._gdt = f(p.gravity_m_per_s2 * dt)
         self._inv_dt = f(1.0 / dt)
@@ -226,7 +224,7 @@ class Simulator:
                 self._k,
                 self._step_len,
                 self._mu,
-                np.ascontiguousarray(self._dtm[:, 0, :]),
+                self._dtm[:, 0, :],  # a C-contiguous view: `restart` writes through it
                 np.array(
                     [
                         self._c_dt,
@@ -243,6 +241,31 @@ class Simulator:
             )
         self.reset()
 
+    def _stability_bound(self, ks: np.ndarray, ms: np.ndarray) -> float:
+        """The stable step bound for the stiffest and lightest of multipliers ks, ms (n,)."""
+        p = self.physics
+        worst = Physics(**{**p.__dict__, "stiffness_n_per_m": p.stiffness_n_per_m * ks.max()})
+        return stable_time_step(
+            self.truss.n_nodes, self.truss.beams, self._base_masses * ms.min(), worst
+        )
+
+    def _physics_columns(
+        self, fr: np.ndarray, ks: np.ndarray, sp: np.ndarray, ms: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """Per-design parameters of designs with multipliers fr, ks, sp, ms (n,) each: joint
+        masses (V, n) float64, and in the state's dtype stiffness, actuator step and friction
+        (n,) and dt / mass (V, n). The constructor and `restart` both compute them here, so a
+        restarted design gets exactly the numbers a new simulator would."""
+        p, dt = self.physics, self.dt
+        masses = self._base_masses[:, None] * ms[None, :]
+        return {
+            "masses": masses,
+            "k": (p.stiffness_n_per_m * ks).astype(self.dtype),
+            "step_len": (self.truss.actuator.speed_m_per_s * sp * dt).astype(self.dtype),
+            "mu": (fr * p.friction).astype(self.dtype),
+            "dtm": np.ascontiguousarray((dt / masses).astype(self.dtype)),
+        }
+
     # ----------------------------------------------------------------- state
     def reset(self, positions: np.ndarray | None = None, rest: np.ndarray | None = None) -> None:
         """Put every design at `positions` (B, V, 3) or (V, 3) (default: build geometry) at rest,
@@ -258,6 +281,61 @@ class Simulator:
         self._len_prev[:] = self.lengths().T
         self.time = 0.0
         self.steps = 0
+
+    def restart(
+        self, which: np.ndarray, positions: np.ndarray, variation: Variation | None = None
+    ) -> None:
+        """Start designs `which` (n,) indices over, the others carrying on untouched: at
+        `positions` (n, V, 3), at rest, every valve vented and every beam at its vented length,
+        with the physics multipliers of `variation` (scalars or (n,) each; None: nominal). A
+        restarted design then moves exactly as it would in a new simulator of its own with
+        that variation and this time step (tested), so episodes of different lengths can share
+        one batch, each starting when the one before it in its slot ends. `time` and `steps`
+        keep counting the simulator's steps, not the restarted designs'."""
+        idx = np.asarray(which, dtype=np.int64).reshape(-1)
+        n = len(idx)
+        if n and (idx.min() < 0 or idx.max() >= self.B or len(np.unique(idx)) != n):
+            raise SimulationError(f"restart: designs must be distinct indices in 0..{self.B - 1}")
+        pos = np.asarray(positions, dtype=np.float64)
+        if pos.shape != (n, self.truss.n_nodes, 3):
+            raise SimulationError(
+                f"restart: positions must be ({n}, {self.truss.n_nodes}, 3), got {pos.shape}"
+            )
+        if n == 0:
+            return
+        var = variation or Variation()
+        mult = {}
+        for name in ("friction", "stiffness", "speed", "mass"):
+            a = np.broadcast_to(np.asarray(getattr(var, name), dtype=np.float64), (n,))
+            if a.shape != (n,) or (a <= 0).any():
+                raise SimulationError(
+                    f"restart: variation.{name} must be positive, a scalar or ({n},)"
+                )
+            mult[name] = a
+        bound = self._stability_bound(mult["stiffness"], mult["mass"])
+        if self.dt > bound:
+            raise SimulationError(
+                f"restart: the time step {self.dt:g} s exceeds the stability bound {bound:g} s "
+                "of the new designs' stiffness and mass"
+            )
+        cols = self._physics_columns(
+            mult["friction"], mult["stiffness"], mult["speed"], mult["mass"]
+        )
+        self.masses[:, idx] = cols["masses"]
+        self._k[idx] = cols["k"]
+        self._step_len[idx] = cols["step_len"]
+        self._mu[idx] = cols["mu"]
+        self._dtm[:, 0, idx] = cols["dtm"]
+        self.x[:, :, idx] = pos.transpose(1, 2, 0)
+        self.v[:, :, idx] = 0.0
+        self.rest[:, idx] = self._len_off[:, idx]
+        self.target[:, idx] = self._len_off[:, idx]
+        self.valves[idx] = False
+        self.z_min[:, idx] = self.x[:, 2, idx]
+        self._dn[:, idx] = 0.0
+        self._dvt[:, :, idx] = 0.0
+        d = self.x[self.truss.beams[:, 1]][..., idx] - self.x[self.truss.beams[:, 0]][..., idx]
+        self._len_prev[:, idx] = np.sqrt((d * d).sum(axis=1))
 
     def set_valves(self, valves: np.ndarray) -> None:
         """Command valve states (B, C) bool (or (C,) for all designs); beams then move toward

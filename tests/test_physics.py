@@ -166,6 +166,49 @@ def test_batched_equals_one_at_a_time_exactly():
         assert np.array_equal(single[:, 0], together[:, b])
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_a_restarted_design_moves_exactly_as_a_new_simulator_of_its_own(dtype):
+    """`Simulator.restart` mid-run: the restarted designs follow a fresh simulator with their
+    variation bit for bit, and the designs left alone are not disturbed."""
+    from sim.engine import Variation
+
+    rng = np.random.default_rng(11)
+    B = 4
+    ch = np.where(SMALL.passive, -1, rng.integers(0, SMALL.n_channels, (B, SMALL.n_beams)))
+    valves = rng.random((3, B, SMALL.n_channels)) < 0.5
+    start = settled_start(SMALL)
+    shared = Simulator(SMALL, ch, dtype=dtype)
+    shared.reset(start)
+    undisturbed = Simulator(SMALL, ch, dtype=dtype)
+    undisturbed.reset(start)
+    for sim in (shared, undisturbed):
+        sim.set_valves(valves[0])
+        sim.advance(700)
+    which = np.array([2, 0])
+    var = Variation(
+        friction=[1.2, 0.8], stiffness=[0.9, 1.1], speed=[1.15, 0.85], mass=[1.05, 0.95]
+    )
+    moved = start[None] + np.array([[[0.3, -0.1, 0.0]], [[-0.2, 0.4, 0.0]]])
+    shared.restart(which, moved, var)
+    fresh = Simulator(SMALL, ch[which], variation=var, dtype=dtype, time_step=shared.dt)
+    fresh.reset(moved)
+    for v in valves[1:]:
+        shared.set_valves(v)
+        fresh.set_valves(v[which])
+        undisturbed.set_valves(v)
+        for sim in (shared, fresh, undisturbed):
+            sim.advance(900)
+    np.testing.assert_array_equal(shared.positions[which], fresh.positions)
+    np.testing.assert_array_equal(shared.velocities[which], fresh.velocities)
+    np.testing.assert_array_equal(shared.z_min[:, which], fresh.z_min)
+    others = [1, 3]
+    np.testing.assert_array_equal(shared.positions[others], undisturbed.positions[others])
+    with pytest.raises(SimulationError, match="stability bound"):
+        shared.restart([1], start[None], Variation(stiffness=50.0, mass=0.02))
+    with pytest.raises(SimulationError, match="positions"):
+        shared.restart([1], start)
+
+
 def random_table_gait(seed: int = 3):
     """A random channel map and a random 4-step pattern on the table (it walks ~0.3 m in 24 s)."""
     rng = np.random.default_rng(seed)
