@@ -9,7 +9,12 @@ observation's episode progress (a feature the normaliser passes through raw):
   nominal start): there its logits are a fixed table, elsewhere the actor's change since the
   anchor was pinned is added, so training can only change the policy off that path.
 
-Both modules keep their state in ``state_dict`` and rebuild from JSON-able specs
+A goal-conditioned agent (``goal``, a ``GoalFeatures``) also gives its actor the goal's
+direction and distance, computed from the observation's goal field (passed through the
+normaliser raw), so a rule such as "forward while the goal is within 60 degrees of ahead" is
+one threshold on one input instead of a cone the network must carve out of two coordinates.
+
+The modules keep their state in ``state_dict`` and rebuild from JSON-able specs
 (``agent_specs`` / ``agent_from_specs``), so a policy file restores the agent's shape before
 its weights. ``agent_factory`` hands ``codesign.ppo.Trainer`` an anchored agent.
 """
@@ -208,6 +213,30 @@ class NominalAnchor(nn.Module):
         return fixed
 
 
+class GoalFeatures(nn.Module):
+    """The goal's unit direction and distance (B, 3) from the observation's goal field
+    (``index``, the forward coordinate, and ``index + 1``, metres in the body frame, passed
+    through the normaliser raw). A goal at the body centre has direction (0, 0)."""
+
+    def __init__(self, index: int, eps: float = 1e-6) -> None:
+        super().__init__()
+        self.index = int(index)
+        self.eps = eps
+
+    def spec(self) -> dict[str, Any]:
+        """What rebuilds this module (JSON-able)."""
+        return {"index": self.index}
+
+    @staticmethod
+    def from_spec(spec: dict[str, Any] | None) -> GoalFeatures | None:
+        return None if spec is None else GoalFeatures(spec["index"])
+
+    def forward(self, obs_norm: torch.Tensor) -> torch.Tensor:
+        g = obs_norm[:, self.index : self.index + 2]
+        dist = torch.sqrt((g * g).sum(-1, keepdim=True) + self.eps * self.eps)
+        return torch.cat([g / dist, dist], -1)
+
+
 class Agent(ActorCritic):
     """``ActorCritic`` with, optionally, a ``SequencePrior`` added to the actor's logits and a
     ``NominalAnchor`` that pins them on a reference path and widens the actor's input with the
@@ -226,12 +255,19 @@ class Agent(ActorCritic):
         generator: torch.Generator | None = None,
         prior: SequencePrior | None = None,
         anchor: NominalAnchor | None = None,
+        goal: GoalFeatures | None = None,
     ) -> None:
-        raw = tuple(sorted({m.index % obs_dim for m in (prior, anchor) if m is not None}))
+        raw = {m.index % obs_dim for m in (prior, anchor) if m is not None}
+        if goal is not None:
+            raw |= {goal.index % obs_dim, (goal.index + 1) % obs_dim}
         actor_inputs = obs_dim if anchor is None else 2 * obs_dim  # + the deviation feature
-        super().__init__(obs_dim, num_actions, hidden_size, clip_obs, generator, raw, actor_inputs)
+        actor_inputs += 0 if goal is None else 3  # + the goal's direction and distance
+        super().__init__(
+            obs_dim, num_actions, hidden_size, clip_obs, generator, tuple(sorted(raw)), actor_inputs
+        )
         self.prior = prior
         self.anchor = anchor
+        self.goal = goal
 
     @torch.no_grad()
     def observe(self, obs_raw: torch.Tensor) -> None:
@@ -241,18 +277,25 @@ class Agent(ActorCritic):
         if self.anchor is not None:
             self.anchor.observe(obs_raw)
 
+    def _with_goal(self, parts: list[torch.Tensor]) -> torch.Tensor:
+        """The actor's input: `parts` side by side (the first a normalised observation), and
+        the goal features of that observation when the agent has them."""
+        if self.goal is not None:
+            parts = [*parts, self.goal(parts[0])]
+        return parts[0] if len(parts) == 1 else torch.cat(parts, -1)
+
     def policy_logits(self, obs_norm: torch.Tensor) -> torch.Tensor:
         """Action logits (B, n) of normalised observations: the actor's (anchored on the
         reference path when there is an active ``NominalAnchor``), plus the prior's."""
         anchor = self.anchor
         if anchor is None:
-            logits = self.actor(obs_norm)
+            logits = self.actor(self._with_goal([obs_norm]))
         else:
             t = anchor.steps(obs_norm)
             ref = self.obs_norm(anchor.reference[t])
             dev = anchor.deviation(obs_norm, ref, self.obs_norm)
-            logits = self.actor(torch.cat([obs_norm, dev], -1))
-            on_path = self.actor(torch.cat([ref, torch.zeros_like(ref)], -1))
+            logits = self.actor(self._with_goal([obs_norm, dev]))
+            on_path = self.actor(self._with_goal([ref, torch.zeros_like(ref)]))
             on = anchor.active.to(logits.dtype) * anchor.pull(dev)  # tensors: the trace keeps them
             logits = (logits - on * on_path) + on * anchor.pinned_logits(t)  # exact on the path
         if self.prior is not None:
@@ -273,11 +316,11 @@ def plan_agent(
 
 
 def agent_specs(agent: Agent) -> dict[str, Any]:
-    """The specs of an agent's prior and anchor (None when absent): with ``agent_from_specs``,
-    what rebuilds its shape before ``load_state_dict``."""
+    """The specs of an agent's prior, anchor and goal features (None when absent): with
+    ``agent_from_specs``, what rebuilds its shape before ``load_state_dict``."""
     return {
         name: None if m is None else m.spec()
-        for name, m in (("prior", agent.prior), ("anchor", agent.anchor))
+        for name, m in (("prior", agent.prior), ("anchor", agent.anchor), ("goal", agent.goal))
     }
 
 
@@ -292,18 +335,28 @@ def agent_from_specs(
         clip_obs,
         prior=SequencePrior.from_spec(specs.get("prior"), num_actions),
         anchor=NominalAnchor.from_spec(specs.get("anchor"), num_actions),
+        goal=GoalFeatures.from_spec(specs.get("goal")),
     )
 
 
-def agent_factory(anchor: NominalAnchor | None = None) -> AgentFactory:
+def agent_factory(
+    anchor: NominalAnchor | None = None, goal: GoalFeatures | None = None
+) -> AgentFactory:
     """What ``codesign.ppo.Trainer`` builds its agent with: an ``Agent`` of the config's width
-    and observation clip carrying ``anchor`` (no prior: PPO trains the actor alone)."""
+    and observation clip carrying ``anchor`` and ``goal`` (no prior: PPO trains the actor
+    alone)."""
 
     def make(
         obs_dim: int, num_actions: int, config: PPOConfig, generator: torch.Generator
     ) -> Agent:
         return Agent(
-            obs_dim, num_actions, config.hidden_size, config.clip_obs, generator, anchor=anchor
+            obs_dim,
+            num_actions,
+            config.hidden_size,
+            config.clip_obs,
+            generator,
+            anchor=anchor,
+            goal=goal,
         )
 
     return make

@@ -113,7 +113,11 @@ class SearchConfig:
     def validate(self) -> None:
         """Raise SettingError naming the first setting out of range."""
         for t in self.tasks:
-            get_task(t)
+            if get_task(t).takes_goal:
+                raise SettingError(
+                    f"tasks: {t!r} takes a goal, which no open-loop sequence can: it is trained "
+                    "on an evolved design (`truss-codesign train DIR --task goto`), not evolved"
+                )
         if not self.tasks:
             raise SettingError("tasks: at least one")
         checks = [

@@ -90,6 +90,38 @@ def tilt_of(ref: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(np.hypot(r[..., 0, 2], r[..., 1, 2]), r[..., 2, 2]))
 
 
+def nonleg_clearance(truss: Truss, z_min: np.ndarray) -> np.ndarray:
+    """The lowest height (B,) any non-leg joint reached, from the lowest height of every joint
+    (B, V) (`Trajectory.z_min`, `Simulator.z_min.T`); inf when the truss names no legs."""
+    nonleg = non_leg_nodes(truss)
+    z = np.asarray(z_min, dtype=np.float64)
+    return z[:, nonleg].min(axis=1) if len(nonleg) else np.full(z.shape[0], np.inf)
+
+
+def body_tilt_deg(truss: Truss, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """How far (B,) degrees the body group tipped from poses start to end (B, V, 3) (0 when
+    it has fewer than 3 joints)."""
+    body = body_nodes(truss)
+    if len(body) < 3:
+        return np.zeros(len(start))
+    return tilt_of(np.asarray(start)[:, body], np.asarray(end)[:, body])
+
+
+def fallen_rule(contact: np.ndarray, body_tilt: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """The fall rule of every task: a non-leg joint touched the ground (`contact`), or the body
+    tipped by more than `FALLEN_TILT_DEG`, or the pose `end` (B, V, 3) is not finite."""
+    end = np.asarray(end)
+    return contact | (body_tilt > FALLEN_TILT_DEG) | ~np.isfinite(end).all(axis=(1, 2))
+
+
+def fallen_now(truss: Truss, start: np.ndarray, pos: np.ndarray, z_min: np.ndarray) -> np.ndarray:
+    """Whether (B,) trusses that started at poses `start` and are at `pos` (B, V, 3), their
+    joints having come as low as `z_min` (B, V), have fallen by `fallen_rule`: what a
+    rollout's measures say of one ending now."""
+    contact = nonleg_clearance(truss, z_min) < CONTACT_M
+    return fallen_rule(contact, body_tilt_deg(truss, start, pos), pos)
+
+
 def body_measures(truss: Truss, traj: Trajectory, hold_s: float = 0.0) -> Measures:
     """Physical measures (B,) of every design's rollout, shared by all tasks; the `held_*`
     ones over the frames of the last `hold_s` seconds (the last frame alone when 0), travel
@@ -105,7 +137,7 @@ def body_measures_at(
     `z_min` is the whole rollout's, so every end counts a touch of the ground)."""
     pos = np.asarray(traj.positions, dtype=np.float64)  # (T, B, V, 3)
     start = pos[0]
-    body, top = body_nodes(truss), top_nodes(truss)
+    top = top_nodes(truss)
     times = np.asarray(traj.times, dtype=np.float64)
     last = max(ends)
     headings = headings_deg(truss, pos[: last + 1])  # (T, B)
@@ -115,11 +147,7 @@ def body_measures_at(
     max_tilts = np.maximum.accumulate(tilts, axis=0)
     h0 = start[:, top, 2].mean(axis=1)
     drops = h0[None] - tops[..., 2].mean(axis=2)  # (T, B)
-    nonleg = non_leg_nodes(truss)
-    if len(nonleg):
-        clearance = np.asarray(traj.z_min, dtype=np.float64)[:, nonleg].min(axis=1)
-    else:
-        clearance = np.full(h0.shape, np.inf)
+    clearance = nonleg_clearance(truss, traj.z_min)
     contact = clearance < CONTACT_M
     travel: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     out = []
@@ -135,11 +163,8 @@ def body_measures_at(
         forward, lateral = np.mean([travel[i] for i in np.flatnonzero(cycle)], axis=0)
         end = pos[k]
         held = times[: k + 1] >= t_end - hold_s - 1e-9
-        if len(body) >= 3:
-            body_tilt = tilt_of(start[:, body], end[:, body])
-        else:
-            body_tilt = np.zeros_like(h0)
-        fallen = contact | (body_tilt > FALLEN_TILT_DEG) | ~np.isfinite(end).all(axis=(1, 2))
+        body_tilt = body_tilt_deg(truss, start, end)
+        fallen = fallen_rule(contact, body_tilt, end)
         h1 = end[:, top, 2].mean(axis=1)
         out.append(
             {
@@ -186,6 +211,9 @@ class Task:
     sequence may end at any row end within `seconds`, because a turn that has turned far
     enough is done: the search scores a design's best such end
     (`codesign.rollouts.stop_objectives`) and saves its sequence to play that long.
+    A task that `takes_goal` (goto) has a goal per episode that a trajectory alone does not
+    hold: its episodes (`codesign.goto`) measure themselves and score those measures with
+    `score` and `met`; `measure` refuses it, and the search does not evolve it.
     """
 
     name: str
@@ -203,6 +231,7 @@ class Task:
     stops: bool = False  # the sequence may end at any row end within `seconds` (see below)
     goal: str = ""  # the target in words
     target: Callable[[Measures], np.ndarray] | None = None  # which designs reach the goal
+    takes_goal: bool = False  # goal-conditioned: measured per episode against its goal
 
     def met(self, m: Measures) -> np.ndarray:
         """Which designs (B,) of measures `m` reach the goal without falling (all that did
@@ -220,6 +249,11 @@ class Task:
 
     def measure_at(self, truss: Truss, traj: Trajectory, ends: list[int]) -> list[Measures]:
         """`measure` of the rollout had it ended at each frame index of `ends`."""
+        if self.takes_goal:
+            raise SettingError(
+                f"task {self.name!r} is measured against each episode's goal (codesign.goto), "
+                "not from a trajectory alone"
+            )
         out = body_measures_at(truss, traj, ends, self.hold_s)
         for m in out:
             if self.extra is not None:
@@ -457,3 +491,39 @@ register_task(
     )
 )
 register_task(tilt_task())
+
+
+GOAL_RADIUS_M = 2.0  # goto's goals lie within this of the start's body centre
+REACH_BONUS_M = 1.0  # goto's score for reaching the goal, in metres of progress
+
+
+def goto_task(radius_m: float = GOAL_RADIUS_M, name: str = "goto") -> Task:
+    """Bring the body centre within `sim.goals.REACHED_M` of a goal on the floor, facing any
+    way, inside the goal's time limit (`sim.goals.time_limit_s` of its distance), without
+    falling; goals lie within `radius_m` of the start in any direction. A goal-conditioned
+    task (`Task.takes_goal`): its episodes (`codesign.goto`) measure `start_distance_m`,
+    `goal_distance_m` (at the end), `reached`, `reach_s` and `fallen`. Score = metres of
+    distance gained plus `REACH_BONUS_M` when reached, which is what the episode's shaped
+    rewards add up to. `seconds` is the time limit of the farthest goal, so a policy's
+    episode (and its observed progress) covers every goal's limit; the fall penalty is the
+    radius, so returns scale like the other tasks' (a fall is -1)."""
+    from sim.goals import REACHED_M, time_limit_s
+
+    return Task(
+        name=name,
+        seconds=time_limit_s(radius_m),
+        description=f"walk the body centre to within {REACHED_M:g} m of a goal up to "
+        f"{radius_m:g} m away in any direction, inside its time limit; score = metres gained "
+        f"towards the goal plus {REACH_BONUS_M:g} when reached",
+        score=lambda m: m["start_distance_m"] - m["goal_distance_m"] + REACH_BONUS_M * m["reached"],
+        units="m",
+        fall_penalty=radius_m,
+        resolution=0.01,
+        takes_goal=True,
+        goal=f"within {REACHED_M:g} m of the goal inside {time_limit_s(0):g} s + "
+        f"{time_limit_s(1) - time_limit_s(0):g} s per metre of its distance, no fall",
+        target=lambda m: np.asarray(m["reached"], dtype=bool),
+    )
+
+
+register_task(goto_task())

@@ -63,21 +63,25 @@ class Validator:
     def _key(row: dict[str, Any]) -> tuple[bool, float]:
         return bool(row["meets_nominal"]), float(row["perturbed"])
 
-    def __call__(self, agent: Agent, update: int, kind: str = "trained") -> dict[str, Any]:
-        """Validate `agent`; save it as the best when it is. Returns the validation row."""
+    def measure(self, agent: Agent) -> dict[str, Any]:
+        """The validation figures of `agent`: its objective from the nominal start, its mean
+        and spread over the perturbed worlds, whether it does as well as the sequence from
+        the nominal start."""
         nominal = run_episodes(self.design, self.task, self.nominal, 1, self.seed, agent)[0]
         worlds = run_episodes(
             self.design, self.task, self.worlds, VALIDATION_EPISODES, self.seed, agent
         )[0]
         obj = np.asarray(worlds["objective"], dtype=np.float64)
-        row = {
-            "update": int(update),
-            "kind": kind,
+        return {
             "nominal": float(nominal["objective"][0]),
             "perturbed": float(obj.mean()),
             "perturbed_std": float(obj.std()),
             "meets_nominal": bool(nominal["objective"][0] >= self.baseline - 1e-9),
         }
+
+    def __call__(self, agent: Agent, update: int, kind: str = "trained") -> dict[str, Any]:
+        """Validate `agent`; save it as the best when it is. Returns the validation row."""
+        row = {"update": int(update), "kind": kind, **self.measure(agent)}
         if self.best is None or self._key(row) > self._key(self.best):
             save_torch({"row": row, "agent": agent.state_dict(), **agent_specs(agent)}, self.path)
             self.best = row

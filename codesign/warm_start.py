@@ -192,36 +192,60 @@ def warm_start(
     g = torch.as_tensor(np.concatenate(gs), dtype=torch.float32)
     mask = torch.as_tensor(np.concatenate(clean))
     agent.observe(x)
+    fit = fit_actor_critic(agent, x, y, g, mask, echo)
+    hit = fit.pop("hit")
+    trainer.next_obs = trainer.observe(obs)
+    out.update(
+        {
+            **fit,
+            "nominal_accuracy": float(hit[-len(acts) * n :].float().mean()),
+            "transitions": int(len(y)),
+        }
+    )
+    if agent.anchor is not None:
+        out["anchor_fixed_steps"] = agent.anchor.pin(agent, acts)
+    return out
+
+
+def fit_actor_critic(
+    agent: Any,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    g: torch.Tensor,
+    value_mask: torch.Tensor,
+    echo: Callable[[str], None] = lambda line: None,
+    max_iterations: int = WARM_MAX_ITERATIONS,
+    min_iterations: int = 300,
+) -> dict[str, Any]:
+    """Fit the actor to labels y (N,) on raw observations x (N, D) by cross-entropy with
+    label smoothing 0.1 (so it keeps exploring) and the critic to returns g (N,) where
+    `value_mask`, by full-batch Adam steps until every argmax is its label (checked every
+    100 steps from step `min_iterations`) or `max_iterations`; the observation statistics
+    are the agent's as they stand. Returns the fit's accuracy, loss, iterations and `hit`
+    (N,) bool."""
     xn = agent.obs_norm(x)
     opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
     ce = torch.nn.CrossEntropyLoss(label_smoothing=0.1)
     echo(f"warm start: fitting actor and critic to {len(y)} transitions")
-    for it in range(WARM_MAX_ITERATIONS):
-        value_loss = ((agent.value(xn[mask]) - g[mask]) ** 2).mean()
+    for it in range(max_iterations):
+        value_loss = ((agent.value(xn[value_mask]) - g[value_mask]) ** 2).mean()
         logits = agent.policy_logits(xn)
         loss = ce(logits, y) + 0.5 * value_loss
         opt.zero_grad()
         loss.backward()
         opt.step()
         if it % 100 == 99:
-            echo(f"warm start: fit step {it + 1}/{WARM_MAX_ITERATIONS}, loss {loss.item():.4f}")
-        if it >= 299 and it % 100 == 99 and bool((logits.argmax(-1) == y).all()):
+            echo(f"warm start: fit step {it + 1}/{max_iterations}, loss {loss.item():.4f}")
+        if it + 1 >= min_iterations and it % 100 == 99 and bool((logits.argmax(-1) == y).all()):
             break
     with torch.no_grad():
         hit = agent.policy_logits(xn).argmax(-1) == y
-    trainer.next_obs = trainer.observe(obs)
-    out.update(
-        {
-            "accuracy": float(hit.float().mean()),
-            "nominal_accuracy": float(hit[-len(acts) * n :].float().mean()),
-            "loss": loss.item(),
-            "transitions": int(len(y)),
-            "iterations": it + 1,
-        }
-    )
-    if agent.anchor is not None:
-        out["anchor_fixed_steps"] = agent.anchor.pin(agent, acts)
-    return out
+    return {
+        "accuracy": float(hit.float().mean()),
+        "loss": loss.item(),
+        "iterations": it + 1,
+        "hit": hit,
+    }
 
 
 def _rollout_expert_episodes(

@@ -67,6 +67,8 @@ NOMINAL = EpisodeDraw()
 
 EVAL_WORLDS = 50
 """How many perturbed worlds `truss-codesign evaluate` (and `codesign.heldout`) plays."""
+GOAL_EVAL_WORLDS = 100
+"""How many held-out worlds, each with a goal, `evaluate --task goto` plays."""
 EVAL_SEED = 2026
 """The seed of those worlds; the search draws its own worlds on another stream, so these
 stay held out."""

@@ -87,3 +87,19 @@ def node_mirror(truss: Truss) -> np.ndarray:
 def beam_mirror(truss: Truss) -> np.ndarray:
     """Beam -> its mirror beam (identity without a mirror plane); raises SymmetryError."""
     return _mirrors(truss)[1]
+
+
+def mirror_valves(truss: Truss, valves: np.ndarray) -> np.ndarray:
+    """The mirror image (..., C) of valve states (..., C): channel c does what channel
+    `channel_mirror[c]` did. On a mirror-symmetric truss with a mirror-symmetric channel map
+    (every loaded map is one, `sim.buildable`) the mirrored states move the truss as the
+    mirror image of the original motion, so a left turn mirrored is a right turn. Refuses a
+    truss without a mirror plane."""
+    if truss.symmetry is None:
+        raise SymmetryError(
+            f"truss {truss.name!r} has no mirror plane, so its valve states have no mirror image"
+        )
+    v = np.asarray(valves)
+    if v.shape[-1:] != (truss.n_channels,):
+        raise SymmetryError(f"valves: expected (..., {truss.n_channels}), got {v.shape}")
+    return v[..., np.asarray(truss.channel_mirror)]

@@ -47,3 +47,19 @@ def test_truss_without_symmetry_mirrors_to_itself() -> None:
     assert (beam_mirror(t) == np.arange(t.n_beams)).all()
     hg = half_graph(t)
     assert hg.n_orbits == int((~t.passive).sum()) and hg.self_orbit.all()
+
+
+def test_mirrored_valves_swap_each_channel_with_its_mirror() -> None:
+    from sim.mirror import mirror_valves
+
+    rows = np.array([[1, 0, 0, 1, 1, 0], [0, 1, 1, 1, 0, 1]], dtype=bool)
+    got = mirror_valves(TABLE, rows)
+    cm = TABLE.channel_mirror
+    assert cm.tolist() == [1, 0, 3, 2, 4, 5]
+    assert got.tolist() == [[0, 1, 1, 0, 1, 0], [1, 0, 1, 1, 0, 1]]
+    np.testing.assert_array_equal(mirror_valves(TABLE, got), rows)
+    flat = truss_from_dict({**truss_to_dict(SMALL), "symmetry": None})
+    with pytest.raises(SymmetryError, match="no mirror plane"):
+        mirror_valves(flat, rows[:, :3])
+    with pytest.raises(SymmetryError, match="valves"):
+        mirror_valves(TABLE, rows[:, :3])

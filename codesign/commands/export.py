@@ -22,6 +22,7 @@ def export_cmd(design_dir, task_name, out, all_tasks, truss_path) -> None:
     (truss.json) along."""
     from codesign.design_folder import load_design
     from codesign.policy_files import load_policy_file
+    from codesign.tasks import get_task
     from export.design_files import DESIGN_TRUSS, save_design_truss
     from export.onnx_export import export_policy
     from export.policy import load_policy
@@ -52,11 +53,13 @@ def export_cmd(design_dir, task_name, out, all_tasks, truss_path) -> None:
             task,
             meta["control_period_s"],
             meta["episode_seconds"],
+            goal=get_task(task).takes_goal,
         )
         policy = load_policy(path)
+        takes = ", takes a goal" if policy.goal else ""
         click.echo(
             f"wrote {path} ({policy.n_channels} channels, obs {policy.observation_size}, "
-            f"period {policy.control_period:g} s)"
+            f"period {policy.control_period:g} s{takes})"
         )
     for dest_dir in sorted({p.parent.resolve() for p in targets.values()}):
         if dest_dir != folder.resolve():

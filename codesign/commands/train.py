@@ -13,8 +13,10 @@ import dataclasses
 import math
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 import numpy as np
@@ -47,17 +49,27 @@ SIM_SECONDS_BUDGET = 75_000.0
 gives what it costs in wall time."""
 
 
+GOAL_ROLLOUT_STEPS = 40
+"""Control steps per env in a goto update's rollout: 120 s at the table's 3 s step, about one
+episode (the expert reaches its held-out goals in 110 s on average). Episodes end on their
+own and envs start their next at once, so a rollout need not hold whole episodes."""
+
+
 def default_updates(task_seconds: float, num_envs: int = NUM_ENVS) -> int:
     """Updates that fit the default budget (each update plays two episodes per env)."""
     return max(1, math.ceil(SIM_SECONDS_BUDGET / (2 * num_envs * task_seconds)))
 
 
-def default_ppo_config(num_updates: int, seed: int, n_steps: int) -> PPOConfig:
-    """PPO settings for a truss task of n_steps control periods: `NUM_ENVS` envs, two
-    episodes per env per update."""
+def goal_updates(period: float, num_envs: int = NUM_ENVS) -> int:
+    """Updates of a goto run that fit the default budget (`GOAL_ROLLOUT_STEPS` per env each)."""
+    return max(1, math.ceil(SIM_SECONDS_BUDGET / (num_envs * GOAL_ROLLOUT_STEPS * period)))
+
+
+def default_ppo_config(num_updates: int, seed: int, num_steps: int) -> PPOConfig:
+    """PPO settings for rollouts of `num_steps` control periods per env (two episodes of a
+    sequence task, `GOAL_ROLLOUT_STEPS` of goto) in `NUM_ENVS` envs."""
     from codesign.ppo import PPOConfig
 
-    num_steps = 2 * n_steps
     return PPOConfig(
         seed=seed,
         total_timesteps=num_updates * NUM_ENVS * num_steps,
@@ -93,10 +105,14 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
 
 @click.command()
 @click.argument("design_dir", metavar="DIR", type=click.Path(file_okay=False, exists=True))
-@click.option("--task", "task_name", required=True, help="Task name (forward, turn_left, ...).")
+@click.option(
+    "--task", "task_name", required=True, help="Task name (forward, turn_left, ..., goto)."
+)
 @click.option("--updates", type=int, default=None, help="PPO updates of the run [budgeted].")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--randomize", is_flag=True, help="Domain randomisation while training.")
+@click.option(
+    "--randomize", is_flag=True, help="Domain randomisation while training (goto: always)."
+)
 @click.option(
     "--reward",
     type=click.Choice(["shaped", "terminal"]),
@@ -109,14 +125,14 @@ def default_control_period(step_seconds: float, pose: bool = False) -> float:
     type=float,
     default=None,
     help="Seconds per action; must divide the sequence step [the step / ceil(step / 1 s), "
-    "0.25 s for lower and tilt].",
+    "0.25 s for lower and tilt, the step itself for goto].",
 )
 @click.option("--no-warm-start", is_flag=True, help="Start PPO from scratch, not from the GA.")
 @click.option(
     "--no-anchor",
     is_flag=True,
     help="Let PPO change the policy on the nominal path too (default: pinned there to the "
-    "warm start, which replays the GA sequence).",
+    "warm start, which replays the GA sequence; goto has no nominal path and no anchor).",
 )
 @click.option(
     "--anchor-fade",
@@ -158,24 +174,93 @@ def train(
     validate_every,
 ) -> None:
     """Train a closed-loop PPO policy for one task on the GA design in DIR."""
-    from codesign.design_folder import env_config, load_design, rows_per_step
-    from codesign.env import TrussVecEnv
-    from codesign.policy_eval import run_episodes
-    from codesign.policy_files import save_policy
-    from codesign.policy_net import agent_factory
-    from codesign.ppo import Trainer
-    from codesign.tasks import get_task, show_objective
-    from codesign.validation import Validator
-    from codesign.warm_start import nominal_anchor, sequence_prior, warm_start
-    from sim.jsonio import atomic_write_json, read_json
+    from codesign.design_folder import load_design
+    from codesign.tasks import get_task
 
     folder = Path(design_dir)
     design = load_design(folder, truss_path)
     task = get_task(task_name)
+    if anchor_fade is not None and anchor_fade < 0:
+        raise UserError(f"--anchor-fade must be >= 0, got {anchor_fade:g}")
+    options = {
+        "updates": updates,
+        "seed": seed,
+        "randomize": randomize,
+        "reward": reward,
+        "control_period": control_period,
+        "no_warm_start": no_warm_start,
+        "no_anchor": no_anchor,
+        "anchor_fade": anchor_fade,
+        "expert": expert,
+        "threads": threads,
+    }
+    run = (
+        _goal_run(design, task, options)
+        if task.takes_goal
+        else _sequence_run(design, task, options)
+    )
+    _train(run, folder, fresh, validate_every)
+
+
+@dataclass
+class _Run:
+    """One training run's parts: what `_train` drives, whatever the task."""
+
+    design: Any
+    task: Any
+    cfg: Any  # EnvConfig
+    env: Any
+    trainer: Any
+    validator: Any
+    record: dict
+    start: Callable[[], None]  # the warm start (and its validations), run on a fresh start
+    finish: Callable[[Any, Path], list[str]]  # closing rollouts of the kept agent: lines, rrd
+
+
+def _ppo(updates: int, seed: int, num_steps: int, threads: int):
+    """`default_ppo_config` for rollouts of `num_steps`, checked, on `threads` torch threads."""
+    ppo = dataclasses.replace(default_ppo_config(updates, seed, num_steps), torch_threads=threads)
+    try:  # what --updates and --threads make of the PPO settings
+        ppo.validate()
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    return ppo
+
+
+def _record(task, o: dict, cfg, updates: int, anchored: bool, fade, expert) -> dict:
+    return {
+        "task": task.name,
+        "updates": updates,
+        "seed": o["seed"],
+        "randomize": o["randomize"],
+        "reward": o["reward"],
+        "control_period_s": cfg.control_period_s,
+        "anchored": anchored,
+        "anchor_fade": fade if anchored else None,
+        "expert": expert,
+        "warm_start": None,
+        "curve": [],
+        "validation": [],
+        "seconds": 0.0,
+    }
+
+
+def _sequence_run(design, task, o: dict) -> _Run:
+    """A task with a GA sequence: the sequence's env, warm start, anchor and validation."""
+    from codesign.design_folder import env_config, rows_per_step
+    from codesign.env import TrussVecEnv
+    from codesign.policy_eval import run_episodes
+    from codesign.policy_net import agent_factory
+    from codesign.ppo import Trainer
+    from codesign.tasks import show_objective
+    from codesign.validation import Validator
+    from codesign.warm_start import nominal_anchor, sequence_prior, warm_start
+
     step = design.sequence(task.name).step_seconds
-    period = {"control_period_s": control_period or default_control_period(step, task.pose)}
+    period = {"control_period_s": o["control_period"] or default_control_period(step, task.pose)}
     rows_per_step(period["control_period_s"], step)
-    cfg = env_config(design, task, randomize, reward=reward, **period)
+    cfg = env_config(design, task, o["randomize"], reward=o["reward"], **period)
+    seed = o["seed"]
     env = TrussVecEnv(
         design.truss,
         design.channel_map.channels,
@@ -185,43 +270,133 @@ def train(
         design.channel_map.contraction,
         seed=seed,
     )
-    updates = updates or default_updates(cfg.episode_seconds)
-    ppo = default_ppo_config(updates, seed, env.core.n_steps)
-    ppo = dataclasses.replace(ppo, torch_threads=threads)
-    try:  # what --updates and --threads make of the PPO settings
-        ppo.validate()
-    except ValueError as e:
-        raise UserError(str(e)) from None
+    updates = o["updates"] or default_updates(cfg.episode_seconds)
+    ppo = _ppo(updates, seed, 2 * env.core.n_steps, o["threads"])
     n_steps, step_s = env.core.n_steps, env.core.period
-    anchored = not (no_warm_start or no_anchor)
-    expert = expert or (POSE_EXPERT if task.pose else GAIT_EXPERT)
-    fade = anchor_fade if anchor_fade and anchor_fade > 0 else None
-    if anchor_fade is not None and anchor_fade < 0:
-        raise UserError(f"--anchor-fade must be >= 0, got {anchor_fade:g}")
+    anchored = not (o["no_warm_start"] or o["no_anchor"])
+    expert = o["expert"] or (POSE_EXPERT if task.pose else GAIT_EXPERT)
+    fade = o["anchor_fade"] if o["anchor_fade"] and o["anchor_fade"] > 0 else None
     anchor = nominal_anchor(design, task, cfg, n_steps, step_s, fade) if anchored else None
     trainer = Trainer(env, ppo, agent_factory(anchor))
-    plan = None if no_warm_start else sequence_prior(design, task, n_steps, step_s)
+    plan = None if o["no_warm_start"] else sequence_prior(design, task, n_steps, step_s)
+    best_path = design.folder / f"train_{task.name}.best.pt"
+    validator = Validator(design, task, cfg.control_period_s, seed, best_path, plan)
+    record = _record(task, o, cfg, updates, anchored, fade, None if o["no_warm_start"] else expert)
+
+    def start() -> None:
+        if not o["no_warm_start"]:
+            record["validation"].append(validator.validate_plan(trainer))
+            record["warm_start"] = warm_start(
+                trainer, env, design.sequence(task.name), design, task, expert, echo=click.echo
+            )
+            click.echo(format_warm_start(record["warm_start"], task.units))
+        record["validation"].append(validator(trainer.agent, 0, "warm start"))
+
+    def finish(agent, rrd: Path) -> list[str]:
+        rollouts = {
+            who: run_episodes(
+                design,
+                task,
+                env_config(design, task, False, **extra),
+                1,
+                seed,
+                pol,
+                record_every_s=0.1,
+            )
+            for who, pol, extra in (("policy", agent, period), ("open_loop", None, {}))
+        }
+        _write_rrd(rrd, design, record["curve"], record["validation"], rollouts)
+        m_pol, m_ol = rollouts["policy"][0], rollouts["open_loop"][0]
+
+        def score(value: float) -> str:  # a fall's penalty is no score
+            text = show_objective(task.name, float(value), ".4g")
+            return text if text == "fell" else f"{text} {task.units}"
+
+        best = validator.best
+        return [
+            f"kept {_which(best)} (validation: nominal {score(best['nominal'])}, perturbed mean "
+            f"{best['perturbed']:.4g} {task.units}); nominal objective: policy "
+            f"{score(m_pol['objective'][0])}, open-loop {score(m_ol['objective'][0])}"
+        ]
+
+    return _Run(design, task, cfg, env, trainer, validator, record, start, finish)
+
+
+def _goal_run(design, task, o: dict) -> _Run:
+    """A goal-conditioned task (goto): its env of goal episodes, the distilled goto expert
+    (`codesign.goto_training`) and validation by goals reached. The worlds are always
+    randomised (a goal task has no nominal path to keep), the control period is the
+    sequences' step (the expert's), and there is no anchor."""
+    from codesign.env import EnvConfig
+    from codesign.goto import GotoVecEnv
+    from codesign.goto_expert import GotoExpert, expert_period, goto_gaits
+    from codesign.goto_training import GotoValidator, format_goto_warm_start, goto_warm_start
+    from codesign.policy_net import GoalFeatures, agent_factory
+    from codesign.ppo import Trainer
+    from sim.observation import observation_layout
+
+    if o["reward"] != "shaped":
+        raise UserError(f"--task {task.name}: the reward is shaped (its score as it accrues)")
+    if o["expert"] is not None:
+        raise UserError(f"--task {task.name}: the warm start distils the goto expert; no --expert")
+    gaits = goto_gaits(design)
+    period = expert_period(gaits, o["control_period"])
+    cfg = EnvConfig(
+        control_period_s=period, episode_seconds=task.seconds, randomize=True, dtype="float32"
+    )
+    seed = o["seed"]
+    env = GotoVecEnv(
+        design.truss,
+        design.channel_map.channels,
+        task,
+        NUM_ENVS,
+        cfg,
+        design.channel_map.contraction,
+        seed=seed,
+    )
+    updates = o["updates"] or goal_updates(period)
+    ppo = _ppo(updates, seed, GOAL_ROLLOUT_STEPS, o["threads"])
+    fields = {f["name"]: f for f in observation_layout(design.truss, goal=True)["fields"]}
+    goal = GoalFeatures(int(fields["goal"]["offset"]))
+    trainer = Trainer(env, ppo, agent_factory(goal=goal))
+    expert = GotoExpert(design.truss, gaits)
+    best_path = design.folder / f"train_{task.name}.best.pt"
+    validator = GotoValidator(
+        design, task, dataclasses.replace(cfg, randomize=False), seed, best_path
+    )
+    record = _record(task, o, cfg, updates, False, None, None if o["no_warm_start"] else "goto")
+    record["randomize"] = True
+
+    def start() -> None:
+        if not o["no_warm_start"]:
+            record["warm_start"] = goto_warm_start(
+                trainer, env, design, task, expert, echo=click.echo
+            )
+            click.echo(format_goto_warm_start(record["warm_start"]))
+        record["validation"].append(validator(trainer.agent, 0, "warm start"))
+
+    def finish(agent, rrd: Path) -> list[str]:
+        _write_rrd(rrd, design, record["curve"], record["validation"], {})
+        best = validator.best
+        return [
+            f"kept {_which(best)} (validation: reached {best['perturbed']:.0%} of "
+            f"{len(validator.episodes)} goals, mean time {best['mean_time_s']:.0f} s)"
+        ]
+
+    return _Run(design, task, cfg, env, trainer, validator, record, start, finish)
+
+
+def _train(run: _Run, folder: Path, fresh: bool, validate_every: int) -> None:
+    """Resume or start `run`, train it to its updates with a checkpoint after each and a
+    validation every `validate_every`, then save the kept and the last agent."""
+    from codesign.policy_files import save_policy
+    from sim.jsonio import atomic_write_json, read_json
+
+    task, trainer, validator, record = run.task, run.trainer, run.validator, run.record
+    updates = record["updates"]
     ckpt = folder / f"train_{task.name}.ckpt"
     side = folder / f"train_{task.name}.json"
-    validator = Validator(
-        design, task, cfg.control_period_s, seed, folder / f"train_{task.name}.best.pt", plan
-    )
-    scale = env.return_scale
-    record = {
-        "task": task.name,
-        "updates": updates,
-        "seed": seed,
-        "randomize": randomize,
-        "reward": reward,
-        "control_period_s": cfg.control_period_s,
-        "anchored": anchored,
-        "anchor_fade": fade if anchored else None,
-        "expert": None if no_warm_start else expert,
-        "warm_start": None,
-        "curve": [],
-        "validation": [],
-        "seconds": 0.0,
-    }
+    scale = run.env.return_scale
     if ckpt.is_file() and not fresh:
         try:
             trainer.load(ckpt)
@@ -237,20 +412,14 @@ def train(
                     f"{ckpt} was trained with {key}={saved[key]!r}, not {record[key]!r}; "
                     "rerun with the same options, or --fresh to start over"
                 )
-        record = {**record, **saved}
+        record.update(saved)
         record["curve"] = record["curve"][: trainer.update]
         record["validation"] = [v for v in record["validation"] if v["update"] <= trainer.update]
         validator.restore()
         click.echo(f"resuming {ckpt} at update {trainer.update}/{updates}")
     else:
         t0 = time.perf_counter()
-        if not no_warm_start:
-            record["validation"].append(validator.validate_plan(trainer))
-            record["warm_start"] = warm_start(
-                trainer, env, design.sequence(task.name), design, task, expert, echo=click.echo
-            )
-            click.echo(format_warm_start(record["warm_start"], task.units))
-        record["validation"].append(validator(trainer.agent, 0, "warm start"))
+        run.start()
         record["seconds"] += time.perf_counter() - t0
 
     def show(stats) -> str:
@@ -294,45 +463,24 @@ def train(
     best = validator.best
     agent = validator.best_agent(trainer)
     policy_path = folder / f"policy_{task.name}.pt"
-    save_policy(
-        policy_path,
-        agent,
-        trainer,
-        design,
-        task,
-        cfg,
-        {"train_seconds": record["seconds"], "chosen": best},
-    )
+    extra = {"train_seconds": record["seconds"], "chosen": best}
+    save_policy(policy_path, agent, trainer, run.design, task, run.cfg, extra)
     last = record["validation"][-1] if record["validation"] else None
+    extra = {"train_seconds": record["seconds"], "chosen": last}
     save_policy(
         folder / f"train_{task.name}.last.pt",
         trainer.agent,
         trainer,
-        design,
+        run.design,
         task,
-        cfg,
-        {"train_seconds": record["seconds"], "chosen": last},
+        run.cfg,
+        extra,
     )
-    rollouts = {
-        who: run_episodes(
-            design, task, env_config(design, task, False, **extra), 1, seed, pol, record_every_s=0.1
-        )
-        for who, pol, extra in (("policy", agent, period), ("open_loop", None, {}))
-    }
     rrd = folder / f"train_{task.name}.rrd"
-    _write_rrd(rrd, design, record["curve"], record["validation"], rollouts)
-    m_pol, m_ol = rollouts["policy"][0], rollouts["open_loop"][0]
-
-    def score(value: float) -> str:  # a fall's penalty is no score
-        text = show_objective(task.name, float(value), ".4g")
-        return text if text == "fell" else f"{text} {task.units}"
-
+    lines = run.finish(agent, rrd)
     click.echo(
         f"trained {task.name} for {trainer.update} updates ({trainer.global_step} env steps) in "
-        f"{record['seconds']:.0f} s; kept {_which(best)} (validation: "
-        f"nominal {score(best['nominal'])}, perturbed mean {best['perturbed']:.4g} {task.units}); "
-        f"nominal objective: policy {score(m_pol['objective'][0])}, "
-        f"open-loop {score(m_ol['objective'][0])}"
+        f"{record['seconds']:.0f} s; " + "; ".join(lines)
     )
     for path in (policy_path, rrd):
         click.echo(f"wrote {path}")
@@ -354,8 +502,9 @@ def _write_rrd(
                 rec.log(f"curve/{key}", rr.Scalars(float(row[key])))
     for row in validation:
         rec.set_time("update", sequence=int(row["update"]))
-        for key in ("nominal", "perturbed"):
-            rec.log(f"validation/{key}", rr.Scalars(float(row[key])))
+        for key in ("nominal", "perturbed", "mean_time_s"):
+            if key in row and np.isfinite(row[key]):
+                rec.log(f"validation/{key}", rr.Scalars(float(row[key])))
     log_ground(rec)
     for who, (_, core) in rollouts.items():
         log_trajectory(
