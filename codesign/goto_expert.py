@@ -9,14 +9,14 @@ distils it into the policy (`codesign.goto_training`).
 - Cycle. A gait is played once through, one sequence row per control step, then every valve
   is vented for one step before the next gait starts: every gait then starts from about the
   vented pose, as the GA evolved each sequence from the vented standing pose. On the table
-  this doubles the steady forward walk in the slow worlds (speed x0.8: 0.11 m per 12 s
-  cycle without the vented step, 0.23 m per 15 s with it) and halves the expert's mean time
-  to its goals (docs/policies.md).
+  the forward sequence looped without it walks 0.92 m/min in its later cycles (0.29 in the
+  slowest of evaluate's worlds), with it 1.27 m/min (0.85) (`python -m bench.goto_expert`).
 - Choice. At each vented step the expert picks the next gait by the goal's bearing in the
   body frame: forward when it is within `FORWARD_CONE_DEG` of straight ahead, else the turn
-  towards it. The cone is wide because a turn cycle turns about 45 degrees and moves the
-  body centre too (a narrower cone overshoots and turns back and forth: 87 % success at 40
-  degrees against 98 % at 60, docs/policies.md).
+  towards it. The cone is wide because a turn cycle turns about 40 degrees and moves the
+  body centre too, so near the goal a narrow cone turns back and forth: on 128 goals of
+  `bench.goto_expert`'s seed, 40 degrees reaches 97.7 % (mean 93 s), 50 98.4 % (100 s), 60
+  and 70 all of them (111 s, 124 s); 60 is the narrowest that missed none.
 - What it reads. The expert's action is a function of the observation alone: the goal field
   and the valve state, which says where in its cycle the truss is, because every row of the
   three gaits is a different valve state and none is the vented one (`goto_gaits` refuses a

@@ -36,7 +36,10 @@ from sim.truss import load_truss
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = load_truss(ROOT / "examples" / "small.json")
-TABLE_POLICIES = sorted((ROOT / "examples" / "table_policies").glob("*.onnx"))
+# the policies exported before the goal field (goto.onnx takes a goal: tests/test_goto.py)
+TABLE_POLICIES = sorted(
+    p for p in (ROOT / "examples" / "table_policies").glob("*.onnx") if p.stem != "goto"
+)
 
 
 def _turn(xy: np.ndarray, deg: float, about: np.ndarray) -> np.ndarray:

@@ -251,3 +251,26 @@ def test_train_export_evaluate_a_goto_policy_that_the_host_runs(tmp_path, monkey
     assert table.exit_code == 0, table.output
     for cell in ("distance (m)", "expert success", "policy mean time (s)", "all", "falls:"):
         assert cell in table.output
+
+
+def test_the_committed_goto_policy_takes_a_goal_and_reaches_near_ones() -> None:
+    """examples/table_policies/goto.onnx, run by the torch-free loader on the training side's
+    episodes: goal metadata, the expert's control period, and two near goals reached."""
+    from export.policy import load_policy
+
+    policy = load_policy(ROOT / "examples" / "table_policies" / "goto.onnx")
+    assert policy.goal and policy.metadata["goal"] == "true"
+    assert policy.observation_layout == observation_layout(DESIGN.truss, goal=True)
+    assert policy.control_period == 3.0 and policy.episode_seconds == GOTO.seconds
+    assert policy.truss.hash == DESIGN.truss.hash
+    eps = [GoalEpisode(NOMINAL, (0.5, 0.3)), GoalEpisode(NOMINAL, (-0.3, -0.5))]
+    res = play_goto(
+        DESIGN.truss,
+        DESIGN.channel_map.channels,
+        GOTO,
+        CFG,
+        eps,
+        lambda obs: policy.run(obs)["action"],
+        slots=2,
+    )
+    assert res.success.all(), res.goal_distance_m

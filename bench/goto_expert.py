@@ -1,0 +1,112 @@
+"""The goto expert's two choices, measured (`codesign.goto_expert`, docs/policies.md):
+
+    python -m bench.goto_expert [DIR] [--goals N] [--seed S]      (default examples/table_design)
+
+- The vented step between gaits: the forward sequence looped for 8 cycles from the standing
+  pose, as the GA plays it and with every valve vented for one step between cycles, in
+  `evaluate`'s 50 worlds: the steady walk (cycles 2-8) in m/min, mean and slowest world.
+- The forward cone: the expert with cones of 40 to 70 degrees over N goto episodes
+  (evaluate's family of worlds, goals uniform within 2 m) of seed S, which is neither the
+  held-out seed nor the validation seed: success and mean time to reach.
+
+float32 physics, 3 s control periods (the sequences' step), as training plays them.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from codesign.design_folder import load_design
+from codesign.env import EnvConfig
+from codesign.goto import goal_episodes, play_goto
+from codesign.goto_expert import GotoExpert, goto_gaits
+from codesign.heldout import held_out_worlds
+from codesign.tasks import get_task
+from codesign.worlds import EVALUATION_RANGES, place
+from sim.engine import Simulator, Variation, settled_start
+from sim.observation import travel
+
+CYCLES = 8
+CONES_DEG = (40.0, 50.0, 60.0, 70.0)
+
+
+def forward_walk(design, vent: bool) -> np.ndarray:
+    """m/min (50,) of the looped forward sequence over cycles 2..CYCLES in evaluate's worlds,
+    with or without a vented step before every cycle after the first."""
+    worlds = held_out_worlds()
+    n = len(worlds)
+    truss = design.truss
+    var = Variation(
+        friction=np.array([w.friction for w in worlds]), speed=np.array([w.speed for w in worlds])
+    )
+    sim = Simulator(
+        truss,
+        np.repeat(design.channel_map.channels[None], n, 0),
+        contraction=design.channel_map.contraction,
+        variation=var,
+        dtype=np.float32,
+    )
+    start = np.stack([place(settled_start(truss), w.yaw_deg, w.offset_m) for w in worlds])
+    sim.reset(start)
+    seq = design.sequence("forward")
+    vented = np.zeros((n, truss.n_channels), dtype=bool)
+    marks, times, t = [], [], 0.0
+    for c in range(CYCLES):
+        if vent and c:
+            sim.set_valves(vented)
+            sim.run(seq.step_seconds)
+            t += seq.step_seconds
+        if c == 1:
+            marks.append(travel(truss, sim.positions, start)[:, 0])
+            times.append(t)
+        for row in seq.pattern:
+            sim.set_valves(np.repeat(row[None], n, 0))
+            sim.run(seq.step_seconds)
+            t += seq.step_seconds
+    marks.append(travel(truss, sim.positions, start)[:, 0])
+    times.append(t)
+    return (marks[1] - marks[0]) * 60.0 / (times[1] - times[0])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("design", nargs="?", default="examples/table_design")
+    ap.add_argument("--goals", type=int, default=128)
+    ap.add_argument("--seed", type=int, default=11)
+    args = ap.parse_args()
+    design = load_design(args.design)
+    print(f"goto expert on {args.design}: float32, 3 s control periods")
+    for vent in (False, True):
+        v = forward_walk(design, vent)
+        how = "with a vented step" if vent else "as the GA loops it"
+        print(
+            f"forward {how}: {v.mean():.3f} m/min mean, {v.min():.3f} slowest, over "
+            f"{len(v)} worlds (cycles 2-{CYCLES})"
+        )
+    task = get_task("goto")
+    gaits = goto_gaits(design)
+    cfg = EnvConfig(
+        control_period_s=gaits.step_seconds, episode_seconds=task.seconds, dtype="float32"
+    )
+    eps = goal_episodes(args.goals, args.seed, EVALUATION_RANGES)
+    for cone in CONES_DEG:
+        res = play_goto(
+            design.truss,
+            design.channel_map.channels,
+            task,
+            cfg,
+            eps,
+            GotoExpert(design.truss, gaits, cone),
+            design.channel_map.contraction,
+        )
+        ok = res.success
+        print(
+            f"cone {cone:g} deg: success {ok.mean():.1%} of {len(eps)} goals (seed {args.seed}), "
+            f"mean time {res.time_s[ok].mean():.0f} s, falls {int(res.fallen.sum())}"
+        )
+
+
+if __name__ == "__main__":
+    main()
