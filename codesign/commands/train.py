@@ -5,6 +5,10 @@ DIR/train_<task>.ckpt (atomic; a rerun resumes from it) with the learning curve 
 DIR/train_<task>.json; writes DIR/policy_<task>.pt (the validated choice), the last update's
 agent as DIR/train_<task>.last.pt (`evaluate --policy` reads either) and DIR/train_<task>.rrd
 (learning curve, validation, and nominal rollouts of the policy and the sequence in 3D).
+
+A task with a GA sequence (`_sequence_run`) and a goal task (`_goal_run`, goto: no sequence
+of its own, the goto expert's warm start, validation by goals reached) differ in their env,
+warm start, validation and closing rollouts; `_train` drives either the same way.
 """
 
 from __future__ import annotations
