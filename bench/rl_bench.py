@@ -1,6 +1,8 @@
 """Environment throughput for PPO: env steps per second of one `TrussEnv` and of a batched
 `TrussVecEnv` (one control period = 3 s of simulated time per env step on the table), on
-both simulator backends in the same run."""
+both simulator backends in the same run; and the training env of `truss-codesign train`
+(the committed design's forward task, 1 s periods, float32, randomised) in simulated
+truss-seconds per wall second and per CPU second, for several batch sizes and thread counts."""
 
 from __future__ import annotations
 
@@ -8,7 +10,7 @@ import time
 
 import numpy as np
 
-from bench.backends import backend
+from bench.backends import backend, plural
 from codesign.env import EnvConfig, TrussEnv, TrussVecEnv
 from codesign.tasks import get_task
 from sim.truss import load_truss
@@ -31,6 +33,55 @@ def _rate(step, num_envs: int) -> float:
             step()
         times.append(time.perf_counter() - t0)
     return num_envs * STEPS / float(np.median(times))
+
+
+def _truss_seconds_rate(vec, rng, steps: int) -> tuple[float, float]:
+    """Simulated truss-seconds per wall second and per CPU second (this process's, all
+    threads) of `steps` env steps of `vec` with random actions, after one warm-up step."""
+    n = vec.num_envs
+    vec.step(rng.integers(0, 64, n))
+    wall, cpu = time.perf_counter(), time.process_time()
+    for _ in range(steps):
+        vec.step(rng.integers(0, 64, n))
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    sim_s = steps * n * vec.core.period
+    return sim_s / wall, sim_s / cpu
+
+
+def training_env_rows(design_dir: str = "examples/table_design", steps: int = 24) -> list[dict]:
+    """Truss-seconds per second of `train`'s env (forward, 1 s periods, float32, randomised)
+    on the committed design: numpy at N = 32, compiled at N = 32, 64, 128 on 1 and 2 threads."""
+    from codesign.design_folder import env_config, load_design
+
+    design = load_design(design_dir)
+    task = get_task("forward")
+    cfg = env_config(design, task, True, control_period_s=1.0)
+    rng = np.random.default_rng(0)
+    setups = [("numpy", 1, 32)] + [("compiled", t, n) for t in (1, 2) for n in (32, 64, 128)]
+    rows = []
+    for name, threads, n in setups:
+        with backend(name, threads):
+            vec = TrussVecEnv(
+                design.truss,
+                design.channel_map.channels,
+                task,
+                n,
+                cfg,
+                design.channel_map.contraction,
+            )
+            vec.reset(seed=0)
+            wall, cpu = _truss_seconds_rate(vec, rng, steps if name == "compiled" else 4)
+        where = f"{name}, {plural(threads, 'thread')}" if name == "compiled" else name
+        for value, per in ((wall, "wall"), (cpu, "CPU")):
+            rows.append(
+                {
+                    "name": f"train env N={n} ({where})",
+                    "value": value,
+                    "unit": f"truss-s / {per} s",
+                    "detail": "table_design forward, 1 s periods, float32, randomised",
+                }
+            )
+    return rows
 
 
 def run() -> list[dict]:
@@ -92,4 +143,4 @@ def run() -> list[dict]:
             "detail": "same run",
         }
     )
-    return rows
+    return rows + training_env_rows()

@@ -249,10 +249,11 @@ class Agent(ActorCritic):
             logits = self.actor(obs_norm)
         else:
             t = anchor.steps(obs_norm)
-            ref = self.obs_norm(anchor.reference[t])
+            path = self.obs_norm(anchor.reference)  # the n reference rows, then gathered by step
+            ref = path[t]
             dev = anchor.deviation(obs_norm, ref, self.obs_norm)
             logits = self.actor(torch.cat([obs_norm, dev], -1))
-            on_path = self.actor(torch.cat([ref, torch.zeros_like(ref)], -1))
+            on_path = self.actor(torch.cat([path, torch.zeros_like(path)], -1))[t]
             on = anchor.active.to(logits.dtype) * anchor.pull(dev)  # tensors: the trace keeps them
             logits = (logits - on * on_path) + on * anchor.pinned_logits(t)  # exact on the path
         if self.prior is not None:

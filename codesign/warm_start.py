@@ -55,6 +55,9 @@ EXPERT_WORLDS = 48  # training worlds the rollout expert plays in the warm start
 EXPERT_REPEAT = 2  # weight of the expert's episodes in the fit (the sequence's noisy ones: 1)
 EXPERT_MARGIN = 1e-3  # a rollout-expert deviation must gain this fraction of the return scale
 WARM_MAX_ITERATIONS = 3000  # full-batch Adam steps; stops early once every argmax is right
+# or the share of right argmaxes has not risen over 200 steps (the expert's pauses and the
+# noisy sequence's labels may disagree on near-equal states, so 100 % may never come)
+WARM_LABEL_SMOOTHING = 0.1  # the fitted policy's share of other actions: PPO's exploration
 
 
 def progress_index(truss: Truss) -> int:
@@ -136,6 +139,7 @@ def warm_start(
     task: Task,
     expert: str = "sequence",
     echo: Callable[[str], None] = lambda line: None,
+    label_smoothing: float = WARM_LABEL_SMOOTHING,
 ) -> dict:
     """Fit the actor to an expert and the critic to its returns (module docstring); `echo`
     gets a progress line per expert decision and per 100 fitting steps.
@@ -150,8 +154,9 @@ def warm_start(
     DAgger would: the warm policy then replays the sequence from states it strays into too),
     and the nominal episode weighted like a batch, so that the warm-started policy replays
     the sequence exactly from the nominal start. The critic is fitted on clean episodes only.
-    The fit runs until every fitted state's argmax is the sequence's action (at most
-    `WARM_MAX_ITERATIONS` steps).
+    The fit runs until every fitted state's argmax is its label, or until the share of right
+    argmaxes (checked every 100 steps from step 300) has not risen over 200 steps, at most
+    `WARM_MAX_ITERATIONS` steps.
     """
     if expert not in EXPERTS:
         raise ValueError(f"expert must be one of {EXPERTS}, got {expert!r}")
@@ -194,8 +199,9 @@ def warm_start(
     agent.observe(x)
     xn = agent.obs_norm(x)
     opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
-    ce = torch.nn.CrossEntropyLoss(label_smoothing=0.1)
+    ce = torch.nn.CrossEntropyLoss(label_smoothing=label_smoothing)
     echo(f"warm start: fitting actor and critic to {len(y)} transitions")
+    accuracy: list[float] = []  # every 100 steps from step 300
     for it in range(WARM_MAX_ITERATIONS):
         value_loss = ((agent.value(xn[mask]) - g[mask]) ** 2).mean()
         logits = agent.policy_logits(xn)
@@ -205,8 +211,10 @@ def warm_start(
         opt.step()
         if it % 100 == 99:
             echo(f"warm start: fit step {it + 1}/{WARM_MAX_ITERATIONS}, loss {loss.item():.4f}")
-        if it >= 299 and it % 100 == 99 and bool((logits.argmax(-1) == y).all()):
-            break
+        if it >= 299 and it % 100 == 99:
+            accuracy.append(float((logits.argmax(-1) == y).float().mean()))
+            if accuracy[-1] == 1.0 or (len(accuracy) > 2 and accuracy[-1] <= accuracy[-3]):
+                break
     with torch.no_grad():
         hit = agent.policy_logits(xn).argmax(-1) == y
     trainer.next_obs = trainer.observe(obs)
