@@ -43,6 +43,8 @@ VARIANTS = {
     "lr1e-4": ({"learning_rate": 1e-4}, ws.WARM_LABEL_SMOOTHING),
     "no_norm_adv": ({"norm_adv": False}, ws.WARM_LABEL_SMOOTHING),
     "clip0.05": ({"clip_coef": 0.05}, ws.WARM_LABEL_SMOOTHING),
+    "vwarm3": ({"value_warmup_updates": 3}, ws.WARM_LABEL_SMOOTHING),
+    "ls02_ent0_vwarm3": ({"ent_coef": 0.0, "value_warmup_updates": 3}, 0.02),
     "ls02_ent0_lr1e-4": ({"ent_coef": 0.0, "learning_rate": 1e-4}, 0.02),
 }
 

@@ -47,6 +47,18 @@ SIM_SECONDS_BUDGET = 75_000.0
 gives what it costs in wall time."""
 
 
+CURVE_KEYS = (
+    "mean_return",
+    "recent_return",
+    "entropy",
+    "approx_kl",
+    "clipfrac",
+    "explained_variance",
+    "value_loss",
+)
+"""Per-update figures `train` logs to its recording's `curve/` (returns in the task's units)."""
+
+
 def default_updates(task_seconds: float, num_envs: int = NUM_ENVS) -> int:
     """Updates that fit the default budget (each update plays two episodes per env)."""
     return max(1, math.ceil(SIM_SECONDS_BUDGET / (2 * num_envs * task_seconds)))
@@ -281,6 +293,9 @@ def train(
                     "recent_return": stats.recent_return * scale,
                     "entropy": stats.entropy,
                     "approx_kl": stats.approx_kl,
+                    "clipfrac": stats.clipfrac,
+                    "explained_variance": stats.explained_variance,
+                    "value_loss": stats.value_loss,
                     "sps": stats.sps,
                 }
             )
@@ -349,13 +364,16 @@ def _write_rrd(
     rec = open_recording("truss-train", path)
     for row in curve:
         rec.set_time("update", sequence=int(row["update"]))
-        for key in ("mean_return", "recent_return", "entropy"):
-            if np.isfinite(row[key]):
+        for key in CURVE_KEYS:
+            if key in row and np.isfinite(row[key]):
                 rec.log(f"curve/{key}", rr.Scalars(float(row[key])))
+    sequence = next((r for r in validation if r.get("kind") == "sequence"), None)
     for row in validation:
         rec.set_time("update", sequence=int(row["update"]))
         for key in ("nominal", "perturbed"):
             rec.log(f"validation/{key}", rr.Scalars(float(row[key])))
+        if sequence is not None:  # the level a policy must beat, on the same timeline
+            rec.log("validation/sequence_perturbed", rr.Scalars(float(sequence["perturbed"])))
     log_ground(rec)
     for who, (_, core) in rollouts.items():
         log_trajectory(
