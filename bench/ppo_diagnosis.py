@@ -35,17 +35,10 @@ from codesign.ppo import Trainer
 from codesign.tasks import get_task
 from codesign.validation import Validator
 
-VARIANTS = {
-    "default": ({}, ws.WARM_LABEL_SMOOTHING),
-    "ent0": ({"ent_coef": 0.0}, ws.WARM_LABEL_SMOOTHING),
-    "ls02": ({}, 0.02),
-    "ls02_ent0": ({"ent_coef": 0.0}, 0.02),
-    "lr1e-4": ({"learning_rate": 1e-4}, ws.WARM_LABEL_SMOOTHING),
-    "no_norm_adv": ({"norm_adv": False}, ws.WARM_LABEL_SMOOTHING),
-    "clip0.05": ({"clip_coef": 0.05}, ws.WARM_LABEL_SMOOTHING),
-    "vwarm3": ({"value_warmup_updates": 3}, ws.WARM_LABEL_SMOOTHING),
-    "ls02_ent0_vwarm3": ({"ent_coef": 0.0, "value_warmup_updates": 3}, 0.02),
-    "ls02_ent0_lr1e-4": ({"ent_coef": 0.0, "learning_rate": 1e-4}, 0.02),
+VARIANTS = {  # name: (PPOConfig overrides of train's defaults, warm-start label smoothing)
+    "default": ({}, ws.WARM_LABEL_SMOOTHING),  # train's defaults
+    "ls0.1_ent0.01": ({"ent_coef": 0.01}, 0.1),  # the defaults before 2026-12-21
+    "ls0.1_ent0": ({"ent_coef": 0.0}, 0.1),
 }
 
 
@@ -62,7 +55,7 @@ def main() -> None:
     ap.add_argument("--updates", type=int, default=18)
     ap.add_argument("--every", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--variants", default="default,ent0,ls02,ls02_ent0")
+    ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--out", default="ppo_diagnosis.json")
     args = ap.parse_args()
 

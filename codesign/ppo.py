@@ -92,10 +92,6 @@ class PPOConfig:
     """Weight of the value loss."""
     max_grad_norm: float = 0.5
     """Global gradient-norm clip over all agent parameters."""
-    value_warmup_updates: int = 0
-    """First updates that fit the critic alone (the actor's loss is left out), so that a
-    critic fitted elsewhere (a warm start's) learns the sampled policy's returns before its
-    advantages move the actor."""
     target_kl: float | None = None
     """Stop an update's epochs early when approx_kl exceeds this (None: never)."""
     hidden_size: int = 64
@@ -127,10 +123,6 @@ class PPOConfig:
         for name in ("torch_threads", "num_envs", "num_steps", "num_minibatches", "update_epochs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.value_warmup_updates < 0:
-            raise ValueError(
-                f"PPOConfig.value_warmup_updates must be >= 0, got {self.value_warmup_updates}"
-            )
         if self.batch_size % self.num_minibatches:
             raise ValueError(
                 f"num_minibatches={self.num_minibatches} must divide the batch size "
@@ -594,9 +586,7 @@ class Trainer:
                     v_loss = 0.5 * ((new_value - b_returns[mb]) ** 2).mean()
 
                 entropy_loss = entropy.mean()
-                loss = cfg.vf_coef * v_loss
-                if self.update >= cfg.value_warmup_updates:
-                    loss = loss + pg_loss - cfg.ent_coef * entropy_loss
+                loss = pg_loss - cfg.ent_coef * entropy_loss + cfg.vf_coef * v_loss
 
                 self.optimizer.zero_grad()
                 loss.backward()

@@ -1,8 +1,8 @@
 """The warm start of `truss-codesign train`: what PPO starts from on a GA design, and the
 sequence-derived modules it trains with (`sequence_prior`, `nominal_anchor`).
 
-- Warm start. Before PPO, the actor is fitted by cross-entropy (label smoothing 0.1, so it
-  keeps exploring) to an expert's actions on the observations that expert produces, and the
+- Warm start. Before PPO, the actor is fitted by cross-entropy (label smoothing
+  `WARM_LABEL_SMOOTHING`, so it keeps exploring) to an expert's actions on the observations that expert produces, and the
   critic to their returns-to-go. The paper trains RL "on top of" the GA's design; the warm
   start also starts it on top of the GA's sequence, so that a few minutes of CPU refine the
   sequence instead of rediscovering it among 2**C actions per step. `--no-warm-start` turns
@@ -57,7 +57,10 @@ EXPERT_MARGIN = 1e-3  # a rollout-expert deviation must gain this fraction of th
 WARM_MAX_ITERATIONS = 3000  # full-batch Adam steps; stops early once every argmax is right
 # or the share of right argmaxes has not risen over 200 steps (the expert's pauses and the
 # noisy sequence's labels may disagree on near-equal states, so 100 % may never come)
-WARM_LABEL_SMOOTHING = 0.1  # the fitted policy's share of other actions: PPO's exploration
+WARM_LABEL_SMOOTHING = 0.02
+"""The fitted policy's share of the other actions, so PPO's exploration: at 0.1 the sampled
+policy's training return was far below its argmax's and the critic fitted to the expert's
+returns explained none of it (docs/experiments.md, 2026-12-21)."""
 
 
 def progress_index(truss: Truss) -> int:

@@ -341,19 +341,3 @@ def test_onnx_export_contains_normalisation() -> None:
     expected = agent.logits(torch.as_tensor(obs)).detach().numpy()
     np.testing.assert_allclose(logits, expected, rtol=1e-5, atol=1e-6)
     assert not math.isclose(float(np.abs(logits).sum()), 0.0)
-
-
-def test_value_warmup_moves_the_critic_alone_then_both() -> None:
-    cfg = PPOConfig(**{**TINY_CONFIG.__dict__, "value_warmup_updates": 2})
-    trainer = Trainer(cartpole_vec(2, max_episode_steps=20), cfg)
-    agent = trainer.agent
-
-    def snapshot(module) -> list:
-        return [p.detach().clone() for p in module.parameters()]
-
-    actor, critic = snapshot(agent.actor), snapshot(agent.critic)
-    trainer.train(2)
-    assert all(torch.equal(a, b) for a, b in zip(actor, snapshot(agent.actor), strict=True))
-    assert not all(torch.equal(a, b) for a, b in zip(critic, snapshot(agent.critic), strict=True))
-    trainer.train(1)
-    assert not all(torch.equal(a, b) for a, b in zip(actor, snapshot(agent.actor), strict=True))

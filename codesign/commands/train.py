@@ -24,7 +24,9 @@ if TYPE_CHECKING:
 
 from sim.cli_errors import UserError
 
-NUM_ENVS = 32  # envs of one batched simulator that PPO trains in
+NUM_ENVS = 128
+"""Envs of the one batched simulator PPO trains in: the compiled kernel steps 128 tables about
+a quarter more truss-seconds per CPU second than 32 (`bench/rl_bench.py`, docs/experiments.md)."""
 MAX_DEFAULT_PERIOD_S = 1.0  # gaits (forward, turn_left)
 MAX_POSE_PERIOD_S = 0.25  # postures (lower, tilt: Task.pose)
 ANCHOR_FADE = 1.0
@@ -42,9 +44,10 @@ RESUME_KEYS = (
     "expert",
 )
 """Settings a resumed run must share with the run it continues."""
-SIM_SECONDS_BUDGET = 75_000.0
-"""Default training budget in simulated truss-seconds (all envs together); docs/policies.md
-gives what it costs in wall time."""
+SIM_SECONDS_BUDGET = 750_000.0
+"""Default training budget in simulated truss-seconds (all envs together): forward 123
+updates, turn_left 82, lower and tilt 245; docs/experiments.md gives what it costs in wall and
+CPU time."""
 
 
 CURVE_KEYS = (
@@ -80,7 +83,7 @@ def default_ppo_config(num_updates: int, seed: int, n_steps: int) -> PPOConfig:
         gae_lambda=0.95,
         num_minibatches=4,
         update_epochs=4,
-        ent_coef=0.01,
+        ent_coef=0.0,  # no entropy bonus: the warm start's label smoothing explores
         hidden_size=64,
     )
 
