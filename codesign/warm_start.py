@@ -50,6 +50,10 @@ from sim.observation import observation_layout
 from sim.truss import Truss
 
 WARM_CLEAN, WARM_NOISY, WARM_EPSILON = 2, 3, 0.25
+WARM_ENVS = 32
+"""Envs whose sequence episodes the fit uses (the env plays all of its envs): the full-batch
+fit's cost grows with its data, and at 128 envs its 14 592 transitions took over 1 000 steps
+of 1 s each under load (docs/experiments.md, 2026-12-21)."""
 EXPERTS = ("sequence", "rollout")
 EXPERT_WORLDS = 48  # training worlds the rollout expert plays in the warm start
 EXPERT_REPEAT = 2  # weight of the expert's episodes in the fit (the sequence's noisy ones: 1)
@@ -152,7 +156,8 @@ def warm_start(
     With `expert="sequence"` the expert is the sequence itself: at step t its action is row t
     whatever the state. Data:
     `WARM_CLEAN` batches of the sequence played in `env` (the trainer's own env, so its
-    generators move on as training would), `WARM_NOISY` batches where each env strays with a
+    generators move on as training would; the fit keeps the first `WARM_ENVS` envs' episodes
+    of each batch), `WARM_NOISY` batches where each env strays with a
     random action with probability `WARM_EPSILON` (labelled with the sequence's action, as
     DAgger would: the warm policy then replays the sequence from states it strays into too),
     and the nominal episode weighted like a batch, so that the warm-started policy replays
@@ -163,7 +168,7 @@ def warm_start(
     """
     if expert not in EXPERTS:
         raise ValueError(f"expert must be one of {EXPERTS}, got {expert!r}")
-    agent, n = trainer.agent, env.num_envs
+    agent, n = trainer.agent, min(env.num_envs, WARM_ENVS)
     acts = open_loop_actions(seq, env.core.n_steps, env.core.period)
     rng = np.random.default_rng(np.random.SeedSequence([trainer.config.seed, 5]))
     xs, ys, gs, clean = [], [], [], []
@@ -186,6 +191,7 @@ def warm_start(
         eps = 0.0 if k < WARM_CLEAN else WARM_EPSILON
         step = lambda a: env.step(a)[:2]  # noqa: E731
         o, g, obs = _play_sequence(step, obs, acts, rng, eps, trainer.num_actions)  # autoreset
+        o, g = o[:, :n], g[:, :n]  # the first WARM_ENVS envs' episodes
         xs.append(o.reshape(-1, o.shape[-1]))
         ys.append(np.repeat(acts, n))
         gs.append(g.reshape(-1))
