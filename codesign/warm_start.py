@@ -1,8 +1,8 @@
 """The warm start of `truss-codesign train`: what PPO starts from on a GA design, and the
 sequence-derived modules it trains with (`sequence_prior`, `nominal_anchor`).
 
-- Warm start. Before PPO, the actor is fitted by cross-entropy (label smoothing 0.1, so it
-  keeps exploring) to an expert's actions on the observations that expert produces, and the
+- Warm start. Before PPO, the actor is fitted by cross-entropy (label smoothing
+  `WARM_LABEL_SMOOTHING`, so it keeps exploring) to an expert's actions on the observations that expert produces, and the
   critic to their returns-to-go. The paper trains RL "on top of" the GA's design; the warm
   start also starts it on top of the GA's sequence, so that a few minutes of CPU refine the
   sequence instead of rediscovering it among 2**C actions per step. `--no-warm-start` turns
@@ -50,11 +50,21 @@ from sim.observation import observation_layout
 from sim.truss import Truss
 
 WARM_CLEAN, WARM_NOISY, WARM_EPSILON = 2, 3, 0.25
+WARM_ENVS = 32
+"""Envs whose sequence episodes the fit uses (the env plays all of its envs): the full-batch
+fit's cost grows with its data, and at 128 envs its 14 592 transitions took over 1 000 steps
+of 1 s each under load (docs/experiments.md, 2026-12-21)."""
 EXPERTS = ("sequence", "rollout")
 EXPERT_WORLDS = 48  # training worlds the rollout expert plays in the warm start
 EXPERT_REPEAT = 2  # weight of the expert's episodes in the fit (the sequence's noisy ones: 1)
 EXPERT_MARGIN = 1e-3  # a rollout-expert deviation must gain this fraction of the return scale
 WARM_MAX_ITERATIONS = 3000  # full-batch Adam steps; stops early once every argmax is right
+# or the share of right argmaxes has not risen over 200 steps (the expert's pauses and the
+# noisy sequence's labels may disagree on near-equal states, so 100 % may never come)
+WARM_LABEL_SMOOTHING = 0.02
+"""The fitted policy's share of the other actions, so PPO's exploration: at 0.1 the sampled
+policy's training return was far below its argmax's and the critic fitted to the expert's
+returns explained none of it (docs/experiments.md, 2026-12-21)."""
 
 
 def progress_index(truss: Truss) -> int:
@@ -136,6 +146,7 @@ def warm_start(
     task: Task,
     expert: str = "sequence",
     echo: Callable[[str], None] = lambda line: None,
+    label_smoothing: float = WARM_LABEL_SMOOTHING,
 ) -> dict:
     """Fit the actor to an expert and the critic to its returns (module docstring); `echo`
     gets a progress line per expert decision and per 100 fitting steps.
@@ -145,17 +156,19 @@ def warm_start(
     With `expert="sequence"` the expert is the sequence itself: at step t its action is row t
     whatever the state. Data:
     `WARM_CLEAN` batches of the sequence played in `env` (the trainer's own env, so its
-    generators move on as training would), `WARM_NOISY` batches where each env strays with a
+    generators move on as training would; the fit keeps the first `WARM_ENVS` envs' episodes
+    of each batch), `WARM_NOISY` batches where each env strays with a
     random action with probability `WARM_EPSILON` (labelled with the sequence's action, as
     DAgger would: the warm policy then replays the sequence from states it strays into too),
     and the nominal episode weighted like a batch, so that the warm-started policy replays
     the sequence exactly from the nominal start. The critic is fitted on clean episodes only.
-    The fit runs until every fitted state's argmax is the sequence's action (at most
-    `WARM_MAX_ITERATIONS` steps).
+    The fit runs until every fitted state's argmax is its label, or until the share of right
+    argmaxes (checked every 100 steps from step 300) has not risen over 200 steps, at most
+    `WARM_MAX_ITERATIONS` steps.
     """
     if expert not in EXPERTS:
         raise ValueError(f"expert must be one of {EXPERTS}, got {expert!r}")
-    agent, n = trainer.agent, env.num_envs
+    agent, n = trainer.agent, min(env.num_envs, WARM_ENVS)
     acts = open_loop_actions(seq, env.core.n_steps, env.core.period)
     rng = np.random.default_rng(np.random.SeedSequence([trainer.config.seed, 5]))
     xs, ys, gs, clean = [], [], [], []
@@ -178,6 +191,7 @@ def warm_start(
         eps = 0.0 if k < WARM_CLEAN else WARM_EPSILON
         step = lambda a: env.step(a)[:2]  # noqa: E731
         o, g, obs = _play_sequence(step, obs, acts, rng, eps, trainer.num_actions)  # autoreset
+        o, g = o[:, :n], g[:, :n]  # the first WARM_ENVS envs' episodes
         xs.append(o.reshape(-1, o.shape[-1]))
         ys.append(np.repeat(acts, n))
         gs.append(g.reshape(-1))
@@ -192,7 +206,7 @@ def warm_start(
     g = torch.as_tensor(np.concatenate(gs), dtype=torch.float32)
     mask = torch.as_tensor(np.concatenate(clean))
     agent.observe(x)
-    fit = fit_actor_critic(agent, x, y, g, mask, echo)
+    fit = fit_actor_critic(agent, x, y, g, mask, echo, label_smoothing=label_smoothing)
     hit = fit.pop("hit")
     trainer.next_obs = trainer.observe(obs)
     out.update(
@@ -216,17 +230,20 @@ def fit_actor_critic(
     echo: Callable[[str], None] = lambda line: None,
     max_iterations: int = WARM_MAX_ITERATIONS,
     min_iterations: int = 300,
+    label_smoothing: float = WARM_LABEL_SMOOTHING,
 ) -> dict[str, Any]:
     """Fit the actor to labels y (N,) on raw observations x (N, D) by cross-entropy with
-    label smoothing 0.1 (so it keeps exploring) and the critic to returns g (N,) where
-    `value_mask`, by full-batch Adam steps until every argmax is its label (checked every
-    100 steps from step `min_iterations`) or `max_iterations`; the observation statistics
-    are the agent's as they stand. Returns the fit's accuracy, loss, iterations and `hit`
-    (N,) bool."""
+    `label_smoothing` (so it keeps exploring) and the critic to returns g (N,) where
+    `value_mask`, by full-batch Adam steps; the observation statistics are the agent's as they
+    stand. The share of right argmaxes is checked every 100 steps from step `min_iterations`:
+    the fit stops when every argmax is its label, or when the share has not risen over 200
+    steps (labels that conflict never reach every one), at most `max_iterations` steps.
+    Returns the fit's accuracy, loss, iterations and `hit` (N,) bool."""
     xn = agent.obs_norm(x)
     opt = torch.optim.Adam(agent.parameters(), lr=1e-3)
-    ce = torch.nn.CrossEntropyLoss(label_smoothing=0.1)
+    ce = torch.nn.CrossEntropyLoss(label_smoothing=label_smoothing)
     echo(f"warm start: fitting actor and critic to {len(y)} transitions")
+    accuracy: list[float] = []  # every 100 steps from step min_iterations
     for it in range(max_iterations):
         value_loss = ((agent.value(xn[value_mask]) - g[value_mask]) ** 2).mean()
         logits = agent.policy_logits(xn)
@@ -236,8 +253,10 @@ def fit_actor_critic(
         opt.step()
         if it % 100 == 99:
             echo(f"warm start: fit step {it + 1}/{max_iterations}, loss {loss.item():.4f}")
-        if it + 1 >= min_iterations and it % 100 == 99 and bool((logits.argmax(-1) == y).all()):
-            break
+        if it + 1 >= min_iterations and it % 100 == 99:
+            accuracy.append(float((logits.argmax(-1) == y).float().mean()))
+            if accuracy[-1] == 1.0 or (len(accuracy) > 2 and accuracy[-1] <= accuracy[-3]):
+                break
     with torch.no_grad():
         hit = agent.policy_logits(xn).argmax(-1) == y
     return {

@@ -30,7 +30,9 @@ if TYPE_CHECKING:
 
 from sim.cli_errors import UserError
 
-NUM_ENVS = 32  # envs of one batched simulator that PPO trains in
+NUM_ENVS = 128
+"""Envs of the one batched simulator PPO trains in: the compiled kernel steps 128 tables about
+a quarter more truss-seconds per CPU second than 32 (`bench/rl_bench.py`, docs/experiments.md)."""
 MAX_DEFAULT_PERIOD_S = 1.0  # gaits (forward, turn_left)
 MAX_POSE_PERIOD_S = 0.25  # postures (lower, tilt: Task.pose)
 ANCHOR_FADE = 1.0
@@ -48,9 +50,22 @@ RESUME_KEYS = (
     "expert",
 )
 """Settings a resumed run must share with the run it continues."""
-SIM_SECONDS_BUDGET = 75_000.0
-"""Default training budget in simulated truss-seconds (all envs together); docs/policies.md
-gives what it costs in wall time."""
+SIM_SECONDS_BUDGET = 750_000.0
+"""Default training budget in simulated truss-seconds (all envs together): forward 123
+updates, turn_left 82, lower and tilt 245; docs/experiments.md gives what it costs in wall and
+CPU time."""
+
+
+CURVE_KEYS = (
+    "mean_return",
+    "recent_return",
+    "entropy",
+    "approx_kl",
+    "clipfrac",
+    "explained_variance",
+    "value_loss",
+)
+"""Per-update figures `train` logs to its recording's `curve/` (returns in the task's units)."""
 
 
 GOAL_ROLLOUT_STEPS = 40
@@ -84,7 +99,7 @@ def default_ppo_config(num_updates: int, seed: int, num_steps: int) -> PPOConfig
         gae_lambda=0.95,
         num_minibatches=4,
         update_epochs=4,
-        ent_coef=0.01,
+        ent_coef=0.0,  # no entropy bonus: the warm start's label smoothing explores
         hidden_size=64,
     )
 
@@ -454,6 +469,9 @@ def _train(run: _Run, folder: Path, fresh: bool, validate_every: int) -> None:
                     "recent_return": stats.recent_return * scale,
                     "entropy": stats.entropy,
                     "approx_kl": stats.approx_kl,
+                    "clipfrac": stats.clipfrac,
+                    "explained_variance": stats.explained_variance,
+                    "value_loss": stats.value_loss,
                     "sps": stats.sps,
                 }
             )
@@ -501,14 +519,17 @@ def _write_rrd(
     rec = open_recording("truss-train", path)
     for row in curve:
         rec.set_time("update", sequence=int(row["update"]))
-        for key in ("mean_return", "recent_return", "entropy"):
-            if np.isfinite(row[key]):
+        for key in CURVE_KEYS:
+            if key in row and np.isfinite(row[key]):
                 rec.log(f"curve/{key}", rr.Scalars(float(row[key])))
+    sequence = next((r for r in validation if r.get("kind") == "sequence"), None)
     for row in validation:
         rec.set_time("update", sequence=int(row["update"]))
         for key in ("nominal", "perturbed", "mean_time_s"):
             if key in row and np.isfinite(row[key]):
                 rec.log(f"validation/{key}", rr.Scalars(float(row[key])))
+        if sequence is not None:  # the level a policy must beat, on the same timeline
+            rec.log("validation/sequence_perturbed", rr.Scalars(float(sequence["perturbed"])))
     log_ground(rec)
     for who, (_, core) in rollouts.items():
         log_trajectory(
