@@ -48,15 +48,7 @@ def main() -> None:
                 o[:, at] = pinned
             return agent.act_deterministic(torch.as_tensor(o)).numpy()
 
-        res = play_goto(
-            design.truss,
-            design.channel_map.channels,
-            task,
-            cfg,
-            eps,
-            act,
-            design.channel_map.contraction,
-        )
+        res = play_goto(design, task, cfg, eps, act)
         ok = res.success
         how = "as trained" if pinned is None else f"progress pinned at {pinned:g}"
         print(

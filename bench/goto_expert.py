@@ -92,15 +92,7 @@ def main() -> None:
     )
     eps = goal_episodes(args.goals, args.seed, EVALUATION_RANGES)
     for cone in CONES_DEG:
-        res = play_goto(
-            design.truss,
-            design.channel_map.channels,
-            task,
-            cfg,
-            eps,
-            GotoExpert(design.truss, gaits, cone),
-            design.channel_map.contraction,
-        )
+        res = play_goto(design, task, cfg, eps, GotoExpert(design.truss, gaits, cone))
         ok = res.success
         print(
             f"cone {cone:g} deg: success {ok.mean():.1%} of {len(eps)} goals (seed {args.seed}), "

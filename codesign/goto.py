@@ -43,6 +43,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from codesign.design_folder import Design
 from codesign.env import EnvConfig, start_pose
 from codesign.tasks import GOAL_RADIUS_M, REACH_BONUS_M, Task, fallen_now
 from codesign.vecenv import derive_env_seeds
@@ -395,25 +396,24 @@ Act = Callable[[np.ndarray], np.ndarray]
 
 
 def play_goto(
-    truss: Truss,
-    channels: np.ndarray,
+    design: Design,
     task: Task,
     config: EnvConfig,
     episodes: list[GoalEpisode],
     act: Act,
-    contraction: np.ndarray | None = None,
     slots: int = 32,
     label: Act | None = None,
     progress: Callable[[int, int], None] = lambda done, total: None,
 ) -> GotoResults:
-    """Play `episodes` to their ends with controller `act`, `slots` at a time in one batch
+    """Play `episodes` on `design` to their ends with controller `act`, `slots` at a time in one batch
     (a slot starts the next episode of the list when its own ends). With `label` (another
     controller, an expert), every step's observation, the action `act` took, `label`'s
     action there and the reward are kept (`GotoResults.transitions`: obs (N, D), action,
     label, reward, episode (N,)); `progress(ended, total)` is called as episodes end."""
     n = len(episodes)
     slots = max(1, min(slots, n))
-    core = GotoBatch(truss, channels, task, config, slots, contraction)
+    cmap = design.channel_map
+    core = GotoBatch(design.truss, cmap.channels, task, config, slots, cmap.contraction)
     out = {k: np.zeros(n) for k in ("time_s", "start_distance_m", "goal_distance_m")}
     reached, fallen, steps = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, np.int64)
     playing = np.full(slots, -1, dtype=np.int64)  # episode index per slot

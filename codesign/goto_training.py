@@ -101,13 +101,11 @@ def goto_warm_start(
         who = "expert" if k == 0 else "student"
         eps = goal_episodes(WARM_EPISODES, int(seq.generate_state(1)[0]), ranges)
         res = play_goto(
-            design.truss,
-            design.channel_map.channels,
+            design,
             task,
             cfg,
             eps,
             expert if k == 0 else student,
-            design.channel_map.contraction,
             slots=env.num_envs,
             label=expert,
             progress=lambda done, n, k=k, who=who: (
@@ -180,16 +178,7 @@ class GotoValidator(Validator):
         return float(row["perturbed"]), -(t if t == t else math.inf)
 
     def measure(self, agent: Agent) -> dict[str, Any]:
-        d = self.design
-        res = play_goto(
-            d.truss,
-            d.channel_map.channels,
-            self.task,
-            self.config,
-            self.episodes,
-            agent_controller(agent),
-            d.channel_map.contraction,
-        )
+        res = play_goto(self.design, self.task, self.config, self.episodes, agent_controller(agent))
         ok = res.success
         score = self.task.score(res.measures())
         score = np.where(res.fallen, -self.task.fall_penalty, score)
@@ -213,13 +202,10 @@ def goto_evaluation(
 ) -> dict[str, GotoResults]:
     """The expert and (when given) the policy over the same held-out goto episodes."""
     eps = held_out_goal_episodes(episodes, seed)
-    d = design
     out = {}
     players = [("expert", expert)] + (
         [] if agent is None else [("policy", agent_controller(agent))]
     )
     for name, act in players:
-        out[name] = play_goto(
-            d.truss, d.channel_map.channels, task, config, eps, act, d.channel_map.contraction
-        )
+        out[name] = play_goto(design, task, config, eps, act)
     return out

@@ -160,7 +160,7 @@ def test_the_expert_reaches_near_goals_in_any_direction() -> None:
     world = EpisodeDraw(friction=0.8, speed=0.9, yaw_deg=40.0, offset_m=(0.2, -0.1))
     goals = [(0.6, 0.0), (0.0, 0.6), (-0.4, -0.4)]
     eps = [GoalEpisode(world, g) for g in goals]
-    res = play_goto(d.truss, d.channel_map.channels, GOTO, CFG, eps, ex, slots=3, label=ex)
+    res = play_goto(d, GOTO, CFG, eps, ex, slots=3, label=ex)
     assert res.success.all(), res.goal_distance_m
     assert (res.goal_distance_m <= REACHED_M).all()
     assert (res.time_s <= [time_limit_s(math.hypot(*g)) for g in goals]).all()
@@ -264,13 +264,5 @@ def test_the_committed_goto_policy_takes_a_goal_and_reaches_near_ones() -> None:
     assert policy.control_period == 3.0 and policy.episode_seconds == GOTO.seconds
     assert policy.truss.hash == DESIGN.truss.hash
     eps = [GoalEpisode(NOMINAL, (0.5, 0.3)), GoalEpisode(NOMINAL, (-0.3, -0.5))]
-    res = play_goto(
-        DESIGN.truss,
-        DESIGN.channel_map.channels,
-        GOTO,
-        CFG,
-        eps,
-        lambda obs: policy.run(obs)["action"],
-        slots=2,
-    )
+    res = play_goto(DESIGN, GOTO, CFG, eps, lambda obs: policy.run(obs)["action"], slots=2)
     assert res.success.all(), res.goal_distance_m
