@@ -37,7 +37,7 @@ import gymnasium as gym
 import numpy as np
 
 from codesign.tasks import Task
-from codesign.vecenv import derive_env_seeds
+from codesign.vecenv import check_actions, derive_env_seeds
 from codesign.worlds import (
     EpisodeDraw,
     Randomization,
@@ -301,9 +301,7 @@ class TrussVecEnv:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """One control period for every env, same-step autoreset at the (common) episode end."""
         n = self.num_envs
-        actions = np.asarray(actions)
-        if actions.shape != (n,):
-            raise ValueError(f"expected actions of shape ({n},), got {actions.shape}")
+        actions = check_actions(actions, n)
         obs, reward, done = self.core.step(actions)
         self._return += reward
         mask = np.full(n, done)

@@ -46,7 +46,7 @@ import numpy as np
 from codesign.design_folder import Design
 from codesign.env import EnvConfig, start_pose
 from codesign.tasks import GOAL_RADIUS_M, REACH_BONUS_M, Task, fallen_now
-from codesign.vecenv import derive_env_seeds
+from codesign.vecenv import check_actions, derive_env_seeds
 from codesign.worlds import (
     EVAL_SEED,
     EVALUATION_RANGES,
@@ -325,9 +325,7 @@ class GotoVecEnv:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """One control period for every env; an env whose episode ended starts its next."""
         n = self.num_envs
-        actions = np.asarray(actions)
-        if actions.shape != (n,):
-            raise ValueError(f"expected actions of shape ({n},), got {actions.shape}")
+        actions = check_actions(actions, n)
         obs, reward, ended = self.core.step(actions)
         self._return += reward
         done = np.zeros(n, dtype=bool)

@@ -59,6 +59,14 @@ class StatefulVecEnv(VecEnv, Protocol):
         ...
 
 
+def check_actions(actions: Any, num_envs: int) -> np.ndarray:
+    """`actions` as an array of one action per env, refused with its shape when it is not."""
+    actions = np.asarray(actions)
+    if actions.shape != (num_envs,):
+        raise ValueError(f"expected actions of shape ({num_envs},), got {actions.shape}")
+    return actions
+
+
 def derive_env_seeds(seed: int, num_envs: int) -> list[int]:
     """Per-env seeds from one seed: independent streams from ``SeedSequence.spawn``."""
     children = np.random.SeedSequence(seed).spawn(num_envs)
@@ -105,9 +113,7 @@ class GymVecEnv:
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step every env once; done envs are reset at once (same-step autoreset)."""
-        actions = np.asarray(actions)
-        if actions.shape != (self.num_envs,):
-            raise ValueError(f"expected actions of shape ({self.num_envs},), got {actions.shape}")
+        actions = check_actions(actions, self.num_envs)
         n, d = self.num_envs, self._obs_dim
         obs = np.empty((n, d), dtype=np.float32)
         reward = np.zeros(n, dtype=np.float32)
