@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -85,6 +86,16 @@ def test_vectorised_equals_single_envs_exactly_across_autoreset() -> None:
                 np.testing.assert_array_equal(info["final_obs"][i], o)
                 o, _ = env.reset()
             np.testing.assert_array_equal(vobs[i], o)
+
+
+def test_actions_of_another_shape_are_refused_with_it() -> None:
+    vec = TrussVecEnv(SMALL, SMALL_CH, FORWARD, 3, EnvConfig(1.0, 3.0))
+    vec.reset(seed=0)
+    for bad in (np.zeros(2, np.int64), np.zeros((3, 1), np.int64)):
+        said = re.escape(f"expected actions of shape (3,), got {bad.shape}")
+        with pytest.raises(ValueError, match=said):
+            vec.step(bad)
+    vec.step(np.zeros(3, np.int64))  # the right shape still steps
 
 
 def test_randomisation_draws_stay_in_their_ranges_and_reach_the_simulator() -> None:
