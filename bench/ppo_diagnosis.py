@@ -37,7 +37,7 @@ from codesign.validation import Validator
 
 VARIANTS = {  # name: (PPOConfig overrides of train's defaults, warm-start label smoothing)
     "default": ({}, ws.WARM_LABEL_SMOOTHING),  # train's defaults
-    "ls0.1_ent0.01": ({"ent_coef": 0.01}, 0.1),  # the defaults before 2026-12-21
+    "ls0.1_ent0.01": ({"ent_coef": 0.01}, 0.1),  # the previous defaults
     "ls0.1_ent0": ({"ent_coef": 0.0}, 0.1),
 }
 

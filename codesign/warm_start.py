@@ -53,7 +53,7 @@ WARM_CLEAN, WARM_NOISY, WARM_EPSILON = 2, 3, 0.25
 WARM_ENVS = 32
 """Envs whose sequence episodes the fit uses (the env plays all of its envs): the full-batch
 fit's cost grows with its data, and at 128 envs its 14 592 transitions took over 1 000 steps
-of 1 s each under load (docs/experiments.md, 2026-12-21)."""
+of 1 s each under load (docs/experiments.md)."""
 EXPERTS = ("sequence", "rollout")
 EXPERT_WORLDS = 48  # training worlds the rollout expert plays in the warm start
 EXPERT_REPEAT = 2  # weight of the expert's episodes in the fit (the sequence's noisy ones: 1)
@@ -64,7 +64,7 @@ WARM_MAX_ITERATIONS = 3000  # full-batch Adam steps; stops early once every argm
 WARM_LABEL_SMOOTHING = 0.02
 """The fitted policy's share of the other actions, so PPO's exploration: at 0.1 the sampled
 policy's training return was far below its argmax's and the critic fitted to the expert's
-returns explained none of it (docs/experiments.md, 2026-12-21)."""
+returns explained none of it (docs/experiments.md)."""
 
 
 def progress_index(truss: Truss) -> int:
