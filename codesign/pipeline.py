@@ -3,6 +3,12 @@
 on the table with the default search; the end-to-end test runs it on the small truss with a
 budget of seconds.
 
+Training at the default budget takes about half an hour per task, so the demo's budget names
+the committed design and its policies (`Budget.trained`): the search's budget is counted in
+work, so seed 0 reproduces the committed design on any machine, and then the pipeline plays the
+policies `truss-codesign train` made for it instead of training again. A search that gives
+another design (another seed, another truss) trains its own policies with the budget's updates.
+
 Every stage is the real command line in a subprocess, so the pipeline proves the commands, the
 files between them and the host's independence from torch, not just the library calls.
 """
@@ -21,6 +27,7 @@ import numpy as np
 
 from codesign.tasks import get_task
 from sim.engine import Trajectory
+from sim.jsonio import read_json
 from sim.rerun_truss import read_points
 from sim.truss import load_truss
 
@@ -36,12 +43,20 @@ class Budget:
     sil_speed: float  # emulator speed, x real time
     workers: int = 2
     extra_train: tuple[str, ...] = field(default=())
+    trained: tuple[Path, Path] | None = None
+    """(design folder, policy folder): policies `<task>.onnx` trained on that design, played
+    instead of training when the search reproduces the design (same channels and sequences)."""
 
     def describe(self) -> str:
         return " ".join(self.evolve) or "the default search budget"
 
 
-DEMO = Budget(evolve=(), updates=6, sil_speed=5.0)
+DEMO = Budget(
+    evolve=(),
+    updates=6,
+    sil_speed=5.0,
+    trained=(Path("examples/table_design"), Path("examples/table_policies")),
+)
 TINY = Budget(
     evolve=(
         "--population",
@@ -110,17 +125,33 @@ def emulator_measure(
     return float(task.objective(truss, traj)[0]), bool(task.met(m)[0])
 
 
-def simulator_measures(design_dir: Path, task_name: str) -> tuple[float, float, float, bool, bool]:
-    """Nominal objective of the open-loop sequence and of the trained policy, the policy's
+class OnnxAgent:
+    """An exported policy file acting as the evaluator's agent (argmax actions), so the
+    simulator measures the very file the host runs."""
+
+    def __init__(self, path: Path) -> None:
+        from export.policy import load_policy
+
+        self.policy = load_policy(path)
+
+    def act_deterministic(self, obs):
+        import torch
+
+        return torch.as_tensor(self.policy.run(obs.numpy())["action"])
+
+
+def simulator_measures(
+    design_dir: Path, task_name: str, policy: Path
+) -> tuple[float, float, float, bool, bool]:
+    """Nominal objective of the open-loop sequence and of the exported policy, the policy's
     control period (s), and whether each meets the task's goal."""
     from codesign.design_folder import load_design
     from codesign.policy_eval import evaluation
-    from codesign.policy_files import load_policy_file
 
     design = load_design(design_dir)
     task = get_task(task_name)
-    agent, meta = load_policy_file(design_dir / f"policy_{task.name}.pt", design, task.name)
-    period = float(meta["control_period_s"])
+    agent = OnnxAgent(policy)
+    period = agent.policy.control_period
     res = evaluation(design, task, agent, period, episodes=1)
     ol, po = res["open-loop nominal"], res["policy nominal"]
     return (
@@ -173,7 +204,6 @@ def run_pipeline(
     sheet; returns the table's rows."""
     out.mkdir(parents=True, exist_ok=True)
     design = out / "design"
-    policies = out / "policies"
     stage(
         f"evolving channels and sequences for {', '.join(tasks)} ({budget.describe()})",
         [
@@ -191,36 +221,21 @@ def run_pipeline(
             *budget.evolve,
         ],
     )
-    for task in tasks:
-        upd = [] if budget.updates is None else ["--updates", str(budget.updates)]
-        start = "its rollout expert" if not get_task(task).pose else "the GA's sequence"
-        how = (
-            "from scratch"
-            if "--no-warm-start" in budget.extra_train
-            else f"warm-started from {start}"
+    policies = trained_policies(design, budget, tasks)
+    if policies is not None:
+        say(
+            f"\n==> the search reproduced {budget.trained[0]}: playing the policies trained on "
+            f"it ({policies}) instead of training again (`truss-codesign train {design} --task "
+            "TASK --randomize` makes them, about half an hour per task)"
         )
-        stage(
-            f"training a closed-loop policy for {task} (PPO, {how})",
-            [
-                tool("truss-codesign"),
-                "train",
-                str(design),
-                "--task",
-                task,
-                "--seed",
-                str(seed),
-                *upd,
-                *budget.extra_train,
-            ],
-        )
-    stage(
-        "exporting every policy to ONNX (and the sequences for playback)",
-        [tool("truss-codesign"), "export", str(design), "--all", "--out", str(policies)],
-    )
+    else:
+        policies = out / "policies"
+        train_and_export(design, policies, budget, tasks, seed)
     rows = []
     for task in tasks:
         say(f"\n==> measuring {task} in the simulator")
-        open_loop, policy_sim, period, ol_met, po_met = simulator_measures(design, task)
+        onnx = policies / f"{task}.onnx"
+        open_loop, policy_sim, period, ol_met, po_met = simulator_measures(design, task, onnx)
         say(f"\n==> running {task} on the SIL emulator at {budget.sil_speed:g}x real time")
         sock = out / f"plant_{task}.sock"
         if sock.exists():
@@ -236,7 +251,7 @@ def run_pipeline(
                     "--port",
                     emu.port,
                     "--policy",
-                    str(policies / f"{task}.onnx"),
+                    str(onnx),
                     "--link",
                     str(sock),
                     "--rrd",
@@ -270,6 +285,50 @@ def run_pipeline(
         ],
     )
     return rows
+
+
+def trained_policies(design: Path, budget: Budget, tasks: tuple[str, ...]) -> Path | None:
+    """The budget's policy folder when `design` is its trained design (same channel map and
+    sequences) and holds a policy for every task; None otherwise."""
+    if budget.trained is None:
+        return None
+    ref, policies = budget.trained
+    for name in ("channels.json", "sequences.json"):
+        if read_json(design / name) != read_json(ref / name):
+            return None
+    return policies if all((policies / f"{t}.onnx").is_file() for t in tasks) else None
+
+
+def train_and_export(
+    design: Path, policies: Path, budget: Budget, tasks: tuple[str, ...], seed: int
+) -> None:
+    """Train a policy per task with the budget's updates and export them to `policies`."""
+    for task in tasks:
+        upd = [] if budget.updates is None else ["--updates", str(budget.updates)]
+        start = "its rollout expert" if not get_task(task).pose else "the GA's sequence"
+        how = (
+            "from scratch"
+            if "--no-warm-start" in budget.extra_train
+            else f"warm-started from {start}"
+        )
+        stage(
+            f"training a closed-loop policy for {task} (PPO, {how})",
+            [
+                tool("truss-codesign"),
+                "train",
+                str(design),
+                "--task",
+                task,
+                "--seed",
+                str(seed),
+                *upd,
+                *budget.extra_train,
+            ],
+        )
+    stage(
+        "exporting every policy to ONNX (and the sequences for playback)",
+        [tool("truss-codesign"), "export", str(design), "--all", "--out", str(policies)],
+    )
 
 
 def build_sheet_dir(out: Path) -> Path:
@@ -311,14 +370,13 @@ def main() -> int:
     tasks = ("forward", "turn_left", "lower", "tilt")
     rows = run_pipeline("examples/table.json", out, DEMO, tasks)
     say("\n" + format_rows(rows))
-    say(
-        "\nMeasures are each task's objective: forward = metres along the front, turn_left = "
-        "minus the heading error in degrees, lower = metres the tabletop stays down over the "
-        "last 2 s, tilt = minus the largest tilt error over the last 2 s in degrees."
-    )
+    say("\nEach measure is the task's objective (in its units):")
+    for task in tasks:
+        say(f"  {task}: {get_task(task).description}")
     say(f"\nrecordings (open with `.venv/bin/rerun FILE`):\n  {out / 'design' / 'evolve.rrd'}")
     for r in rows:
-        say(f"  {out / 'design' / f'train_{r.task}.rrd'}\n  {r.recording}")
+        train_rrd = out / "design" / f"train_{r.task}.rrd"
+        say(f"  {train_rrd}\n  {r.recording}" if train_rrd.is_file() else f"  {r.recording}")
     sheet = build_sheet_dir(out) / "build_sheet.html"
     say(f"\nbuild sheet (open in a browser; CSV files beside it):\n  {sheet}")
     say(f"\ndemo finished in {(time.perf_counter() - t0) / 60:.1f} min")

@@ -61,3 +61,24 @@ def test_pipeline_end_to_end_on_the_small_truss(tmp_path):
     sheet = build_sheet_dir(tmp_path)
     for name in ("build_sheet.html", "beams.csv", "joints.csv", "wiring.csv", "parts.csv"):
         assert (sheet / name).is_file(), name
+
+
+def test_the_demo_plays_the_committed_policies_only_on_the_design_they_were_trained_on(tmp_path):
+    """`make demo` reuses examples/table_policies when its search reproduces the committed
+    design, and trains when the search gives anything else."""
+    import json
+    import shutil
+
+    from codesign.pipeline import DEMO, trained_policies
+
+    ref, policies = DEMO.trained
+    tasks = ("forward", "turn_left", "lower", "tilt")
+    design = tmp_path / "design"
+    shutil.copytree(ref, design)
+    assert trained_policies(design, DEMO, tasks) == policies
+    assert trained_policies(design, TINY, tasks) is None  # no trained policies in the budget
+    assert trained_policies(design, DEMO, (*tasks, "turn_right")) is None  # no such policy file
+    seqs = json.loads((design / "sequences.json").read_text())
+    seqs["tasks"]["forward"]["pattern"][0][0] ^= 1  # another forward gait
+    (design / "sequences.json").write_text(json.dumps(seqs))
+    assert trained_policies(design, DEMO, tasks) is None
