@@ -7,10 +7,12 @@ measures (`body_measures`) so reports and the RL reward read the same numbers:
 - heading and forward/lateral travel of the body group, as `sim.motion` defines them (the
   host prints the same numbers): the heading at the end and its largest magnitude over the
   frames (`max_abs_heading_deg`), the body centroid's displacement along/across the front.
-  Travel (`forward_m`, `lateral_m`) is the mean displacement over the frames of the last gait
-  cycle (`Trajectory.cycle_s`, the looped pattern's period: the frames later than one cycle
-  before the end, and the last), so a rollout that ends mid-lunge is paid for the whole
-  cycle, not the lunge; without a cycle it is the last frame's (as `sim.motion.motion`);
+  Travel (`forward_m`, `lateral_m`, `walked`) counts whole gait cycles of a looped pattern
+  (`Trajectory.cycle_s`): it is read where the last whole cycle ends, so a rollout that ends
+  mid-lunge earns nothing for the lunge, and forward is at most the last cycle's advance
+  times the cycles played, so a gait that lunges in its first cycle and then stands earns
+  the pace it keeps, not the lunge. Without a cycle it is the last frame's (as
+  `sim.motion.motion`);
 - tilt: angle of the tabletop's best-fit 3-D rotation from the start pose applied to the
   vertical (the standing table's tabletop is level, so this is its tilt to the horizontal),
   at the end and its largest value over the frames (`max_tilt_deg`);
@@ -122,10 +124,37 @@ def fallen_now(truss: Truss, start: np.ndarray, pos: np.ndarray, z_min: np.ndarr
     return fallen_rule(contact, body_tilt_deg(truss, start, pos), pos)
 
 
+def walked(
+    truss: Truss,
+    start: np.ndarray,
+    pos: np.ndarray,
+    times: np.ndarray,
+    cycle_s: float | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Forward and lateral travel (B,) of a rollout whose frames (T, B, V, 3) at `times`
+    end with the last; the whole cycles of a looped pattern of period `cycle_s` count.
+
+    Read at the frame where the last whole cycle ends (the last frame when there is no cycle
+    or the rollout is shorter than one). With n >= 2 cycles played, forward is at most n
+    times the last cycle's advance (the frame one cycle earlier to the cycle's end): a walk
+    that keeps its pace is paid the distance it walked, one that stops is paid the pace it
+    kept."""
+    k, n = len(times) - 1, 0
+    if cycle_s is not None:
+        n = int(np.floor((times[k] - times[0]) / cycle_s + 1e-9))
+        if n >= 1:
+            k = int(np.searchsorted(times, times[0] + n * cycle_s + 1e-9)) - 1
+    forward, lateral = travel_m(truss, start, pos[k])
+    if n >= 2:
+        j = int(np.searchsorted(times, times[k] - cycle_s - 1e-9))
+        forward = np.minimum(forward, n * (forward - travel_m(truss, start, pos[j])[0]))
+    return forward, lateral
+
+
 def body_measures(truss: Truss, traj: Trajectory, hold_s: float = 0.0) -> Measures:
     """Physical measures (B,) of every design's rollout, shared by all tasks; the `held_*`
     ones over the frames of the last `hold_s` seconds (the last frame alone when 0), travel
-    over the frames of the last `traj.cycle_s` (the last frame alone when None)."""
+    over whole cycles of `traj.cycle_s` (`walked`)."""
     return body_measures_at(truss, traj, [len(traj.times) - 1], hold_s)[0]
 
 
@@ -149,18 +178,10 @@ def body_measures_at(
     drops = h0[None] - tops[..., 2].mean(axis=2)  # (T, B)
     clearance = nonleg_clearance(truss, traj.z_min)
     contact = clearance < CONTACT_M
-    travel: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     out = []
     for k in ends:
         t_end = times[k]
-        cycle = np.zeros(k + 1, dtype=bool)
-        if traj.cycle_s is not None:  # one frame per phase of the last cycle
-            cycle = times[: k + 1] > t_end - traj.cycle_s + 1e-9
-        cycle[k] = True
-        for i in np.flatnonzero(cycle):
-            if i not in travel:
-                travel[i] = travel_m(truss, start, pos[i])
-        forward, lateral = np.mean([travel[i] for i in np.flatnonzero(cycle)], axis=0)
+        forward, lateral = walked(truss, start, pos, times[: k + 1], traj.cycle_s)
         end = pos[k]
         held = times[: k + 1] >= t_end - hold_s - 1e-9
         body_tilt = body_tilt_deg(truss, start, end)
@@ -368,8 +389,9 @@ def forward_task(
         name=name,
         seconds=seconds,
         description="walk along the truss's front keeping its heading and the tabletop within "
-        f"{level_limit_deg:g} degrees of level; score = metres forward (averaged over the last "
-        f"cycle of a looped sequence) minus {HEADING_COST_M_PER_DEG} m per degree of the largest heading drift beyond "
+        f"{level_limit_deg:g} degrees of level; score = metres forward over whole cycles of a "
+        "looped sequence (at most the last cycle's advance times the cycles played) minus "
+        f"{HEADING_COST_M_PER_DEG} m per degree of the largest heading drift beyond "
         f"{HEADING_SLACK_DEG:g} and {cost} m per degree of the largest tabletop tilt beyond "
         f"{level_limit_deg - WALK_LEVEL_MARGIN_DEG:g}, {cost * (1 + WALK_LEVEL_STEEPER):g} m "
         f"per degree beyond {level_limit_deg:g}",

@@ -514,9 +514,9 @@ class Trajectory:
     """A recorded rollout: `positions[t, b]` is design b's joints (V, 3) at `times[t]`.
 
     `cycle_s` is the period of the looped valve pattern played (None when nothing looped:
-    a policy's actions, a hand-built or recorded trajectory). Travel is read over the frames
-    of the last cycle, so that a rollout ending mid-stride is paid for its whole gait cycle
-    rather than its last lunge (`codesign.tasks.body_measures`)."""
+    a policy's actions, a hand-built or recorded trajectory). Travel counts whole cycles, so
+    that a rollout ending mid-stride is not paid for its last lunge and a gait that stops
+    walking is paid only the pace it keeps (`codesign.tasks.walked`)."""
 
     times: np.ndarray  # (T,) s
     positions: np.ndarray  # (T, B, V, 3) m

@@ -31,12 +31,14 @@ TABLE = load_truss("examples/table.json")
 START = settled_start(TABLE)
 
 
-def _traj(frames: list[np.ndarray], cycle_s: float | None = None) -> Trajectory:
-    """A trajectory of one or more designs from (B, V, 3) frames over 24 s, z_min from the
-    frames."""
+def _traj(
+    frames: list[np.ndarray], cycle_s: float | None = None, seconds: float = 24.0
+) -> Trajectory:
+    """A trajectory of one or more designs from (B, V, 3) frames evenly over `seconds`, z_min
+    from the frames."""
     pos = np.stack([np.asarray(f, dtype=np.float64) for f in frames])
     return Trajectory(
-        times=np.linspace(0.0, 24.0, len(frames)),
+        times=np.linspace(0.0, seconds, len(frames)),
         positions=pos,
         valves=np.zeros((len(frames), pos.shape[1], TABLE.n_channels), dtype=bool),
         z_min=pos[..., 2].min(axis=0),
@@ -284,20 +286,44 @@ def test_a_fallen_walker_still_scores_exactly_the_fall_penalty() -> None:
         assert obj == -get_task(name).fall_penalty and fell(name, obj), name
 
 
-def test_travel_is_averaged_over_the_last_gait_cycle() -> None:
-    """A walk 1 m forward whose last frame lunges 0.3 m further: with a 3 s cycle the last
-    cycle's frames (21.25 .. 24 s, one per 0.25 s phase) share the lunge, without a cycle the
-    last frame takes it all."""
-    frames = [START[None] + [x, 0, 0] for x in np.linspace(0.0, 1.0, 96)]
-    frames.append(START[None] + [1.3, 0.1, 0])  # 97 frames, 0.25 s apart
-    cycled = body_measures(TABLE, _traj(frames, cycle_s=3.0))
-    window = [1.0 * k / 95 for k in range(84, 96)][1:] + [1.3]  # 12 frames, the last the lunge
-    assert len(window) == 12
-    assert cycled["forward_m"][0] == pytest.approx(np.mean(window))
-    assert cycled["forward_m"][0] < 1.0  # the lunge is paid for its twelfth only
-    assert cycled["lateral_m"][0] == pytest.approx(0.1 / 12)
-    last = body_measures(TABLE, _traj(frames))
-    assert last["forward_m"][0] == pytest.approx(1.3) and last["lateral_m"][0] == pytest.approx(0.1)
+def _walk(xs) -> list[np.ndarray]:
+    """Frames (1, V, 3) of the standing table moved `xs` metres along x, one per 0.25 s."""
+    return [START[None] + [x, 0, 0] for x in xs]
+
+
+def test_a_steady_walk_is_paid_the_distance_it_walked() -> None:
+    """1 m in 24 s at a steady pace, two 12 s cycles: the last cycle's advance (0.5 m) kept
+    over both is the distance itself; without a cycle the last frame's."""
+    frames = _walk(np.linspace(0.0, 1.0, 97))  # 0.25 s apart
+    assert body_measures(TABLE, _traj(frames, cycle_s=12.0))["forward_m"][0] == pytest.approx(1.0)
+    assert body_measures(TABLE, _traj(frames))["forward_m"][0] == pytest.approx(1.0)
+
+
+def test_a_lunge_after_the_last_whole_cycle_earns_nothing() -> None:
+    """A walk of 1 m in 24 s (3 s cycles) that goes on to 25.5 s and lunges 0.3 m further
+    sideways and forward: travel is read where the eighth cycle ends, at 24 s."""
+    frames = _walk(np.linspace(0.0, 1.0, 97))
+    frames += [START[None] + [1.0 + 0.05 * i, 0.02 * i, 0] for i in range(1, 7)]  # to 25.5 s
+    tr = _traj(frames, cycle_s=3.0, seconds=25.5)
+    cycled = body_measures(TABLE, tr)
+    assert cycled["forward_m"][0] == pytest.approx(1.0)
+    assert cycled["lateral_m"][0] == pytest.approx(0.0, abs=1e-12)
+    last = body_measures(TABLE, _traj(frames, seconds=25.5))
+    assert last["forward_m"][0] == pytest.approx(1.3) and last["lateral_m"][0] == pytest.approx(
+        0.12
+    )
+
+
+def test_a_gait_that_lunges_once_and_stands_is_paid_the_pace_it_keeps() -> None:
+    """0.3 m in the first 3 s, then 1 cm over the remaining 21 s (two 12 s cycles): the last
+    cycle advances 0.57 cm (12 s of 21 s' creep), so forward is twice that, not 0.31 m."""
+    xs = np.concatenate([np.linspace(0.0, 0.3, 13), 0.3 + np.linspace(0.0, 0.01, 85)[1:]])
+    frames = _walk(xs)
+    assert len(frames) == 97
+    walked = body_measures(TABLE, _traj(frames, cycle_s=12.0))["forward_m"][0]
+    advance = xs[96] - xs[48]
+    assert walked == pytest.approx(2 * advance) and walked < 0.012
+    assert body_measures(TABLE, _traj(frames))["forward_m"][0] == pytest.approx(0.31)
 
 
 def test_rollout_records_its_pattern_cycle() -> None:
