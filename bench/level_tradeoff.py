@@ -32,11 +32,10 @@ def _smooth(limit: float, per_deg: float):
     return cost
 
 
-def main(argv: list[str]) -> int:
-    if len(argv) < 2:
-        print(__doc__)
-        return 2
-    limit_s, _, variant = argv[0].partition(":")
+def use_level(spec: str) -> None:
+    """Register `forward` and `turn_left` with the level limit `spec` ("L" or "L:smooth") in
+    this process (workers forked from it inherit them)."""
+    limit_s, _, variant = spec.partition(":")
     limit = float(limit_s)
     fwd, turn = forward_task(level_limit_deg=limit), turn_task(level_limit_deg=limit)
     if variant == "smooth":
@@ -46,6 +45,13 @@ def main(argv: list[str]) -> int:
         turn = dataclasses.replace(turn, score=lambda m: raw_t(m) - tc(m))
     register_task(fwd, replace=True)
     register_task(turn, replace=True)
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) < 2:
+        print(__doc__)
+        return 2
+    use_level(argv[0])
     from codesign.cli import cli
 
     cli.main(["evolve", "examples/table.json", "--out", argv[1], *argv[2:]], standalone_mode=True)

@@ -1,14 +1,15 @@
 """The default search over several seeds: each seed's pick against the table's targets, in the
 nominal replay and over held-out worlds.
 
-    python -m bench.seeds OUT [SEEDS...] [--truss PATH] [-- EVOLVE OPTIONS...]
+    python -m bench.seeds OUT [SEEDS...] [--truss PATH] [--level L] [-- EVOLVE OPTIONS...]
 
 Runs `truss-codesign evolve TRUSS --seed S --out OUT/seedS` for every seed whose folder holds
 no pareto.json yet (seeds 0-7 by default), timing each, then prints one row per seed: wall
 time, rollouts, each task's nominal replay (met or missed against `Task.goal`) and, over
 the 50 held-out worlds of `truss-codesign evaluate` (`codesign.heldout`), the falls and the
 share of worlds that meet each goal, and forward's mean travel against its nominal one.
-OUT/seeds.json keeps the figures.
+OUT/seeds.json keeps the figures. With `--level L` the walking tasks keep the tabletop within
+L degrees instead of the default (`bench.level_tradeoff`), in the search and in the figures.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.level_tradeoff import use_level
 from codesign.heldout import held_out
 from export.design_files import load_design_channels, load_sequences
 from sim.jsonio import atomic_write_json, read_json
@@ -28,20 +30,19 @@ from sim.jsonio import atomic_write_json, read_json
 BIN = Path(sys.executable).parent
 
 
-def run_seed(truss: str, seed: int, out: Path, extra: list[str]) -> tuple[float, float]:
-    """One evolve run into `out`; its wall time and CPU time (all its processes) in
-    seconds. The CPU time says what the run cost when other work shared the machine."""
-    args = [
-        str(BIN / "truss-codesign"),
-        "evolve",
-        truss,
-        "--seed",
-        str(seed),
-        "--out",
-        str(out),
-        "--no-rrd",
-        *extra,
-    ]
+def run_seed(
+    truss: str, seed: int, out: Path, extra: list[str], level: str | None = None
+) -> tuple[float, float]:
+    """One evolve run into `out` (through `bench.level_tradeoff` with a level limit); its
+    wall time and CPU time (all its processes) in seconds. The CPU time says what the run
+    cost when other work shared the machine."""
+    options = ["--seed", str(seed), "--no-rrd", *extra]
+    if level is None:
+        args = [str(BIN / "truss-codesign"), "evolve", truss, "--out", str(out), *options]
+    elif truss == "examples/table.json":
+        args = [sys.executable, "-m", "bench.level_tradeoff", level, str(out), *options]
+    else:
+        raise SystemExit("--level runs the table (examples/table.json) only")
     t0, c0 = time.perf_counter(), _children_cpu()
     with (out.parent / f"{out.name}.log").open("w") as log:
         subprocess.run(args, check=True, stdout=log, stderr=subprocess.STDOUT)
@@ -105,11 +106,16 @@ def main(argv: list[str]) -> int:
     if "--" in argv:
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1 :]
-    truss = "examples/table.json"
+    truss, level = "examples/table.json", None
     if "--truss" in argv:
         i = argv.index("--truss")
         truss = argv[i + 1]
         argv = argv[:i] + argv[i + 2 :]
+    if "--level" in argv:
+        i = argv.index("--level")
+        level = argv[i + 1]
+        argv = argv[:i] + argv[i + 2 :]
+        use_level(level)
     if not argv:
         print(__doc__)
         return 2
@@ -123,7 +129,7 @@ def main(argv: list[str]) -> int:
         wall = results.get(s, {}).get("wall_s")
         cpu = results.get(s, {}).get("cpu_s")
         if not (folder / "pareto.json").exists():
-            wall, cpu = run_seed(truss, s, folder, extra)
+            wall, cpu = run_seed(truss, s, folder, extra, level)
         nan = float("nan")
         results[s] = {
             **summarize(folder),
