@@ -241,16 +241,16 @@ def test_kept_heading_and_level_count_the_worst_moment_not_just_the_end() -> Non
 
 
 def test_walks_keep_the_tabletop_level_at_every_frame() -> None:
-    """A walk (1 m forward, or the 90 degree turn) whose tabletop tips 9 degrees at one frame
-    pays the per-degree cost beyond the slack (8) and still does the task; at 12 degrees, past
-    the limit, it pays four times as much per degree beyond 10, misses the goal, and its
-    score stays honest, above the fall penalty."""
-    assert WALK_LEVEL_LIMIT_DEG == 10.0
+    """A walk (1 m forward, or the 90 degree turn) whose tabletop tips 1 degree short of the
+    level limit L at one frame pays the per-degree cost beyond the slack (L - 2) and still does
+    the task; at L + 2, past the limit, it pays four times as much per degree beyond L, misses
+    the goal, and its score stays honest, above the fall penalty."""
+    limit = WALK_LEVEL_LIMIT_DEG
     forward, turn = get_task("forward"), get_task("turn_left")
     end_f = (START + [1.0, 0, 0])[None]
     end_t = _rot_z(START, 90.0)[None]
     steep = 1 + WALK_LEVEL_STEEPER
-    for deg, cost in ((9.0, 1.0), (12.0, 2.0 + 2.0 * steep)):
+    for deg, cost in ((limit - 1.0, 1.0), (limit + 2.0, 2.0 + 2.0 * steep)):
         tipped = _tilt_top(deg)[None]
         tr_f = _traj([START[None], tipped, end_f])
         tr_t = _traj([START[None], _rot_z(_tilt_top(deg), 45.0)[None], end_t])
@@ -260,16 +260,18 @@ def test_walks_keep_the_tabletop_level_at_every_frame() -> None:
         obj_t = turn.objective(TABLE, tr_t)[0]
         assert obj_f == pytest.approx(1.0 - FORWARD_LEVEL_COST_M_PER_DEG * cost)
         assert obj_t == pytest.approx(-TURN_LEVEL_COST_DEG_PER_DEG * cost, abs=1e-6)
-        assert bool(forward.met({**m, "fallen": m["fallen"]})[0]) == (deg < 10)
+        assert bool(forward.met({**m, "fallen": m["fallen"]})[0]) == (deg < limit)
         assert not fell("forward", obj_f) and not fell("turn_left", obj_t)
     # The turn past the limit misses its floor; a slow walk past it too.
     assert turn.objective(TABLE, tr_t)[0] < turn.floor_for(TABLE)
-    slow = _traj([START[None], _tilt_top(12.0)[None], (START + [0.5, 0, 0])[None]])
+    slow = _traj([START[None], _tilt_top(limit + 2.0)[None], (START + [0.5, 0, 0])[None]])
     assert forward.objective(TABLE, slow)[0] < forward.floor_for(TABLE)
     # The limit is a parameter; beyond it a score never reaches the fall penalty.
-    loose = forward_task(level_limit_deg=15.0, name="_loose")
+    loose = forward_task(level_limit_deg=limit + 5.0, name="_loose")
     assert loose.objective(TABLE, tr_f)[0] == pytest.approx(1.0)
-    assert turn_task(level_limit_deg=15.0).objective(TABLE, tr_t)[0] == pytest.approx(0.0, abs=1e-6)
+    assert turn_task(level_limit_deg=limit + 5.0).objective(TABLE, tr_t)[0] == pytest.approx(
+        0.0, abs=1e-6
+    )
     flat = _traj([START[None], _tilt_top(70.0)[None], START[None]])
     for name in ("forward", "turn_left"):
         t = get_task(name)
