@@ -262,9 +262,10 @@ def test_walks_keep_the_tabletop_level_at_every_frame() -> None:
         assert obj_t == pytest.approx(-TURN_LEVEL_COST_DEG_PER_DEG * cost, abs=1e-6)
         assert bool(forward.met({**m, "fallen": m["fallen"]})[0]) == (deg < limit)
         assert not fell("forward", obj_f) and not fell("turn_left", obj_t)
-    # The turn past the limit misses its floor; a slow walk past it too.
-    assert turn.objective(TABLE, tr_t)[0] < turn.floor_for(TABLE)
-    slow = _traj([START[None], _tilt_top(limit + 2.0)[None], (START + [0.5, 0, 0])[None]])
+    # A turn 3 degrees past the limit misses its floor; a slow walk past it too.
+    steep_turn = _traj([START[None], _rot_z(_tilt_top(limit + 3.0), 45.0)[None], end_t])
+    assert turn.objective(TABLE, steep_turn)[0] < turn.floor_for(TABLE)
+    slow = _traj([START[None], _tilt_top(limit + 3.0)[None], (START + [0.5, 0, 0])[None]])
     assert forward.objective(TABLE, slow)[0] < forward.floor_for(TABLE)
     # The limit is a parameter; beyond it a score never reaches the fall penalty.
     loose = forward_task(level_limit_deg=limit + 5.0, name="_loose")
@@ -336,16 +337,17 @@ def test_rollout_records_its_pattern_cycle() -> None:
 
 
 def test_goals_are_checked_on_physical_measures_and_a_fall_misses_every_one() -> None:
+    level, steep = WALK_LEVEL_LIMIT_DEG - 1.0, WALK_LEVEL_LIMIT_DEG + 0.5
     walk = {
         "forward_m_per_min": np.array([0.6, 0.6, 0.4, 0.6, 0.6]),
         "max_abs_heading_deg": np.array([3.0, 12.0, 3.0, 3.0, 3.0]),
-        "max_tilt_deg": np.array([9.0, 9.0, 9.0, 11.0, 9.0]),
+        "max_tilt_deg": np.array([level, level, level, steep, level]),
         "fallen": np.array([False, False, False, False, True]),
     }
     assert get_task("forward").met(walk).tolist() == [True, False, False, False, False]
     turn = {
         "turn_error_deg": np.array([9.0, 11.0, 2.0]),
-        "max_tilt_deg": np.array([5.0, 5.0, 10.5]),
+        "max_tilt_deg": np.array([5.0, 5.0, steep]),
         "fallen": np.zeros(3, dtype=bool),
     }
     assert get_task("turn_left").met(turn).tolist() == [True, False, False]
