@@ -18,11 +18,13 @@ distils it into the policy (`codesign.goto_training`).
   `bench.goto_expert`'s seed, 40 degrees reaches 97.7 % (mean 93 s), 50 98.4 % (100 s), 60
   and 70 all of them (111 s, 124 s); 60 is the narrowest that missed none.
 - What it reads. The expert's action is a function of the observation alone: the goal field
-  and the valve state, which says where in its cycle the truss is, because every row of the
-  three gaits is a different valve state and none is the vented one (`goto_gaits` refuses a
-  design where two coincide). So the student policy can do exactly what the expert does;
-  the expert knows the cycle phase only as the valves tell it. Any other valve state (a
-  stray) is answered by venting, from where a gait starts again.
+  and the valve state, which says where in its cycle the truss is, because the rows of each
+  gait are different valve states and none is the vented one (`goto_gaits` refuses a design
+  where two rows of one gait coincide). A state that two gaits share is continued in the
+  gait the goal's bearing picks when that gait holds it, else in the first gait (forward,
+  turn_left, turn_right) that does. So the student policy can do exactly what the expert
+  does; the expert knows the cycle phase only as the valves tell it. Any other valve state
+  (a stray) is answered by venting, from where a gait starts again.
 - It plays one row per control step, so it needs the control period to be the sequences'
   step (`expert_period`).
 """
@@ -56,7 +58,7 @@ class Gaits:
 def goto_gaits(design: Design) -> Gaits:
     """forward, turn_left and the mirrored turn_left of a design (module docstring); refuses,
     naming the cause, a truss without a mirror plane, sequences of different steps, and rows
-    the valves cannot tell apart."""
+    of one gait the valves cannot tell apart."""
     truss = design.truss
     where = design.folder / "sequences.json"
     if truss.symmetry is None:
@@ -75,17 +77,18 @@ def goto_gaits(design: Design) -> Gaits:
         np.asarray(left.pattern, dtype=bool),
         mirror_valves(truss, np.asarray(left.pattern, dtype=bool)),
     )
-    seen: dict[int, str] = {0: "the vented state"}
     for g, pattern in zip(GAITS, rows, strict=True):
+        seen: dict[int, str] = {0: "the vented state"}
         for r, code in enumerate(encode_valves(pattern).tolist()):
             name = f"{g} row {r}"
             if code in seen:
                 raise SettingError(
                     f"{where}: {name} is the same valve state as {seen[code]}, so a policy "
-                    "cannot tell from the valves where in its gait it is; goto needs every "
-                    "row of forward, turn_left and mirrored turn_left distinct and not vented"
+                    "cannot tell from the valves where in its gait it is; goto needs the rows "
+                    "of each of forward, turn_left and mirrored turn_left distinct and not "
+                    "vented"
                 )
-            seen[code] = name
+            seen[code] = f"{g} row {r}"
     return Gaits(rows, fwd.step_seconds)
 
 
@@ -112,15 +115,24 @@ class GotoExpert:
         self.n_channels = truss.n_channels
         self.cos_cone = math.cos(math.radians(cone_deg))
         self.first = np.array([encode_valves(r[:1])[0] for r in gaits.rows], dtype=np.int64)
-        # next action by the current valve state: the gait's next row, venting after its
-        # last row and from any state not in a gait; -1: vented, choose a gait
-        nxt = np.zeros(1 << truss.n_channels, dtype=np.int64)
-        nxt[0] = -1
-        for pattern in gaits.rows:
+        # next action by gait and current valve state: the gait's next row, venting after its
+        # last row; `holds` says which gaits hold a state. `fallback`: the first gait's next
+        # row for a state some gait holds, venting from any other; -1: vented, choose a gait
+        states = 1 << truss.n_channels
+        self.next = np.zeros((len(gaits.rows), states), dtype=np.int64)
+        self.holds = np.zeros((len(gaits.rows), states), dtype=bool)
+        fallback = np.zeros(states, dtype=np.int64)
+        taken = np.zeros(states, dtype=bool)
+        for g, pattern in enumerate(gaits.rows):
             codes = encode_valves(pattern)
-            nxt[codes[:-1]] = codes[1:]
-            nxt[codes[-1]] = 0
-        self.next = nxt
+            self.next[g, codes[:-1]] = codes[1:]
+            self.next[g, codes[-1]] = 0
+            self.holds[g, codes] = True
+            new = codes[~taken[codes]]
+            fallback[new] = self.next[g, new]
+            taken[codes] = True
+        fallback[0] = -1
+        self.fallback = fallback
 
     def choose(self, goal_body: np.ndarray) -> np.ndarray:
         """Gait index (B,) for goals (B, 2) in the body frame: forward inside the cone, else
@@ -132,9 +144,9 @@ class GotoExpert:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         o = np.asarray(obs)
-        valves = o[:, self.valves_at : self.valves_at + self.n_channels] > 0.5
-        a = self.next[encode_valves(valves)]
+        code = encode_valves(o[:, self.valves_at : self.valves_at + self.n_channels] > 0.5)
+        gait = self.choose(o[:, self.goal_at : self.goal_at + 2])
+        a = np.where(self.holds[gait, code], self.next[gait, code], self.fallback[code])
         pick = a < 0
-        if pick.any():
-            a[pick] = self.first[self.choose(o[pick, self.goal_at : self.goal_at + 2])]
+        a[pick] = self.first[gait[pick]]
         return a

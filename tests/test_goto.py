@@ -141,17 +141,42 @@ def test_the_expert_reads_its_phase_from_the_valves_and_its_turn_from_the_bearin
         expert_period(gaits, 1.0)
 
 
-def test_rows_the_valves_cannot_tell_apart_are_refused() -> None:
+def _design_with(gait: str, row: int, valves: np.ndarray) -> Design:
+    """The committed design with one row of one sequence replaced by `valves`."""
     seqs = dict(DESIGN.sequences)
-    fwd = seqs["forward"]
-    left = seqs["turn_left"].pattern.copy()
-    left[2] = fwd.pattern[1]
-    seqs["turn_left"] = Sequence(left, 36.0, fwd.step_seconds)
-    d = Design(DESIGN.folder, DESIGN.truss, DESIGN.channel_map, DESIGN.channel_doc, seqs)
+    pattern = seqs[gait].pattern.copy()
+    pattern[row] = valves
+    seqs[gait] = Sequence(pattern, seqs[gait].seconds, seqs[gait].step_seconds)
+    return Design(DESIGN.folder, DESIGN.truss, DESIGN.channel_map, DESIGN.channel_doc, seqs)
+
+
+def test_rows_of_one_gait_the_valves_cannot_tell_apart_are_refused() -> None:
+    fwd = DESIGN.sequence("forward").pattern
     with pytest.raises(
-        SettingError, match="turn_left row 2 is the same valve state as forward row 1"
+        SettingError, match="forward row 2 is the same valve state as forward row 1"
     ):
-        goto_gaits(d)
+        goto_gaits(_design_with("forward", 2, fwd[1]))
+    with pytest.raises(SettingError, match="turn_left row 0 is the same valve state as the vented"):
+        goto_gaits(_design_with("turn_left", 0, np.zeros_like(fwd[0])))
+
+
+def test_a_state_two_gaits_share_is_continued_in_the_gait_the_bearing_picks() -> None:
+    """turn_left's row 2 made forward's row 1: from that state the expert plays forward's row 2
+    when the goal is ahead and turn_left's row 3 when it is to the left; to the right it plays
+    turn_right's row 3 if the mirrored state is the state itself, else (turn_right does not
+    hold it) forward's row 2, the first gait holding it."""
+    fwd = DESIGN.sequence("forward").pattern
+    d = _design_with("turn_left", 2, fwd[1])
+    gaits = goto_gaits(d)
+    ex = GotoExpert(d.truss, gaits)
+    fields = {f["name"]: f for f in observation_layout(d.truss, goal=True)["fields"]}
+    v, g = fields["valves"]["offset"], fields["goal"]["offset"]
+    o = np.zeros((3, observation_layout(d.truss, goal=True)["size"]), np.float32)
+    o[:, v : v + d.truss.n_channels] = fwd[1]
+    o[:, g : g + 2] = [(1.0, 0.0), (0.0, 1.0), (0.0, -1.0)]
+    f_codes, l_codes, r_codes = (encode_valves(rows) for rows in gaits.rows)
+    right = r_codes[3] if r_codes[2] == f_codes[1] else f_codes[2]
+    assert ex(o).tolist() == [f_codes[2], l_codes[3], right]
 
 
 def test_the_expert_reaches_near_goals_in_any_direction() -> None:
