@@ -40,6 +40,7 @@ SMALL = load_truss(ROOT / "examples" / "small.json")
 TABLE_POLICIES = sorted(
     p for p in (ROOT / "examples" / "table_policies").glob("*.onnx") if p.stem != "goto"
 )
+OBS1_POLICY = ROOT / "tests" / "data" / "table_forward_obs1.onnx"
 
 
 def _turn(xy: np.ndarray, deg: float, about: np.ndarray) -> np.ndarray:
@@ -136,12 +137,16 @@ def test_layouts_of_both_formats_are_read_and_a_goal_needs_format_2() -> None:
         check_layout({**goal, "size": plain["size"]}, SMALL)
 
 
-def test_committed_truss_obs_1_policies_load_and_run_unchanged() -> None:
+def test_policies_that_take_no_goal_load_and_run_in_either_layout_version() -> None:
+    """A `truss-obs/1` file (written before the goal field: the table's forward policy of
+    2026-12-15, kept in tests/data) and the committed `truss-obs/2` policies without a goal."""
     assert len(TABLE_POLICIES) == 4
-    for path in TABLE_POLICIES:
+    formats = {}
+    for path in [OBS1_POLICY, *TABLE_POLICIES]:
         p = load_policy(path)
-        assert p.observation_layout["format"] == "truss-obs/1" and "goal" not in p.metadata
+        formats[path.name] = p.observation_layout["format"]
         assert p.goal is False and p.observation_size == observation_size(p.truss) == 305
+        assert p.metadata.get("goal", "false") == "false"
         args = (
             p.truss.nodes[None],
             np.zeros((1, p.truss.n_nodes, 3)),
@@ -151,6 +156,8 @@ def test_committed_truss_obs_1_policies_load_and_run_unchanged() -> None:
         assert p(p.observe(*args)).shape == (1, p.n_channels)
         with pytest.raises(ObservationError, match="takes no goal"):
             p.observe(*args, goal=np.zeros((1, 2)))
+    assert formats.pop(OBS1_POLICY.name) == "truss-obs/1"
+    assert set(formats.values()) == {"truss-obs/2"}
 
 
 def test_parse_goal() -> None:

@@ -130,11 +130,15 @@ def test_the_expert_reads_its_phase_from_the_valves_and_its_turn_from_the_bearin
     assert ex(obs(vented, (-0.5, -0.2)))[0] == first[2]  # right, behind
     for rows in gaits.rows:
         codes = encode_valves(rows)
-        for r in range(len(rows) - 1):  # mid-gait the goal changes nothing
-            assert ex(obs(rows[r], (-1.0, 1.0)))[0] == codes[r + 1]
-        assert ex(obs(rows[-1], (1.0, 0.0)))[0] == 0  # vent after the gait
-    stray = np.ones(C)
-    assert encode_valves(stray) not in np.concatenate([encode_valves(r) for r in gaits.rows])
+        for r in range(len(rows) - 1):  # mid-gait the goal changes nothing (in a state of one gait)
+            if ex.holds[:, codes[r]].sum() == 1:
+                assert ex(obs(rows[r], (-1.0, 1.0)))[0] == codes[r + 1]
+        if ex.holds[:, codes[-1]].sum() == 1 or (ex.next[:, codes[-1]] == 0).all():
+            assert ex(obs(rows[-1], (1.0, 0.0)))[0] == 0  # vent after the gait
+    used = set(np.concatenate([encode_valves(r) for r in gaits.rows]).tolist())
+    stray_code = min(set(range(1, 1 << C)) - used)
+    stray = (stray_code >> np.arange(C)) & 1  # bit i = channel i
+    assert encode_valves(stray[None].astype(bool))[0] == stray_code
     assert ex(obs(stray, (1.0, 0.0)))[0] == 0
     assert GAITS == ("forward", "turn_left", "turn_right") and expert_period(gaits, None) == 3.0
     with pytest.raises(SettingError, match="control period"):
