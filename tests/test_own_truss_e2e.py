@@ -23,7 +23,7 @@ from sim.truss import load_truss
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = Budget(
-    evolve=("--population", "16", "--generations", "6", "--worlds", "0", "--refine", "0"),
+    evolve=("--population", "32", "--generations", "12", "--worlds", "0", "--refine", "0"),
     updates=1,
     sil_speed=5.0,
     workers=1,
