@@ -138,8 +138,8 @@ def test_layouts_of_both_formats_are_read_and_a_goal_needs_format_2() -> None:
 
 
 def test_policies_that_take_no_goal_load_and_run_in_either_layout_version() -> None:
-    """A `truss-obs/1` file (written before the goal field: the table's forward policy of
-    2026-12-15, kept in tests/data) and the committed `truss-obs/2` policies without a goal."""
+    """A `truss-obs/1` file (a table forward policy written before the goal field, kept in
+    tests/data) and the committed `truss-obs/2` policies without a goal."""
     assert len(TABLE_POLICIES) == 4
     formats = {}
     for path in [OBS1_POLICY, *TABLE_POLICIES]:
