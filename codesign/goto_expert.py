@@ -88,7 +88,7 @@ def goto_gaits(design: Design) -> Gaits:
                     "of each of forward, turn_left and mirrored turn_left distinct and not "
                     "vented"
                 )
-            seen[code] = f"{g} row {r}"
+            seen[code] = name
     return Gaits(rows, fwd.step_seconds)
 
 
