@@ -1,6 +1,7 @@
 """Simulator throughput on the table, both backends in the same run: spring updates per
 second (beams x designs x steps / wall second), the compiled kernel on one and on two
-threads, and its start-up (first compile, then a second process loading numba's cache)."""
+threads, its vectorised blocks of designs against one design at a time (`sim.kernel`), and
+its start-up (first compile, then a second process loading numba's cache)."""
 
 from __future__ import annotations
 
@@ -22,8 +23,11 @@ REPEATS = 5
 SIZES = (1, 8, 64, 256)
 
 
-def spring_rate(truss, B: int, dtype: type, steps: int, backend: str) -> tuple[float, float]:
-    """Median spring updates per second and µs per step over REPEATS runs of `steps` steps."""
+def spring_rate(
+    truss, B: int, dtype: type, steps: int, backend: str, block: int | None = None
+) -> tuple[float, float]:
+    """Median spring updates per second and µs per step over REPEATS runs of `steps` steps
+    (`block`: the compiled kernel's designs per block, serially; None = its default)."""
     rng = np.random.default_rng(0)
     ch = rng.integers(0, truss.n_channels, (B, truss.n_beams))
     sim = Simulator(truss, ch, dtype=dtype, backend=backend)
@@ -33,7 +37,10 @@ def spring_rate(truss, B: int, dtype: type, steps: int, backend: str) -> tuple[f
     times = []
     for _ in range(REPEATS):
         t0 = time.perf_counter()
-        sim.advance(steps)
+        if block is None:
+            sim.advance(steps)
+        else:
+            sim._compiled_advance(steps, parallel=False, block=block)
         times.append(time.perf_counter() - t0)
     t = float(np.median(times))
     return truss.n_beams * B * steps / t, t / steps * 1e6
@@ -129,6 +136,20 @@ def run() -> list[dict]:
                     "detail": "same run",
                 }
             )
+    compiled.set_threads(1)
+    for name, dtype in (("float64", np.float64), ("float32", np.float32)):
+        for B in SIZES[2:]:
+            steps = 4 * max(50, 20000 // B)
+            one = spring_rate(table, B, dtype, steps, "compiled", block=1)[0]
+            out.append(
+                {
+                    "name": f"compiled blocks / one design at a time, table B={B} {name}",
+                    "value": rates[(name, B, "compiled", 1)] / one,
+                    "unit": "x",
+                    "detail": f"same run, 1 thread; one at a time {one / 1e6:.1f} M spring updates/s",
+                }
+            )
+    compiled.set_threads(cores)
     out.append(
         {
             "name": "compiled float32 / float64, table B=64, 1 thread",

@@ -220,6 +220,7 @@ class Simulator:
                 self._ends[:E].astype(np.uintp),
                 self._ends[E:].astype(np.uintp),
                 np.argsort(self._he_row).astype(np.uintp),  # each half-edge's place by node
+                self._he_row.astype(np.int64),  # the row at each place
                 self._he_bounds,
                 self._k,
                 self._step_len,
@@ -405,11 +406,14 @@ class Simulator:
         """Advance by `seconds` (rounded to whole steps)."""
         self.advance(round(seconds / self.dt))
 
-    def _compiled_advance(self, n: int, parallel: bool | None = None) -> None:
-        """All n steps in the compiled kernel: by default designs in parallel when numba has
-        more than one thread, there is more than one design and this is the main thread
+    def _compiled_advance(
+        self, n: int, parallel: bool | None = None, block: int | None = None
+    ) -> None:
+        """All n steps in the compiled kernel: by default blocks of designs in parallel when
+        numba has more than one thread, there is more than one design and this is the main thread
         (numba's default threading layer must not be entered by two threads at once; other
-        threads, such as an emulator's, step their designs serially)."""
+        threads, such as an emulator's, step their designs serially). `block` overrides the
+        designs per block (1: one design at a time, as `bench.sim_bench` compares)."""
         if n <= 0:
             return
         if parallel is None:
@@ -424,8 +428,13 @@ class Simulator:
         if ext is not None:
             ext = np.ascontiguousarray(np.broadcast_to(ext, self.x.shape), dtype=np.float64)
         kern = compiled.kernels()
+        # Blocks of designs step together (sim.kernel); in parallel, one block per thread
+        # while that keeps blocks of at most BLOCK designs.
+        if block is None:
+            block = -(-self.B // compiled.threads()) if parallel else self.B
         (kern.advance_parallel if parallel else kern.advance_serial)(
             n,
+            max(1, min(kern.BLOCK, block)),
             self.x,
             self.v,
             self.rest,

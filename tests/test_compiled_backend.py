@@ -39,11 +39,15 @@ def assert_same(a: Simulator, b: Simulator) -> None:
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32], ids=["float64", "float32"])
 @pytest.mark.parametrize(
-    ("truss", "B"), [(TABLE, 6), (TABLE, 1), (SMALL, 9)], ids=["table6", "table1", "small9"]
+    ("truss", "B"),
+    [(TABLE, 6), (TABLE, 1), (SMALL, 9), (TABLE, 37), (SMALL, 150)],
+    ids=["table6", "table1", "small9", "table37", "small150"],
 )
 def test_random_designs_and_valves_are_bit_identical(truss, B, dtype):
     """1200 steps of random channel maps under random valve changes every 100 steps, both
-    backends compared after every block (the truss walks, lifts feet, lands and slides)."""
+    backends compared after every block (the truss walks, lifts feet, lands and slides).
+    Few designs are stepped one at a time, many in vectorised blocks (sim.kernel) with a
+    remainder, serially or in parallel as the machine's threads allow."""
     rng, (ref, fast) = twin_sims(truss, B, dtype, seed=11)
     for _ in range(12):
         valves = rng.random((B, truss.n_channels)) < 0.5
@@ -143,20 +147,40 @@ def test_simulators_in_two_threads_at_once_give_the_main_thread_result():
     assert np.array_equal(got[0], expect[0]) and np.array_equal(got[1], expect[0])
 
 
-def test_a_joint_beyond_numpys_pairwise_block_is_refused_by_the_compiled_backend():
-    """A hub holding 130 beams: the numpy step takes it, the compiled one says why not."""
-    ring = [
-        [0.2 * np.cos(a), 0.2 * np.sin(a), 0.0] for a in np.linspace(0, 6.28, 130, endpoint=False)
-    ]
-    t = truss_from_dict(
+def _hub(n: int):
+    """A hub joint holding n beams, spokes to a ring of n joints on the floor."""
+    ring = [[0.2 * np.cos(a), 0.2 * np.sin(a), 0.0] for a in np.linspace(0, 6.28, n, endpoint=False)]
+    return truss_from_dict(
         {
             "format": "truss/1",
             "nodes": [[0, 0, 0.05], *ring],
-            "beams": [[0, i] for i in range(1, 131)],
-            "channels": {"count": 1},
+            "beams": [[0, i] for i in range(1, n + 1)],
+            "channels": {"count": 2},
             "actuator": {},
         }
     )
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32], ids=["float64", "float32"])
+@pytest.mark.parametrize("B", [3, 40])
+def test_a_joint_of_many_beams_sums_in_numpys_pairwise_order(B, dtype):
+    """A hub of 27 beams (numpy's pairwise sum with a remainder) under random valves."""
+    t = _hub(27)
+    rng = np.random.default_rng(8)
+    ch = rng.integers(0, 2, (B, t.n_beams))
+    ref, fast = (Simulator(t, ch, dtype=dtype, backend=b) for b in ("numpy", "compiled"))
+    for _ in range(4):
+        valves = rng.random((B, 2)) < 0.5
+        for s in (ref, fast):
+            s.set_valves(valves)
+            s.advance(150)
+        for name in STATE:
+            assert np.array_equal(getattr(ref, name), getattr(fast, name)), name
+
+
+def test_a_joint_beyond_numpys_pairwise_block_is_refused_by_the_compiled_backend():
+    """A hub holding 130 beams: the numpy step takes it, the compiled one says why not."""
+    t = _hub(130)
     Simulator(t, np.zeros((1, 130), int), backend="numpy").advance(2)
     with pytest.raises(SimulationError, match="a joint holds 130 beams"):
         Simulator(t, np.zeros((1, 130), int), backend="compiled")
