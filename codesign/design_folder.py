@@ -3,7 +3,7 @@ actions.
 
 - The control period is the GA sequence's step duration unless a caller asks for a period
   that divides it, so the open-loop sequence is one particular policy of the same env:
-  action t = its row t (looped), `open_loop_actions`.
+  action t = its row t (looped for the sequence's seconds), `open_loop_actions`.
 - The simulator runs in float32 for training and evaluation, like the GA's fitness.
 """
 
@@ -54,12 +54,13 @@ def load_design(folder: str | Path, truss_path: str | None = None) -> Design:
 
 def env_config(design: Design, task: Task, randomize: bool, **overrides: Any) -> EnvConfig:
     """The env of a design's task: control period = the sequence's step, episodes as long as
-    the sequence plays (a turn's sequence may stop before the task's time limit), float32
-    physics."""
+    the sequence plays, or for a task that stops (a turn) as long as the task's time limit
+    (`Task.time_limit_s`: a policy in a slow world may need longer than the sequence),
+    float32 physics."""
     seq = design.sequence(task.name)
     base = dict(
         control_period_s=seq.step_seconds,
-        episode_seconds=seq.seconds,
+        episode_seconds=task.time_limit_s if task.stops else seq.seconds,
         randomize=randomize,
         dtype="float32",
     )
@@ -67,11 +68,14 @@ def env_config(design: Design, task: Task, randomize: bool, **overrides: Any) ->
 
 
 def open_loop_actions(seq: Sequence, n_steps: int, period: float | None = None) -> np.ndarray:
-    """Action integers (n_steps,) that replay the sequence, looping its rows, at a control
-    period that divides the sequence's step (default: the step itself)."""
+    """Action integers (n_steps,) that replay the sequence, looping its rows for its
+    `seconds` and then holding the last row played (a turn's sequence stops before its
+    policy's episode ends), at a control period that divides the sequence's step (default:
+    the step itself)."""
     period = period or seq.step_seconds
     per_row = rows_per_step(period, seq.step_seconds)
-    rows = (np.arange(n_steps) // per_row) % len(seq.pattern)
+    played = max(1, round(seq.seconds / period))
+    rows = (np.minimum(np.arange(n_steps), played - 1) // per_row) % len(seq.pattern)
     return encode_valves(seq.pattern[rows])
 
 

@@ -8,8 +8,12 @@ distilled from):
 
 - Every `decide_every` control steps (the sequence's step, so a decision lasts as long as a
   sequence row) the expert tries two valve states for the next decision interval, the
-  sequence's row and the state it is holding (a pause), each followed by the sequence to the
-  episode's end in the same world, and keeps the better final objective. A pause must beat
+  sequence's next row and the state it is holding (a pause), each followed by the rest of
+  the sequence to the episode's end in the same world, and keeps the better final
+  objective. A pause stops the sequence's clock: the row it held back comes after it, so a
+  pause lets a stroke finish in a world slower than the nominal one, and the sequence's
+  last rows drop off the episode's end (a sequence that stops before the episode ends, as a
+  turn's does, holds its last row there: the pause spends that slack). A pause must beat
   the sequence's continuation by `margin` (objective units) to be taken, so that numerical
   ties never become labels.
 - Because the sequence is always a candidate, the expert's objective is never below the
@@ -80,23 +84,32 @@ def rollout_expert(
         raise ValueError(f"base has {len(base)} actions, the episode {t_max} steps")
     seen, acts, phis = [obs[::k]], [], [np.zeros(w)]
     current = np.zeros(w, dtype=np.int64)
+    clock = np.zeros(w, dtype=np.int64)  # each world's position in `base` (behind t by its pauses)
     sequence_obj = None
     deviations = 0
     for t in range(t_max):
         if t % decide_every == 0:
             progress(t, t_max)
-            cand = np.stack([np.full(w, base[t]), current], axis=1)
-            trial = copy.deepcopy(core)
             end = min(t + decide_every, t_max)
+            # Candidate 0 plays the sequence from its clock on; candidate 1 holds its state
+            # until `end`, then plays the sequence from the same clock.
+            start = np.repeat(clock, k)
+            holds = np.tile(np.arange(k) == 1, w)
+            held = np.repeat(current, k)
+            trial = copy.deepcopy(core)
             for u in range(t, t_max):
-                trial.step(cand.reshape(-1) if u < end else np.full(w * k, base[u]))
+                if u < end:
+                    trial.step(np.where(holds, held, base[start + (u - t)]))
+                else:
+                    trial.step(base[start + (u - t) - holds * (end - t)])
             score = task.objective(truss, trial.trajectory()).reshape(w, k)
             on_base = score[:, 0]
             if sequence_obj is None:
                 sequence_obj = on_base.copy()
-            take = (score[:, 1] > on_base + margin) & (current != base[t])
-            chosen = np.where(take, current, base[t])
-            deviations += int(take.sum())
+            pause = (score[:, 1] > on_base + margin) & (current != base[clock])
+            deviations += int(pause.sum())
+        chosen = np.where(pause, current, base[clock])
+        clock = clock + ~pause
         obs, _, _ = core.step(np.repeat(chosen, k))
         acts.append(chosen.copy())
         current = chosen

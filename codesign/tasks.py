@@ -253,6 +253,15 @@ class Task:
     goal: str = ""  # the target in words
     target: Callable[[Measures], np.ndarray] | None = None  # which designs reach the goal
     takes_goal: bool = False  # goal-conditioned: measured per episode against its goal
+    limit_s: float = 0.0  # the goal's time limit when longer than `seconds` (`time_limit_s`)
+
+    @property
+    def time_limit_s(self) -> float:
+        """The goal's time limit: `limit_s`, or the rollout's `seconds` when longer. A task
+        that stops may allow more than its search rollout: the search scores the sequence's
+        best stop within `seconds`, a policy plays episodes of the whole limit, so that in a
+        world slower than the nominal one it can keep going to the target."""
+        return max(self.limit_s, self.seconds)
 
     def met(self, m: Measures) -> np.ndarray:
         """Which designs (B,) of measures `m` reach the goal without falling (all that did
@@ -326,8 +335,9 @@ LEVEL_SLACK_DEG = 4.0  # tabletop tilt allowed for free while lowering (target: 
 LEVEL_COST_M_PER_DEG = 0.05  # drop score lost per degree of tilt beyond the slack
 FORWARD_SECONDS = 24.0  # the forward task's rollout
 TURN_SECONDS = (
-    36.0  # the turn's rollout; its sequence may stop at an earlier row end (`Task.stops`)
+    36.0  # the turn's search rollout; its sequence may stop at an earlier row end (`Task.stops`)
 )
+TURN_LIMIT_SECONDS = 60.0  # the turn's time limit: a policy's episode
 FORWARD_FLOOR_M_PER_MIN = 0.5  # a walk slower than this does not count as walking
 LOWER_FLOOR_FRAC = 0.2  # lowering less than this fraction of the standing height does not count
 HOLD_SECONDS = 2.0  # a posture (lower, tilt) counts only when held over the rollout's last 2 s
@@ -417,12 +427,14 @@ def turn_task(
     seconds: float = TURN_SECONDS,
     tolerance_deg: float = 10.0,
     level_limit_deg: float = WALK_LEVEL_LIMIT_DEG,
+    limit_s: float = TURN_LIMIT_SECONDS,
 ) -> Task:
-    """Turn in place to `target_deg` (positive = left) within `seconds`, keeping the tabletop
+    """Turn in place to `target_deg` (positive = left) within `limit_s`, keeping the tabletop
     within `level_limit_deg` of level; objective = -|heading error| in deg, less the tilt
-    cost of `_level_kept`. The sequence stops at the row end the search finds best
-    (`Task.stops`), so a slow level turn stops when it has turned far enough instead of
-    having to turn at the one rate that lands on the target at `seconds`. Picking counts
+    cost of `_level_kept`. The search's rollout lasts `seconds` and the sequence stops at the
+    row end the search finds best within it (`Task.stops`), so a slow level turn stops when
+    it has turned far enough instead of having to turn at the one rate that lands on the
+    target at `seconds`; a policy's episode lasts the whole `limit_s`. Picking counts
     errors below half the tolerance as equally good (a margin for the world not being the
     nominal one)."""
     resolution, fall_penalty, cost = 1.0, 720.0, TURN_LEVEL_COST_DEG_PER_DEG
@@ -437,6 +449,7 @@ def turn_task(
         floor=lambda truss: -tolerance_deg,
         name=name,
         seconds=seconds,
+        limit_s=limit_s,
         stops=True,
         description=f"turn {target_deg:g} degrees {'left' if target_deg >= 0 else 'right'} "
         f"keeping the tabletop within {level_limit_deg:g} degrees of level; score = minus the "
@@ -448,7 +461,7 @@ def turn_task(
         resolution=resolution,
         fall_penalty=fall_penalty,
         extra=lambda m: {"turn_error_deg": np.abs(m["heading_deg"] - target_deg)},
-        goal=f"{target_deg:g} +- {tolerance_deg:g} deg within {seconds:g} s, tabletop within "
+        goal=f"{target_deg:g} +- {tolerance_deg:g} deg within {limit_s:g} s, tabletop within "
         f"{level_limit_deg:g} deg of level",
         target=lambda m: (
             (m["turn_error_deg"] <= tolerance_deg) & (m["max_tilt_deg"] <= level_limit_deg)

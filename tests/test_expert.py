@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from codesign.design_folder import open_loop_actions
 from codesign.env import EnvConfig, TrussBatch
 from codesign.expert import rollout_expert
 from codesign.tasks import forward_task
-from sim.observation import encode_valves
+from export.design_files import Sequence
 from sim.truss import load_truss
 
 SMALL = load_truss("examples/small.json")
@@ -17,9 +18,11 @@ SMALL_CH = np.where(SMALL.passive, -1, np.arange(SMALL.n_beams) % SMALL.n_channe
 # The small truss tips its top far while it walks: a walk without the table's level limit,
 # so that the expert's choices show in the objective (the level cost is the tasks' tests').
 FORWARD = forward_task(level_limit_deg=90.0, name="_ex_forward")
-CFG = EnvConfig(control_period_s=0.5, episode_seconds=4.0, randomize=True)
-BASE = encode_valves(np.array([[1, 0, 1], [0, 1, 0], [1, 1, 0], [0, 0, 1]], dtype=bool))
-BASE = np.repeat(BASE, 2)  # a 1 s sequence step at 0.5 s control periods
+CFG = EnvConfig(control_period_s=0.5, episode_seconds=6.0, randomize=True)
+ROWS = np.array([[1, 0, 1], [0, 1, 0], [1, 1, 0], [0, 0, 1]], dtype=bool)
+# A 4 s sequence of 1 s steps at 0.5 s control periods that stops (holds its last row) 2 s
+# before the episode ends, as a turn's sequence does: the slack its pauses may spend.
+BASE = open_loop_actions(Sequence(ROWS, 4.0, 1.0), 12, 0.5)
 
 
 def _worlds(n: int, seed: int) -> list[np.random.Generator]:
@@ -40,18 +43,25 @@ def test_the_expert_is_never_worse_than_the_sequence_and_reports_what_it_played(
     ex = rollout_expert(SMALL, SMALL_CH, FORWARD, CFG, _worlds(n, 4), BASE, decide_every=2)
     t = len(BASE)
     assert ex.obs.shape[:2] == (t, n) and ex.actions.shape == (t, n)
-    # Decisions hold for a whole sequence step, and each is the sequence's row or a pause.
+    # Decisions hold for a whole sequence step; each plays the sequence's next row or pauses
+    # (holds the state), and a pause delays the rest of the sequence.
     np.testing.assert_array_equal(ex.actions[0::2], ex.actions[1::2])
-    for d in range(0, t, 2):
-        held = ex.actions[d - 1] if d else np.zeros(n, dtype=np.int64)
-        assert np.all((ex.actions[d] == BASE[d]) | (ex.actions[d] == held))
+    for w in range(n):
+        clock, held = 0, 0
+        for d in range(0, t, 2):
+            if ex.actions[d, w] == BASE[clock]:
+                clock += 2
+            else:
+                assert ex.actions[d, w] == held
+            held = ex.actions[d, w]
+        assert clock < t  # this world paused: its sequence ran behind the episode's clock
     # Replaying its actions in the same worlds gives what it reports; the sequence likewise.
     np.testing.assert_allclose(_play(ex.actions, 4, n), ex.objective, rtol=1e-6, atol=1e-9)
     seq = _play(np.repeat(BASE[:, None], n, axis=1), 4, n)
     np.testing.assert_allclose(seq, ex.sequence_objective, rtol=1e-6, atol=1e-9)
     assert np.all(ex.objective >= ex.sequence_objective - 1e-9)
-    # It paused somewhere (three random worlds of a hand-made sequence leave room) and gained.
-    assert ex.deviations > 0 and ex.objective.mean() > ex.sequence_objective.mean()
+    # Pausing in the sequence's slack gained (three random worlds of a hand-made sequence).
+    assert ex.deviations >= n and ex.objective.mean() > ex.sequence_objective.mean()
     # Shaped returns-to-go: the whole return at t = 0 is the objective, nothing is left at the end.
     np.testing.assert_allclose(
         ex.returns_to_go[0] * FORWARD.fall_penalty, ex.objective, rtol=1e-5, atol=1e-7
