@@ -36,7 +36,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from codesign.tasks import Task
+from codesign.tasks import Task, top_tilt_deg
 from codesign.vecenv import check_actions, derive_env_seeds
 from codesign.worlds import (
     EpisodeDraw,
@@ -119,6 +119,7 @@ class TrussBatch:
         self.frames: list[np.ndarray] = []
         self.frame_times: list[float] = []
         self.frame_valves: list[np.ndarray] = []
+        self.frame_tilts: list[np.ndarray] = []  # the tabletop's tilt at each frame (B,)
         self.phi = np.zeros(num)
         self.record_every_s = record_every_s
         self.fine: list[tuple[float, np.ndarray, np.ndarray]] = []
@@ -147,9 +148,15 @@ class TrussBatch:
         self.frames = [self.sim.positions]
         self.frame_times = [0.0]
         self.frame_valves = [self.sim.valves.copy()]
+        self.frame_tilts = [self._tilt(self.frames[0])]
         self.phi = np.zeros(self.num)
         self.fine = [(0.0, self.frames[0], self.frame_valves[0])]
         return self.observe()
+
+    def _tilt(self, frame: np.ndarray) -> np.ndarray:
+        """The tabletop's tilt (B,) at `frame`, kept per frame so that measuring the episode
+        after every step does not measure every earlier frame again."""
+        return top_tilt_deg(self.truss, self.frames[0], frame[None])[0]
 
     def observe(self) -> np.ndarray:
         """Current observations (B, D) float32."""
@@ -174,6 +181,7 @@ class TrussBatch:
             valves=np.stack(self.frame_valves),
             z_min=self.sim.z_min.T.astype(np.float64),
             cycle_s=None,
+            top_tilt_deg=np.stack(self.frame_tilts),
         )
 
     def fine_trajectory(self) -> Trajectory:
@@ -209,6 +217,7 @@ class TrussBatch:
                 self.frame_times.append(mark * dt)
                 self.frames.append(pos)
                 self.frame_valves.append(valves)
+                self.frame_tilts.append(self._tilt(pos))
             if fine and (mark % fine == 0 or mark == s1):
                 self.fine.append((mark * dt, pos, valves))
         self.t += 1
@@ -332,6 +341,7 @@ class TrussVecEnv:
             raise ValueError(f"state holds {num} envs, this TrussVecEnv has {self.num_envs}")
         c = self.core
         c.sim, c.draws, c.t, c.frames, c.frame_times, c.frame_valves, c.phi, c.fine = mutable
+        c.frame_tilts = [c._tilt(f) for f in c.frames]  # a function of the frames alone
         self.rngs, self._return = rngs, ret
 
     def close(self) -> None:

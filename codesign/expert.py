@@ -129,7 +129,4 @@ def rollout_expert(
 
 def _first_copies(core: TrussBatch, k: int):
     """The trajectory so far of every world's first copy."""
-    tr = core.trajectory()
-    return dataclasses.replace(
-        tr, positions=tr.positions[:, ::k], valves=tr.valves[:, ::k], z_min=tr.z_min[::k]
-    )
+    return core.trajectory().designs(slice(None, None, k))

@@ -92,6 +92,17 @@ def tilt_of(ref: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(np.hypot(r[..., 0, 2], r[..., 1, 2]), r[..., 2, 2]))
 
 
+def top_tilt_deg(truss: Truss, start: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """The tabletop's tilt (T, B) in degrees at frames (T, B, V, 3) from the start pose
+    (B, V, 3): the best-fit rotation of its joints, in float64. Each frame's tilt depends
+    on that frame alone, so a recorder may compute them one frame at a time
+    (`Trajectory.top_tilt_deg`)."""
+    top = top_nodes(truss)
+    tops = np.asarray(frames, dtype=np.float64)[:, :, top]
+    ref = np.asarray(start, dtype=np.float64)[:, top]
+    return tilt_of(np.broadcast_to(ref[None], tops.shape), tops)
+
+
 def nonleg_clearance(truss: Truss, z_min: np.ndarray) -> np.ndarray:
     """The lowest height (B,) any non-leg joint reached, from the lowest height of every joint
     (B, V) (`Trajectory.z_min`, `Simulator.z_min.T`); inf when the truss names no legs."""
@@ -172,7 +183,10 @@ def body_measures_at(
     headings = headings_deg(truss, pos[: last + 1])  # (T, B)
     max_abs_heading = np.maximum.accumulate(np.abs(headings), axis=0)
     tops = pos[: last + 1, :, top]
-    tilts = tilt_of(np.broadcast_to(start[None][:, :, top], tops.shape), tops)
+    if traj.top_tilt_deg is None:
+        tilts = top_tilt_deg(truss, start, pos[: last + 1])
+    else:
+        tilts = np.asarray(traj.top_tilt_deg[: last + 1], dtype=np.float64)
     max_tilts = np.maximum.accumulate(tilts, axis=0)
     h0 = start[:, top, 2].mean(axis=1)
     drops = h0[None] - tops[..., 2].mean(axis=2)  # (T, B)

@@ -533,6 +533,9 @@ class Trajectory:
     z_min: np.ndarray  # (B, V) lowest height each joint reached, m
     cycle_s: float | None = None  # period of the looped pattern, s; None: no cycle
     step_s: float | None = None  # how long each pattern row is held, s; None: no pattern
+    # (T, B) the tabletop's tilt at each frame, deg, when the recorder keeps it as it records
+    # (codesign.env: an episode measured after every step); None: measured from positions.
+    top_tilt_deg: np.ndarray | None = None
 
     def until(self, frame: int) -> Trajectory:
         """The rollout as it would have been had it ended at `frame` (a frame index): its
@@ -543,6 +546,17 @@ class Trajectory:
             times=self.times[: frame + 1],
             positions=self.positions[: frame + 1],
             valves=self.valves[: frame + 1],
+            top_tilt_deg=None if self.top_tilt_deg is None else self.top_tilt_deg[: frame + 1],
+        )
+
+    def designs(self, which: slice | np.ndarray) -> Trajectory:
+        """The rollout of the designs `which` (a slice or index array into B) alone."""
+        return replace(
+            self,
+            positions=self.positions[:, which],
+            valves=self.valves[:, which],
+            z_min=self.z_min[which],
+            top_tilt_deg=None if self.top_tilt_deg is None else self.top_tilt_deg[:, which],
         )
 
     @property

@@ -453,19 +453,85 @@ def _advance_block(
 
 
 @njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
-def _advance_designs(b0, b1, n_steps, x, v, rest, target, len_prev, z_min, dn_out, dvt_out,
-                     ext_force, has_ext, track_contacts, beam_i, beam_j, he_pos, he_row,
-                     he_start, k, step_len, mu, dtm, consts):
+def _advance_designs(
+    b0,
+    b1,
+    n_steps,
+    x,
+    v,
+    rest,
+    target,
+    len_prev,
+    z_min,
+    dn_out,
+    dvt_out,
+    ext_force,
+    has_ext,
+    track_contacts,
+    beam_i,
+    beam_j,
+    he_pos,
+    he_row,
+    he_start,
+    k,
+    step_len,
+    mu,
+    dtm,
+    consts,
+):
     """Designs b0 .. b1 - 1: as one block, or one at a time below `MIN_BLOCK`."""
     if b1 - b0 >= MIN_BLOCK:
-        _advance_block(b0, b1, n_steps, x, v, rest, target, len_prev, z_min, dn_out, dvt_out,
-                       ext_force, has_ext, track_contacts, beam_i, beam_j, he_row, he_start,
-                       k, step_len, mu, dtm, consts)
+        _advance_block(
+            b0,
+            b1,
+            n_steps,
+            x,
+            v,
+            rest,
+            target,
+            len_prev,
+            z_min,
+            dn_out,
+            dvt_out,
+            ext_force,
+            has_ext,
+            track_contacts,
+            beam_i,
+            beam_j,
+            he_row,
+            he_start,
+            k,
+            step_len,
+            mu,
+            dtm,
+            consts,
+        )
     else:
         for b in range(b0, b1):
-            _advance_design(b, n_steps, x, v, rest, target, len_prev, z_min, dn_out, dvt_out,
-                            ext_force, has_ext, track_contacts, beam_i, beam_j, he_pos,
-                            he_start, k, step_len, mu, dtm, consts)
+            _advance_design(
+                b,
+                n_steps,
+                x,
+                v,
+                rest,
+                target,
+                len_prev,
+                z_min,
+                dn_out,
+                dvt_out,
+                ext_force,
+                has_ext,
+                track_contacts,
+                beam_i,
+                beam_j,
+                he_pos,
+                he_start,
+                k,
+                step_len,
+                mu,
+                dtm,
+                consts,
+            )
 
 
 @njit(cache=True, nogil=True, fastmath=False, error_model="numpy")

@@ -149,7 +149,9 @@ def test_simulators_in_two_threads_at_once_give_the_main_thread_result():
 
 def _hub(n: int):
     """A hub joint holding n beams, spokes to a ring of n joints on the floor."""
-    ring = [[0.2 * np.cos(a), 0.2 * np.sin(a), 0.0] for a in np.linspace(0, 6.28, n, endpoint=False)]
+    ring = [
+        [0.2 * np.cos(a), 0.2 * np.sin(a), 0.0] for a in np.linspace(0, 6.28, n, endpoint=False)
+    ]
     return truss_from_dict(
         {
             "format": "truss/1",

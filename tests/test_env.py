@@ -226,3 +226,27 @@ def test_measures_read_the_same_frames_as_the_ga_at_any_control_period() -> None
         ret = sum(env.step(int(a))[1] for a in actions) * env.return_scale
         assert ret == pytest.approx(expect, rel=1e-6, abs=1e-7), period
         np.testing.assert_allclose(env.core.trajectory().times, traj.times)
+
+
+def test_the_tilts_kept_frame_by_frame_measure_what_the_positions_do() -> None:
+    """The env keeps the tabletop's tilt per frame (measuring after every step would else
+    measure every earlier frame again): its measures equal those from the positions alone."""
+    import dataclasses
+
+    table = load_truss("examples/table.json")
+    channels = np.arange(table.n_beams) % table.n_channels
+    lower = get_task("lower")
+    vec = TrussVecEnv(table, channels, lower, 3, EnvConfig(0.5, 3.0, randomize=True))
+    vec.reset(seed=2)
+    for k in range(4):
+        vec.step(np.array([k % 64, (5 * k) % 64, 63]))
+    traj = vec.core.trajectory()
+    assert traj.top_tilt_deg.shape == traj.positions.shape[:2]
+    plain = dataclasses.replace(traj, top_tilt_deg=None)
+    kept, measured = lower.measure(table, traj), lower.measure(table, plain)
+    for key in ("tilt_deg", "max_tilt_deg", "held_tilt_min_deg", "held_tilt_max_deg", "score"):
+        np.testing.assert_array_equal(kept[key], measured[key], err_msg=key)
+    assert measured["max_tilt_deg"].max() > 0.5  # the top did tilt
+    np.testing.assert_array_equal(
+        traj.until(5).top_tilt_deg, traj.top_tilt_deg[:6]
+    )  # a prefix keeps its frames' tilts
