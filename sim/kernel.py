@@ -86,6 +86,7 @@ def _advance_design(
     beam_i,
     beam_j,
     he_pos,
+    he_row,
     he_start,
     k,
     step_len,
@@ -93,7 +94,8 @@ def _advance_design(
     dtm,
     consts,
 ):
-    """Advance design `b` by `n_steps` steps in place (the arguments as in `advance`)."""
+    """Advance design `b` by `n_steps` steps in place (the arguments as in `advance_serial`;
+    the joint sums read `he_pos`, not `he_row`)."""
     V = x.shape[0]
     E = rest.shape[0]
     c_dt = consts[C_DT]
@@ -254,6 +256,7 @@ def _advance_block(
     track_contacts,
     beam_i,
     beam_j,
+    he_pos,
     he_row,
     he_start,
     k,
@@ -263,7 +266,8 @@ def _advance_block(
     consts,
 ):
     """Advance designs b0 .. b1 - 1 by `n_steps` steps in place, every inner loop across the
-    block's designs (the arguments as in `advance`). The beam pass keeps one force per beam
+    block's designs (the arguments as in `advance_serial`; the joint sums read `he_row`, not
+    `he_pos`). The beam pass keeps one force per beam
     (+q d, on its first end); the joint pass adds it, or subtracts it for a beam's second
     end (a - b is a + (-b) in IEEE arithmetic), in the half-edge order of `he_row`."""
     V = x.shape[0]
@@ -453,85 +457,14 @@ def _advance_block(
 
 
 @njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
-def _advance_designs(
-    b0,
-    b1,
-    n_steps,
-    x,
-    v,
-    rest,
-    target,
-    len_prev,
-    z_min,
-    dn_out,
-    dvt_out,
-    ext_force,
-    has_ext,
-    track_contacts,
-    beam_i,
-    beam_j,
-    he_pos,
-    he_row,
-    he_start,
-    k,
-    step_len,
-    mu,
-    dtm,
-    consts,
-):
-    """Designs b0 .. b1 - 1: as one block, or one at a time below `MIN_BLOCK`."""
+def _advance_designs(b0, b1, n_steps, *args):
+    """Designs b0 .. b1 - 1: as one block, or one at a time below `MIN_BLOCK` (both layouts
+    take the arguments of `advance_serial` after `block`)."""
     if b1 - b0 >= MIN_BLOCK:
-        _advance_block(
-            b0,
-            b1,
-            n_steps,
-            x,
-            v,
-            rest,
-            target,
-            len_prev,
-            z_min,
-            dn_out,
-            dvt_out,
-            ext_force,
-            has_ext,
-            track_contacts,
-            beam_i,
-            beam_j,
-            he_row,
-            he_start,
-            k,
-            step_len,
-            mu,
-            dtm,
-            consts,
-        )
+        _advance_block(b0, b1, n_steps, *args)
     else:
         for b in range(b0, b1):
-            _advance_design(
-                b,
-                n_steps,
-                x,
-                v,
-                rest,
-                target,
-                len_prev,
-                z_min,
-                dn_out,
-                dvt_out,
-                ext_force,
-                has_ext,
-                track_contacts,
-                beam_i,
-                beam_j,
-                he_pos,
-                he_start,
-                k,
-                step_len,
-                mu,
-                dtm,
-                consts,
-            )
+            _advance_design(b, n_steps, *args)
 
 
 @njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
