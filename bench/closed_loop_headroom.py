@@ -1,106 +1,184 @@
-"""How much a closed loop could gain over a design's gait sequences: two hand-written probes.
+"""How much a closed loop could gain over a design's gait sequences: hand-written probes and
+oracles that bound what a policy built on the sequence can reach.
 
     python -m bench.closed_loop_headroom [DIR]          (default examples/table_design)
 
-Both play on `evaluate`'s 50 perturbed worlds (same seed, random yaw and offset, friction
-+-30 %, actuator speed +-20 %), float32, at 1 s control periods, and print the task
-objective as mean +- std. They are not policies: they read what a policy could react to
-(the observation's heading; the world's speed, through the timing that suits it) and show
-whether reacting pays at all.
+Everything plays on `evaluate`'s 50 perturbed worlds (same seed, random yaw and offset,
+friction +-30 %, actuator speed +-20 %), float32, at 1 s control periods, in episodes of the
+policy's length (`design_folder.env_config`: the turn's 60 s time limit), and prints each
+task's goal share (`Task.met`) or the objective as mean +- std. None of these is a policy:
+the probes read only what a policy observes (the heading, the elapsed time), the oracles
+know the world, and both show whether reacting pays at all and how far it can go.
 
-- turn_left: the sequence, but once the heading passes `STOP_DEG` hold one valve state for
-  the rest of the episode (each of the first 16 states).
-- forward: the sequence with each row held 2, 3 (the sequence itself) or 4 s, and the best of
-  the three per world (an oracle that knows the world), with the correlation of the
-  sequence's distance with the world's friction and actuator speed.
+- turn_left: the sequence (it stops, then holds its last row); the sequence looped until the
+  heading passes `STOP_DEG`, then its valve state held; the same stop predicted from the
+  nominal world (`predicted_stop`); and the oracle that stops every world at its best second
+  (the ceiling of every policy that plays the sequence and then holds).
+- forward: each sequence row held 2, 3 (the sequence's own step), 4 or 5 s, and the best
+  of those per world (an oracle that knows the world's speed); then, in the nominal world,
+  every timing of the rows (1-5 s each) against the sequence's.
 """
 
 from __future__ import annotations
 
+import itertools
 import sys
 
 import numpy as np
 
-from codesign.design_folder import Design, env_config, load_design
+from codesign.design_folder import Design, env_config, load_design, open_loop_actions
 from codesign.env import TrussBatch
 from codesign.tasks import get_task
 from codesign.worlds import EVAL_SEED, EVAL_WORLDS, EVALUATION_RANGES
 from sim.observation import encode_valves, observation_layout
 
-STOP_DEG = 88.0
+STOP_DEG = 85.0  # the heading at which the plain probe stops turning
+PREDICTED_MARGIN_DEG = 6.0  # the predicted stop aims this far below the target
 PERIOD_S = 1.0
 
 
-def _worlds(design: Design, task_name: str) -> TrussBatch:
+def _batch(design: Design, task_name: str, worlds: list[int] | None, copies: int = 1) -> TrussBatch:
+    """A batch of episodes: evaluate's world w for each w of `worlds`, or (None) `copies`
+    of the nominal world."""
     task = get_task(task_name)
-    cfg = env_config(design, task, True, ranges=EVALUATION_RANGES, control_period_s=PERIOD_S)
+    randomize = worlds is not None
+    cfg = env_config(design, task, randomize, ranges=EVALUATION_RANGES, control_period_s=PERIOD_S)
+    num = len(worlds) if randomize else copies
     core = TrussBatch(
-        design.truss,
-        design.channel_map.channels,
-        task,
-        cfg,
-        EVAL_WORLDS,
-        design.channel_map.contraction,
+        design.truss, design.channel_map.channels, task, cfg, num, design.channel_map.contraction
     )
     seeds = np.random.SeedSequence(EVAL_SEED).spawn(EVAL_WORLDS)
-    core.reset([np.random.default_rng(s) for s in seeds])
+    core.reset([np.random.default_rng(seeds[w] if randomize else 0) for w in worlds or [0] * num])
     return core
 
 
-def _row_actions(design: Design, task: str, n_steps: int, periods_per_row: int) -> np.ndarray:
+def _looped(design: Design, task: str, n_steps: int, periods_per_row: int) -> np.ndarray:
+    """Actions (n_steps,) that loop the sequence's rows, each held that many periods."""
     pattern = design.sequence(task).pattern
     return encode_valves(pattern[(np.arange(n_steps) // periods_per_row) % len(pattern)])
 
 
-def turn_stop(design: Design, hold: int | None) -> np.ndarray:
-    """turn_left objectives (50,) of the sequence that holds state `hold` past STOP_DEG."""
-    core = _worlds(design, "turn_left")
-    per_row = round(design.sequence("turn_left").step_seconds / PERIOD_S)
-    acts = _row_actions(design, "turn_left", core.n_steps, per_row)
-    (heading,) = [f for f in observation_layout(design.truss)["fields"] if f["name"] == "heading"]
-    h = int(heading["offset"])
-    stopped = np.zeros(core.num, dtype=bool)
+def _heading_deg(design: Design, obs: np.ndarray) -> np.ndarray:
+    (f,) = [f for f in observation_layout(design.truss)["fields"] if f["name"] == "heading"]
+    h = int(f["offset"])
+    return np.degrees(np.arctan2(obs[:, h + 1], obs[:, h]))
+
+
+def _play(core: TrussBatch, choose) -> dict:
+    """Play `choose(t, obs) -> actions (B,) or one for all` to the episode's end; the task's
+    measures."""
     obs, done = core.observe(), False
     while not done:
-        if hold is not None:
-            stopped |= np.degrees(np.arctan2(obs[:, h + 1], obs[:, h])) >= STOP_DEG
-        obs, _, done = core.step(np.where(stopped, hold or 0, acts[core.t]))
-    return get_task("turn_left").objective(design.truss, core.trajectory())
+        obs, _, done = core.step(np.broadcast_to(choose(core.t, obs), (core.num,)))
+    m = core.task.measure(core.truss, core.trajectory())
+    m["met"] = core.task.met(m)
+    return m
 
 
-def forward_timing(design: Design, periods_per_row: int) -> tuple[np.ndarray, TrussBatch]:
-    """forward objectives (50,) with each sequence row held that many periods, and the core."""
-    core = _worlds(design, "forward")
-    acts = _row_actions(design, "forward", core.n_steps, periods_per_row)
-    done = False
-    while not done:
-        _, _, done = core.step(np.full(core.num, acts[core.t]))
-    return get_task("forward").objective(design.truss, core.trajectory()), core
+def turn_probes(design: Design) -> dict[str, np.ndarray]:
+    """Goal met (50,) per world for the turn's sequence, stop rules and stop oracle."""
+    per_row = round(design.sequence("turn_left").step_seconds / PERIOD_S)
+    worlds = list(range(EVAL_WORLDS))
+    out = {}
+    core = _batch(design, "turn_left", worlds)
+    seq = open_loop_actions(design.sequence("turn_left"), core.n_steps, PERIOD_S)
+    out["the sequence (stops, holds its last row)"] = _play(core, lambda t, o: seq[t])["met"]
+    loop = _looped(design, "turn_left", core.n_steps, per_row)
+
+    def stop_when(rule):
+        """Loop the rows until `rule(t, obs)`; from then on hold the row it was playing."""
+        never = core.n_steps + 1
+        stop = np.full(core.num, never)
+
+        def choose(t, obs):
+            stop[(stop == never) & rule(t, obs)] = t
+            return loop[np.minimum(t, stop - 1)]
+
+        return choose
+
+    core = _batch(design, "turn_left", worlds)
+    rule = stop_when(lambda t, obs: _heading_deg(design, obs) >= STOP_DEG)
+    out[f"looped, stopped at {STOP_DEG:g} deg"] = _play(core, rule)["met"]
+
+    # the nominal world: heading at each step, and the heading it ends at when stopped there
+    n = core.n_steps
+    nominal = _batch(design, "turn_left", None)
+    along = []
+    _play(nominal, lambda t, obs: along.append(_heading_deg(design, obs)[0]) or loop[t])
+    stopped_at = _batch(design, "turn_left", None, copies=n)  # copy s stops at step s
+    held = np.maximum(np.arange(n) - 1, 0)
+    ends = _play(stopped_at, lambda t, obs: loop[np.minimum(t, held)])["heading_deg"]
+    h_nom, still = np.array(along), ends - np.array(along)
+
+    def predicted(t, obs):  # the nominal rotation still to come, scaled by this world's pace
+        h = _heading_deg(design, obs)
+        pace = np.clip(h / max(h_nom[t], 1e-6), 0.3, 2.0)
+        return (t >= per_row) & (h + still[t] * pace >= 90.0 - PREDICTED_MARGIN_DEG)
+
+    core = _batch(design, "turn_left", worlds)
+    out[f"looped, predicted stop ({PREDICTED_MARGIN_DEG:g} deg short)"] = _play(
+        core, stop_when(predicted)
+    )["met"]
+
+    stops = np.arange(per_row, n)
+    core = _batch(design, "turn_left", worlds * len(stops))
+    at = np.repeat(stops, EVAL_WORLDS)
+    met = _play(core, lambda t, obs: loop[np.minimum(t, at - 1)])["met"].reshape(len(stops), -1)
+    out["oracle: each world stopped at its best second"] = met.any(axis=0)
+    return out
 
 
-def _cell(x: np.ndarray) -> str:
-    return f"{x.mean():.4g} +- {x.std():.3g}"
+def forward_timing(design: Design) -> tuple[dict[int, np.ndarray], np.ndarray]:
+    """Forward objectives (50,) per row time (s), and the worlds' actuator speeds."""
+    runs = {}
+    for k in (2, 3, 4, 5):
+        core = _batch(design, "forward", list(range(EVAL_WORLDS)))
+        acts = _looped(design, "forward", core.n_steps, k)
+        runs[k] = core.task.objective(design.truss, _trajectory(core, acts))
+    return runs, np.array([d.speed for d in core.draws])
+
+
+def _trajectory(core: TrussBatch, acts: np.ndarray):
+    """Play actions (n_steps,) in every episode, or (B, n_steps) one row each; the trajectory."""
+    _play(core, lambda t, obs: acts[..., t])
+    return core.trajectory()
+
+
+def forward_row_timings(design: Design) -> tuple[tuple[int, ...], float, float]:
+    """In the nominal world: the best timing of the forward rows (1-5 s each) and its
+    objective, against the sequence's."""
+    pattern = design.sequence("forward").pattern
+    step = round(design.sequence("forward").step_seconds / PERIOD_S)
+    timings = list(itertools.product(range(1, 6), repeat=len(pattern)))
+    core = _batch(design, "forward", None, copies=len(timings))
+    acts = np.empty((len(timings), core.n_steps), dtype=np.int64)
+    for j, timing in enumerate(timings):
+        rows = np.repeat(np.arange(len(pattern)), timing)
+        acts[j] = encode_valves(pattern[np.resize(rows, core.n_steps)])
+    obj = core.task.objective(design.truss, _trajectory(core, acts))
+    best = int(np.argmax(obj))
+    return timings[best], float(obj[best]), float(obj[timings.index((step,) * len(pattern))])
 
 
 def main(argv: list[str]) -> int:
     design = load_design(argv[0] if argv else "examples/table_design")
-    print(f"turn_left (deg), stop at {STOP_DEG:g} deg and hold a state:")
-    print(f"  the sequence       {_cell(turn_stop(design, None))}")
-    for hold in range(16):
-        print(f"  hold state {hold:2d}      {_cell(turn_stop(design, hold))}")
+    print("turn_left, 60 s: worlds within 10 deg of 90 with the tabletop level")
+    for name, met in turn_probes(design).items():
+        print(f"  {name:48s} {met.mean():.0%}")
     print("forward (m), each row held k s:")
-    runs = {}
-    for k in (2, 3, 4):
-        runs[k], core = forward_timing(design, k)
-        print(f"  k = {k}              {_cell(runs[k])}")
+    runs, speed = forward_timing(design)
+    for k, r in runs.items():
+        print(f"  k = {k}              {r.mean():.4g} +- {r.std():.3g}")
     best = np.max(np.stack(list(runs.values())), axis=0)
-    print(f"  best k per world   {_cell(best)}")
-    friction = np.array([d.friction for d in core.draws])
-    speed = np.array([d.speed for d in core.draws])
+    print(f"  best k per world   {best.mean():.4g} +- {best.std():.3g}")
     print(
-        f"  correlation of the sequence's distance with friction "
-        f"{np.corrcoef(friction, runs[3])[0, 1]:.2f}, actuator speed "
+        f"  correlation of the sequence's distance with actuator speed "
         f"{np.corrcoef(speed, runs[3])[0, 1]:.2f}"
+    )
+    timing, obj, seq = forward_row_timings(design)
+    print(
+        f"  nominal world, best row timing of 1-5 s each: {timing} s, {obj:.4g} m "
+        f"(the sequence's {seq:.4g} m)"
     )
     return 0
 
