@@ -1,6 +1,7 @@
 """Which stages after the GA earn their rollouts: the refinement's variants from the same GA.
 
     python -m bench.search_ablation RUN_DIR... [--variants a,b,...]
+    python -m bench.search_ablation --table RUN_DIR...
 
 Each RUN_DIR is a finished default `evolve` run (its checkpoint.json holds the GA's last
 generation). For every variant the GA's final state is loaded and the refinement runs again
@@ -16,7 +17,9 @@ that meet each goal (`codesign.heldout`). Variants:
 - `ga-pick`: no refinement at all, the pick rule on the GA's front (half the rollouts unspent);
 - `rank-sum`: the default stages with the rank-sum pick rule.
 
-Prints one row per run and variant and writes RUN_DIR/ablation.json.
+Prints one row per run and variant and writes RUN_DIR/ablation.json. With `--table` it
+only reads those files and prints them as one markdown table, and a last row per variant with
+the totals over the runs.
 """
 
 from __future__ import annotations
@@ -100,7 +103,40 @@ def ablate(run: Path, names: list[str]) -> dict:
     return out
 
 
+def table(runs: list[Path]) -> str:
+    """The ablation.json of each run as markdown: floors, nominal goals, held-out shares."""
+    results = {run.name: read_json(run / "ablation.json") for run in runs}
+    names = [n for n in VARIANTS if any(n in r for r in results.values())]
+    tasks = list(next(iter(next(iter(results.values())).values()))["objectives"])
+    rows = [
+        "| run | variant | floors | nominal goals | held-out met: " + ", ".join(tasks) + " |",
+        "|---|---|---|---|---|",
+    ]
+    totals = {n: np.zeros(2 + len(tasks)) for n in names}
+    for run, res in results.items():
+        for n in names:
+            if n not in res:
+                continue
+            r = res[n]
+            held = [r["held_out_met"][t] for t in tasks]
+            totals[n] += [r["floors"], r["nominal_met"], *held]
+            shares = " / ".join(f"{h:.0%}" for h in held)
+            rows.append(f"| {run} | {n} | {r['floors']} | {r['nominal_met']} | {shares} |")
+    for n in names:
+        k = sum(n in res for res in results.values())
+        t = totals[n]
+        shares = " / ".join(f"{h / k:.0%}" for h in t[2:])
+        rows.append(
+            f"| all {k} | {n} | {int(t[0])} of {k * len(tasks)} | {int(t[1])} of "
+            f"{k * len(tasks)} | {shares} (mean) |"
+        )
+    return "\n".join(rows)
+
+
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["--table"]:
+        print(table([Path(a) for a in argv[1:]]))
+        return 0
     names = list(VARIANTS)
     if "--variants" in argv:
         i = argv.index("--variants")
