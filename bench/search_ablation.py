@@ -14,7 +14,8 @@ that meet each goal (`codesign.heldout`). Variants:
 - `no-triage`: no screening by held postures (`screen_share` 0): the first candidates are refined;
 - `no-candidates`: the pick is polished with the whole refinement budget;
 - `no-polish`: the candidates get the whole budget (`candidate_share` 1);
-- `ga-pick`: no refinement at all, the pick rule on the GA's front (half the rollouts unspent);
+- `ga-pick`: no refinement at all, the pick rule on the GA's front (the refinement's 40 %
+  of the budget unspent);
 - `rank-sum`: the default stages with the rank-sum pick rule.
 
 Prints one row per run and variant and writes RUN_DIR/ablation.json. With `--table` it
