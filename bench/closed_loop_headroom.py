@@ -21,6 +21,7 @@ know the world, and both show whether reacting pays at all and how far it can go
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import sys
 
@@ -53,9 +54,12 @@ def _batch(design: Design, task_name: str, worlds: list[int] | None, copies: int
 
 
 def _looped(design: Design, task: str, n_steps: int, periods_per_row: int) -> np.ndarray:
-    """Actions (n_steps,) that loop the sequence's rows, each held that many periods."""
-    pattern = design.sequence(task).pattern
-    return encode_valves(pattern[(np.arange(n_steps) // periods_per_row) % len(pattern)])
+    """Actions (n_steps,) that loop the sequence's rows for the whole episode, each held
+    that many periods."""
+    seq = dataclasses.replace(
+        design.sequence(task), seconds=n_steps * PERIOD_S, step_seconds=periods_per_row * PERIOD_S
+    )
+    return open_loop_actions(seq, n_steps, PERIOD_S)
 
 
 def _heading_deg(design: Design, obs: np.ndarray) -> np.ndarray:
@@ -104,7 +108,12 @@ def turn_probes(design: Design) -> dict[str, np.ndarray]:
     n = core.n_steps
     nominal = _batch(design, "turn_left", None)
     along = []
-    _play(nominal, lambda t, obs: along.append(_heading_deg(design, obs)[0]) or loop[t])
+
+    def record(t, obs):
+        along.append(_heading_deg(design, obs)[0])
+        return loop[t]
+
+    _play(nominal, record)
     stopped_at = _batch(design, "turn_left", None, copies=n)  # copy s stops at step s
     held = np.maximum(np.arange(n) - 1, 0)
     ends = _play(stopped_at, lambda t, obs: loop[np.minimum(t, held)])["heading_deg"]

@@ -108,7 +108,8 @@ def table(runs: list[Path]) -> str:
     """The ablation.json of each run as markdown: floors, nominal goals, held-out shares."""
     results = {run.name: read_json(run / "ablation.json") for run in runs}
     names = [n for n in VARIANTS if any(n in r for r in results.values())]
-    tasks = list(next(iter(next(iter(results.values())).values()))["objectives"])
+    first = next(iter(results.values()))
+    tasks = list(first[next(iter(first))]["objectives"])
     rows = [
         "| run | variant | floors | nominal goals | held-out met: " + ", ".join(tasks) + " |",
         "|---|---|---|---|---|",
