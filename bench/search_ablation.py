@@ -32,10 +32,18 @@ from pathlib import Path
 
 import numpy as np
 
-from codesign.ga import GA, pick
+from codesign.ga import GA
 from codesign.heldout import held_out
 from codesign.rollouts import Evaluator, replay
-from codesign.search import Counting, SearchConfig, Stops, design_files, pick_scales, refine_front
+from codesign.search import (
+    Counting,
+    SearchConfig,
+    Stops,
+    design_files,
+    hand_over,
+    pick_scales,
+    refine_front,
+)
 from codesign.tasks import get_task
 from sim.jsonio import atomic_write_json, read_json
 from sim.truss import load_truss
@@ -86,7 +94,7 @@ def ablate(run: Path, names: list[str]) -> dict:
             if cfg.refine_budget(ga.rollouts):
                 chosen, _ = refine_front(ga, counting, cfg, Stops(), lambda s: None)
             else:
-                chosen = pick(ga.archive.F, cfg.tasks, cfg.rule, *pick_scales(truss, cfg.tasks))
+                chosen = hand_over(ga, cfg)
             out[name] = {
                 **score_pick(truss, ga, chosen, cfg),
                 "rollouts": counting.count,

@@ -512,9 +512,10 @@ def pick(
     resolution: np.ndarray | None = None,
     enough: np.ndarray | None = None,
     floor: np.ndarray | None = None,
+    most_floors: bool = False,
 ) -> int:
     """Index of the design a rule chooses from a front of maximised objectives (N, K)."""
-    return int(pick_order(F, tasks, rule, resolution, enough, floor)[0])
+    return int(pick_order(F, tasks, rule, resolution, enough, floor, most_floors)[0])
 
 
 def pick_order(
@@ -524,6 +525,7 @@ def pick_order(
     resolution: np.ndarray | None = None,
     enough: np.ndarray | None = None,
     floor: np.ndarray | None = None,
+    most_floors: bool = False,
 ) -> np.ndarray:
     """Front members from most to least preferred by a rule, on maximised objectives (N, K).
 
@@ -537,9 +539,15 @@ def pick_order(
     differences too small to matter (a tenth of a degree of tilt) do not outrank real ones.
     With `floor` (K,), members at or above every task's floor come first (each group in the
     rule's order): a design that does all tasks beats one that excels at three and fails one.
+    With `most_floors` too, members come in groups by how many floors they reach, most first:
+    one that does three tasks also beats one that does a single task however well it ranks.
     """
     F_raw = np.asarray(F, dtype=np.float64)
-    meets = np.ones(len(F_raw), dtype=bool) if floor is None else (F_raw >= floor).all(axis=1)
+    reached = np.zeros(len(F_raw), dtype=np.int64)
+    if floor is not None:
+        reached = (F_raw >= floor).sum(axis=1)
+        if not most_floors:
+            reached = np.where(reached == F_raw.shape[1], 1, 0)
     F = as_picked(F_raw, resolution, enough)
     r = _ranks_desc(F)
     worst, total = r.max(axis=1), r.sum(axis=1)
@@ -554,4 +562,4 @@ def pick_order(
         order = np.lexsort((np.arange(len(F)), worst, -F[:, tasks.index(t)]))
     else:
         raise SettingError(f"unknown pick rule {rule!r} (use worst-rank, rank-sum or best:TASK)")
-    return np.concatenate([order[meets[order]], order[~meets[order]]])
+    return order[np.argsort(-reached[order], kind="stable")]

@@ -27,7 +27,9 @@ Refinement (`refine_front`), after the GA:
   (`refine.refine_sequences`), each an equal share of `candidate_share` of the rollouts;
 - the pick (`pick_rule` among the front after dropping what the refined designs dominate),
   then its polish with the rest: `polish_restarts` random sequences per task, then
-  `polish_starts` climbs per task with single and paired flips; then the pick again.
+  `polish_starts` climbs per task with single and paired flips;
+- the hand-over (`hand_over`): of the front members reaching the most task floors, the
+  rule's first.
 """
 
 from __future__ import annotations
@@ -356,7 +358,7 @@ def refine_front(
         )
     refined = {ga.archive.genes[order[n]].key() for n in holds}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what the refined beat
-    chosen = pick(ga.archive.F, tasks, cfg.rule, *scales)
+    chosen = pick(ga.archive.F, tasks, cfg.rule, *scales)  # the member to polish
     if ga.archive.genes[chosen].key() not in refined:
         echo("note: the pick is a front member that was not refined")
     if ev.count < total and not stops.timed_out():
@@ -373,9 +375,17 @@ def refine_front(
             mirror_pairs=ga.truss.mirror_pairs,
         )
         ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)
-        chosen = pick(ga.archive.F, tasks, cfg.rule, *scales)
     records.append({"refinement_rollouts": ev.count - start})
-    return chosen, records
+    return hand_over(ga, cfg), records
+
+
+def hand_over(ga: GA, cfg: SearchConfig) -> int:
+    """Index of the front member the search hands over: of those reaching the most task
+    floors, the pick rule's first. The refinement's candidates and the member it polishes
+    follow the rule with every floor first (`pick_order`): there the order says where
+    rollouts go; here the count says how many tasks the design does."""
+    tasks = ga.spec.tasks
+    return pick(ga.archive.F, tasks, cfg.rule, *pick_scales(ga.truss, tasks), most_floors=True)
 
 
 def history_lines(path: Path, upto: int) -> list[str]:
@@ -479,11 +489,7 @@ def write_results(
     measures per task."""
     tasks = ga.spec.tasks
     front = ga.archive
-    i = (
-        pick(front.F, tasks, cfg.rule, *pick_scales(ga.truss, tasks))
-        if chosen_index is None
-        else chosen_index
-    )
+    i = hand_over(ga, cfg) if chosen_index is None else chosen_index
     chosen = front.genes[i]
     cmap, seqs = design_files(truss, chosen, tasks, cfg.eval_config(ga.seed).worlds)
     save_channels(out / "channels.json", truss, cmap)

@@ -53,6 +53,29 @@ def test_pick_rules() -> None:
     assert pick_order(J, tasks, floor=floor).tolist()[:1] == [1]
     assert set(pick_order(J, tasks, floor=floor).tolist()) == {0, 1, 2, 3}
     assert pick(J, tasks, floor=np.array([5.0, 5.0])) == 0  # nobody reaches: the rule alone
+    # With no member at every floor, `most_floors` puts more floors first: a design 0.17 deg
+    # short of enough tilt ranks last on tilt, yet reaches three floors where the rule's
+    # first reaches one. (A front of the table: forward m, turn deg, lower m, tilt deg.)
+    K = np.array(
+        [
+            [-1.57, -72.7, -0.5, -0.40],
+            [0.0, -78.2, -0.5, -2.49],
+            [0.22, -39.6, 0.12, -12.2],
+            [-2.5, -72.3, -0.5, -0.20],
+            [-0.002, -78.4, 0.03, -0.11],
+            [0.39, -3.6, 0.05, -2.67],
+            [0.05, -720.0, -0.01, -0.57],
+        ]
+    )
+    tasks4, floor4 = ("f", "t", "l", "p"), np.array([0.2, -10.0, 0.104, -5.0])
+    scales = {
+        "resolution": np.array([0.01, 1.0, 0.01, 1.0]),
+        "enough": np.array([np.inf, -5.0, np.inf, -2.5]),
+        "floor": floor4,
+    }
+    assert pick(K, tasks4, **scales) == 4
+    assert pick_order(K, tasks4, **scales, most_floors=True).tolist()[:2] == [5, 2]
+    assert pick(J, tasks, floor=floor, most_floors=True) == 1  # every floor is the most
     with pytest.raises(ValueError, match="unknown pick rule"):
         pick(F, tasks, "vibes")
     with pytest.raises(ValueError, match="not one of"):

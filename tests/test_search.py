@@ -9,11 +9,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codesign.ga import GA, GAConfig, Pool
+from codesign.ga import GA, GAConfig, Pool, pick
 from codesign.gene import Gene, GeneSpec, random_gene
 from codesign.half_graph import half_graph
 from codesign.rollouts import EvalConfig, Evaluator, evaluate_batch
-from codesign.search import Counting, SearchConfig, Stops, refine_front, run_search
+from codesign.search import (
+    Counting,
+    SearchConfig,
+    Stops,
+    hand_over,
+    pick_scales,
+    refine_front,
+    run_search,
+)
 from codesign.tasks import TASKS, get_task, register_task, turn_task
 from codesign.worlds import NOMINAL, draw_worlds
 from sim.truss import load_truss
@@ -49,6 +57,19 @@ def _refine(ga: GA, fake, candidates: int):
     ga.rollouts = 10**9
     cfg = SearchConfig(tasks=ga.spec.tasks, refine_rounds=3, refine_candidates=candidates)
     return refine_front(ga, Counting(fake, len(ga.spec.tasks)), cfg, Stops(), lambda s: None)
+
+
+def test_the_hand_over_is_the_member_doing_the_most_tasks() -> None:
+    """With no member at every floor, the rule's first would be a design just short of both
+    floors; the search hands over the one that does a task."""
+    spec = GeneSpec(tasks=("forward", "lower"), n_steps=2)
+    ga = GA(SMALL, spec, GAConfig(), 0, lambda *a: None)
+    f0, l0 = (get_task(t).floor_for(SMALL) for t in spec.tasks)
+    F = np.array([[f0 - 0.05, l0 - 0.05], [f0 + 0.5, -1.0], [-1.0, l0 - 0.1]])
+    ga.archive = Pool(_distinct_layouts(ga, 3), F)
+    cfg = SearchConfig(tasks=spec.tasks)
+    assert pick(F, spec.tasks, cfg.rule, *pick_scales(SMALL, spec.tasks)) == 0
+    assert hand_over(ga, cfg) == 1
 
 
 def test_only_candidates_that_hold_the_postures_are_refined_further() -> None:
