@@ -135,7 +135,8 @@ def _stopped_by(lost: ClusterLost, generation: int, out: Path) -> ClusterLost:
     "rule",
     default=D.rule,
     show_default=True,
-    help="Rule choosing the design from the front: worst-rank, rank-sum, best:TASK.",
+    help="Rule ordering the front: worst-rank, rank-sum, best:TASK (the design handed "
+    "over is its first among the members reaching the most task floors).",
 )
 @click.option(
     "--max-minutes",
