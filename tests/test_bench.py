@@ -5,9 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bench.ga_vs_random import compare
+from bench.held_postures import held_objectives
+from codesign.gene import Gene
+from codesign.refine import constant_patterns
 
 
 def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) -> None:
@@ -42,3 +46,17 @@ def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) ->
     (rnd / "history.jsonl").write_text(json.dumps(lines[0]) + "\n")
     with pytest.raises(SystemExit, match="fewer than 150 random rollouts"):
         compare(ga_dir, rnd)
+
+
+def test_held_objectives_are_per_layout_and_per_held_state() -> None:
+    """Row i, column j: layout i holding valve state j (`constant_patterns` order)."""
+    S, C = 3, 2
+    layouts = [Gene(np.full(4, i), np.zeros((1, S, C), dtype=bool)) for i in range(3)]
+
+    def fake(genes, seed, tasks):  # layout number * 10 + the held state's bits as a number
+        return np.array([[g.half[0] * 10 + g.sequences[0, 0] @ [1, 2]] for g in genes], float)
+
+    f = held_objectives(fake, layouts, "lower", 0)
+    assert f.shape == (3, 2**C)
+    states = constant_patterns(S, C)[:, 0] @ [1, 2]
+    assert (f == np.arange(3)[:, None] * 10 + states[None, :]).all()
