@@ -9,7 +9,8 @@ valve states on every posture task (`Task.pose`: lower, tilt), in the nominal wo
 over the search's worlds (`SearchConfig` defaults drawn from the seed: the objective is the
 worst). Prints per task the share of layouts whose best held state reaches the task's floor
 (nominal and robust) and with how many held states on average, the share reaching every
-posture floor at once, and the quantiles of the best held objective. The triage (`refine.screen_held`) asks the same of the GA's front.
+posture floor at once, and the quantiles of the best held objective. The triage
+(`refine.screen_held`) asks the same of the GA's front.
 """
 
 from __future__ import annotations
@@ -48,7 +49,6 @@ def main(argv: list[str] | None = None) -> None:
     poses = [t for t in cfg.tasks if get_task(t).pose]
     ga = GA(truss, cfg.gene_spec(), cfg.ga_config(), a.seed, lambda *x: None)
     genes = ga.random_genes(a.layouts)
-    reach = {}
     t0 = time.perf_counter()
     for label, ec in (
         ("nominal", EvalConfig(cfg.tasks)),
@@ -71,7 +71,6 @@ def main(argv: list[str] | None = None) -> None:
                     f"{q[1]:+.3f}, max {q[2]:+.3f}",
                     flush=True,
                 )
-            reach[label] = every
             print(f"{label:18s} every posture floor: {np.mean(every):5.1%}", flush=True)
     print(f"({time.perf_counter() - t0:.0f} s)")
 

@@ -543,11 +543,11 @@ def pick_order(
     one that does three tasks also beats one that does a single task however well it ranks.
     """
     F_raw = np.asarray(F, dtype=np.float64)
-    reached = np.zeros(len(F_raw), dtype=np.int64)
+    reached = np.zeros(len(F_raw), dtype=np.int64)  # the group key, most first
     if floor is not None:
         reached = (F_raw >= floor).sum(axis=1)
-        if not most_floors:
-            reached = np.where(reached == F_raw.shape[1], 1, 0)
+        if not most_floors:  # two groups: every floor, then the rest
+            reached = (reached == F_raw.shape[1]).astype(np.int64)
     F = as_picked(F_raw, resolution, enough)
     r = _ranks_desc(F)
     worst, total = r.max(axis=1), r.sum(axis=1)
