@@ -26,6 +26,11 @@ random sequences for their other tasks, with random genes filling the population
 objectives nearly every design is non-dominated, so NSGA-II's pressure on any one objective
 is weak, and a channel layout that can do a rare motion (lowering the table level by a fifth)
 was never found in 60 generations, while 20 generations on that task alone found one.
+A posture task's first specialist generation (`posture_screen` L > 0) starts with held valve
+states: random layouts are tried with every one of the 2^C states held throughout, one layout
+after the other, until one reaches the task's floor or L layouts are tried; the rest of the N
+random genes follow. A layout that can hold a posture usually can at only one or two of its
+states, so random sequences seldom show it (docs/experiments.md, 2026-12-24).
 `random_search=True` replaces every generation's offspring by fresh random genes (N per
 generation), for baselines: same bookkeeping, no evolution.
 
@@ -63,6 +68,7 @@ class GAConfig:
     random_search: bool = False
     specialist_generations: int = 0  # single-task generations per task first (see module doc)
     reuse: bool = True  # reuse simulated (channels, task, sequence) objectives, see `GA`
+    posture_screen: int = 16  # layouts tried with every held state first (`_held_start`)
 
 
 @dataclass
@@ -311,7 +317,7 @@ class GA:
         N, S, K = self.cfg.population, self.cfg.specialist_generations, len(self.spec.tasks)
         k, g = self.spec_task, self.spec_gen
         if g == 0:
-            new = self._evaluate(self.random_genes(N, only=k), only=k)
+            new = self._held_start(self.random_genes(N, only=k), k)
             pool = new
         else:
             new = self._evaluate(self._offspring(N - self.n_keep, only=k), only=k)
@@ -325,6 +331,27 @@ class GA:
             self.elites = self.elites + best
             self.spec_task, self.spec_gen = k + 1, 0
         return pool
+
+    def _held_start(self, genes: list[Gene], k: int) -> Pool:
+        """The first specialist generation of task k. For a posture task, layouts are tried
+        with every held valve state, one layout after the other, until one reaches the task's
+        floor or `posture_screen` layouts are tried; the rest keep their random sequences."""
+        from codesign.refine import constant_patterns
+        from codesign.tasks import TASKS
+
+        task = TASKS.get(self.spec.tasks[k])
+        if task is None or not task.pose or self.cfg.posture_screen <= 0:
+            return self._evaluate(genes, only=k)
+        floor = task.floor_for(self.truss)
+        held = constant_patterns(*genes[0].sequences.shape[1:])
+        pool, n = Pool(F=np.zeros((0, len(self.spec.tasks)))), 0
+        for g in genes[: self.cfg.posture_screen]:
+            tried = self._evaluate([Gene(g.half, h[None], g.contraction) for h in held], only=k)
+            pool, n = pool + tried, n + 1
+            if tried.F[:, k].max() >= floor:
+                break
+        rest = genes[n:]  # empty when every layout of a small population was tried
+        return pool + self._evaluate(rest, only=k) if rest else pool
 
     def _specialist_seeds(self) -> list[Gene]:
         """The specialists in the elite pool as whole genes: each keeps the channels and the
@@ -543,11 +570,11 @@ def pick_order(
     one that does three tasks also beats one that does a single task however well it ranks.
     """
     F_raw = np.asarray(F, dtype=np.float64)
-    reached = np.zeros(len(F_raw), dtype=np.int64)  # the group key, most first
+    reached = np.zeros(len(F_raw), dtype=np.int64)
     if floor is not None:
         reached = (F_raw >= floor).sum(axis=1)
-        if not most_floors:  # two groups: every floor, then the rest
-            reached = (reached == F_raw.shape[1]).astype(np.int64)
+        if not most_floors:
+            reached = np.where(reached == F_raw.shape[1], 1, 0)
     F = as_picked(F_raw, resolution, enough)
     r = _ranks_desc(F)
     worst, total = r.max(axis=1), r.sum(axis=1)

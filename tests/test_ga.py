@@ -251,6 +251,66 @@ def test_specialist_phase_runs_each_task_alone_then_seeds_the_first_loop() -> No
     assert ga.specialist_total == 6
 
 
+def _layout_can_hold(g) -> bool:
+    """A third of the layouts, fixed by the channels alone."""
+    return int(np.random.default_rng(list(g.half.astype(np.uint8))).integers(3)) == 0
+
+
+def _tilt_held_all_on(genes, seed, tasks) -> np.ndarray:
+    """forward: random; _ga_tilt: 0 deg error (its floor is -5) only for a layout that can hold
+    and a sequence holding every valve open, -30 otherwise."""
+    out = np.zeros((len(genes), len(tasks)))
+    for i, g in enumerate(genes):
+        for j, t in enumerate(tasks):
+            seq = g.sequences[0]
+            if t == "_ga_tilt":
+                out[i, j] = 0.0 if _layout_can_hold(g) and seq.all() else -30.0
+            else:
+                out[i, j] = _fake_objectives([g], None, ("x",))[0, 0]
+    return out
+
+
+@pytest.mark.parametrize("screen", [16, 2, 0])
+def test_posture_specialists_start_by_trying_every_held_state(screen: int) -> None:
+    """The first generation of a posture task's specialists tries layouts with each of the
+    2^C held states, one layout per batch, until one reaches the floor or `posture_screen`
+    layouts are tried; the other random genes follow in one batch. A walking task's first
+    generation is random genes only."""
+    calls = []
+
+    def evaluate(genes, seed, tasks):
+        calls.append((tasks, genes))
+        return _tilt_held_all_on(genes, seed, tasks)
+
+    spec = GeneSpec(tasks=("_ga_forward", "_ga_tilt"), n_steps=2)
+    cfg = GAConfig(population=20, generations=2, specialist_generations=1, posture_screen=screen)
+    ga = GA(SMALL, spec, cfg, 3, evaluate)
+    ga.step()
+    assert [(t, len(g)) for t, g in calls] == [(("_ga_forward",), 20)]
+    ga.step()
+    tilt = [g for t, g in calls[1:]]
+    screened, rest = tilt[:-1], tilt[-1]
+    n_held = 2**SMALL.n_channels
+    for genes in screened:
+        assert len(genes) == n_held and all(np.array_equal(g.half, genes[0].half) for g in genes)
+        held = {g.sequences[0][0].tobytes() for g in genes}
+        assert len(held) == n_held and all(
+            (g.sequences[0] == g.sequences[0][0]).all() for g in genes
+        )
+    can_hold = [_layout_can_hold(genes[0]) for genes in screened]
+    assert not any(can_hold[:-1])  # it goes on only while no layout reached the floor
+    assert len(screened) <= screen
+    if screened and not can_hold[-1]:
+        assert len(screened) == screen
+    assert len(rest) == 20 - len(screened)
+    assert ga.rollouts == 20 + len(screened) * n_held + len(rest)
+    everything = [g for genes in tilt for g in genes]
+    assert ga.best_ever[1] == _tilt_held_all_on(everything, None, ("_ga_tilt",)).max()
+    # This seed's screen of 16 finds a layout that holds on its third try; two tries
+    # with held states are not enough.
+    assert [len(screened), any(can_hold)] == {16: [3, True], 2: [2, False], 0: [0, False]}[screen]
+
+
 def test_specialist_phase_is_off_for_one_task_and_random_search() -> None:
     one = GA(
         SMALL,
