@@ -5,9 +5,11 @@
 - The vented step between gaits: the forward sequence looped for 8 cycles from the standing
   pose, as the GA plays it and with every valve vented for one step between cycles, in
   `evaluate`'s 50 worlds: the steady walk (cycles 2-8) in m/min, mean and slowest world.
-- The forward cone: the expert with cones of 40 to 70 degrees over N goto episodes
-  (evaluate's family of worlds, goals uniform within 2 m) of seed S, which is neither the
-  held-out seed nor the validation seed: success and mean time to reach.
+- The gait choice: the expert (the gait whose measured cycle leaves the goal the least time
+  away) against a fixed cone (forward while the goal is within 40 to 70 degrees of straight
+  ahead, else the turn towards it), over N goto episodes (evaluate's family of worlds, goals
+  uniform within 2 m) of seed S, which is neither the held-out seed nor the validation seed:
+  success and mean time to reach.
 
 float32 physics, 3 s control periods (the sequences' step), as training plays them.
 """
@@ -30,6 +32,19 @@ from sim.observation import travel
 
 CYCLES = 8
 CONES_DEG = (40.0, 50.0, 60.0, 70.0)
+
+
+class ConeExpert(GotoExpert):
+    """The expert with the fixed-cone choice instead of its own (the comparison)."""
+
+    def __init__(self, truss, gaits, cone_deg: float) -> None:
+        super().__init__(truss, gaits)
+        self.cos_cone = np.cos(np.radians(cone_deg))
+
+    def choose(self, goal_body: np.ndarray) -> np.ndarray:
+        g = np.asarray(goal_body, dtype=np.float64)
+        ahead = g[:, 0] >= self.cos_cone * np.hypot(g[:, 0], g[:, 1])
+        return np.where(ahead, 0, np.where(g[:, 1] >= 0, 1, 2))
 
 
 def forward_walk(design, vent: bool) -> np.ndarray:
@@ -91,11 +106,14 @@ def main() -> None:
         control_period_s=gaits.step_seconds, episode_seconds=task.seconds, dtype="float32"
     )
     eps = goal_episodes(args.goals, args.seed, EVALUATION_RANGES)
-    for cone in CONES_DEG:
-        res = play_goto(design, task, cfg, eps, GotoExpert(design.truss, gaits, cone))
+    experts = [("the expert's choice", GotoExpert(design.truss, gaits))] + [
+        (f"cone {cone:g} deg", ConeExpert(design.truss, gaits, cone)) for cone in CONES_DEG
+    ]
+    for name, expert in experts:
+        res = play_goto(design, task, cfg, eps, expert)
         ok = res.success
         print(
-            f"cone {cone:g} deg: success {ok.mean():.1%} of {len(eps)} goals (seed {args.seed}), "
+            f"{name}: success {ok.mean():.1%} of {len(eps)} goals (seed {args.seed}), "
             f"mean time {res.time_s[ok].mean():.0f} s, falls {int(res.fallen.sum())}"
         )
 

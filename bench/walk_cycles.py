@@ -11,6 +11,7 @@ every cycle; a lunge advances in the first and then creeps.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import numpy as np
 
@@ -24,7 +25,7 @@ def cycle_travel(folder: str, seconds: float) -> tuple[float, list[tuple[float, 
     """The cycle (s) and (time, forward m) at every cycle end of the looped forward sequence."""
     design = load_design(folder)
     task = get_task("forward")
-    seq = design.sequence("forward")
+    seq = replace(design.sequence("forward"), seconds=seconds)  # looped for all `seconds`
     cfg = env_config(design, task, False, episode_seconds=seconds)
     core = TrussBatch(
         design.truss, design.channel_map.channels, task, cfg, 1, design.channel_map.contraction

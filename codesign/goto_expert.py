@@ -11,12 +11,19 @@ distils it into the policy (`codesign.goto_training`).
   vented pose, as the GA evolved each sequence from the vented standing pose. On the table
   the forward sequence looped without it walks 0.92 m/min in its later cycles (0.29 in the
   slowest of evaluate's worlds), with it 1.27 m/min (0.85) (`python -m bench.goto_expert`).
-- Choice. At each vented step the expert picks the next gait by the goal's bearing in the
-  body frame: forward when it is within `FORWARD_CONE_DEG` of straight ahead, else the turn
-  towards it. The cone is wide because a turn cycle turns about 40 degrees and moves the
-  body centre too, so near the goal a narrow cone turns back and forth: on 128 goals of
-  `bench.goto_expert`'s seed, 40 degrees reaches 97.7 % (mean 93 s), 50 98.4 % (100 s), 60
-  and 70 all of them (111 s, 124 s); 60 is the narrowest that missed none.
+- Choice. At each vented step the expert plans `LOOKAHEAD` gait cycles ahead and starts the
+  plan that reaches the goal soonest. Each gait's cycle (its rows and the vented step) is
+  measured once from the standing pose in the nominal world (`Gaits.moves`: the body
+  centre's move and the turn it makes); a plan moves the goal by its cycles as the
+  observation would see it, counts the goal reached part-way through a cycle whose move
+  (taken as a straight line) passes within reach, and adds, after its last cycle, the turn
+  to face the goal at the turns' rate and the walk to within reach at forward's pace. No
+  constant is tuned to one design: it serves a turn that swings the body centre towards the
+  turn or away from it, and any turn per cycle. A fixed cone (forward while the goal is
+  within 60 degrees of straight ahead, else the turn towards it) reached 97 % of the goals
+  on one table design and 12 % on the next, where the left turn moves the centre 0.25 m to
+  the right per cycle, more than a forward cycle advances (`python -m bench.goto_expert`,
+  docs/experiments.md).
 - What it reads. The expert's action is a function of the observation alone: the goal field
   and the valve state, which says where in its cycle the truss is, because the rows of each
   gait are different valve states and none is the vented one (`goto_gaits` refuses a design
@@ -31,28 +38,66 @@ distils it into the policy (`codesign.goto_training`).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from codesign.design_folder import Design
+from sim.engine import Simulator, settled_start
 from sim.errors import SettingError
+from sim.goals import REACHED_M
 from sim.mirror import mirror_valves
-from sim.observation import encode_valves, observation_layout
+from sim.observation import build_observation, encode_valves, observation_layout, travel
 from sim.truss import Truss
 
-FORWARD_CONE_DEG = 60.0  # forward while the goal's bearing is within this of straight ahead
+LOOKAHEAD = 5  # gait cycles the expert plans ahead
 GAITS = ("forward", "turn_left", "turn_right")  # turn_right: turn_left mirrored
 
 
 @dataclass(frozen=True)
 class Gaits:
     """The expert's gaits: `rows[g]` (R_g, C) bool valve rows of gait `GAITS[g]`, each held
-    for one control step of `step_seconds`."""
+    for one control step of `step_seconds`; `moves[g]` = (forward m, left m, turn deg) of one
+    cycle of gait g (its rows, then the vented step) from the standing pose, in its start
+    frame, nominal world, float32 as training plays it."""
 
     rows: tuple[np.ndarray, ...]
     step_seconds: float
+    moves: np.ndarray
+
+    def cycle_seconds(self) -> np.ndarray:
+        """Seconds (3,) of one cycle of each gait, the vented step included."""
+        return np.array([(len(r) + 1) * self.step_seconds for r in self.rows])
+
+
+def cycle_moves(
+    truss: Truss, design: Design, rows: tuple[np.ndarray, ...], step: float
+) -> np.ndarray:
+    """(forward m, left m, turn deg) (3, 3) of one cycle of each gait from the standing pose."""
+    layout = {f["name"]: f for f in observation_layout(truss)["fields"]}
+    h = int(layout["heading"]["offset"])
+    out = np.zeros((len(rows), 3))
+    start = settled_start(truss)[None]
+    vented = np.zeros((1, truss.n_channels), dtype=bool)
+    for g, pattern in enumerate(rows):
+        sim = Simulator(
+            truss,
+            design.channel_map.channels[None],
+            contraction=design.channel_map.contraction,
+            dtype=np.float32,
+        )
+        sim.reset(start)
+        for row in [*pattern, vented[0]]:
+            sim.set_valves(row[None])
+            sim.run(step)
+        obs = build_observation(
+            truss, sim.positions, sim.velocities, vented, np.zeros(1), start_positions=start
+        )
+        out[g, :2] = travel(truss, sim.positions, start)[0]
+        out[g, 2] = math.degrees(math.atan2(obs[0, h + 1], obs[0, h]))
+    return out
 
 
 def goto_gaits(design: Design) -> Gaits:
@@ -89,7 +134,18 @@ def goto_gaits(design: Design) -> Gaits:
                     "vented"
                 )
             seen[code] = name
-    return Gaits(rows, fwd.step_seconds)
+    moves = cycle_moves(truss, design, rows, fwd.step_seconds)
+    if moves[0, 0] <= 0.0:
+        raise SettingError(
+            f"{where}: a cycle of the forward sequence moves the truss {moves[0, 0]:+.3f} m "
+            "forward; goto needs a forward gait that advances"
+        )
+    if min(moves[1, 2], -moves[2, 2]) <= 0.0:
+        raise SettingError(
+            f"{where}: a cycle of turn_left turns {moves[1, 2]:+.1f} deg (mirrored "
+            f"{moves[2, 2]:+.1f}); goto needs a left turn that turns left"
+        )
+    return Gaits(rows, fwd.step_seconds, moves)
 
 
 def expert_period(gaits: Gaits, period: float | None) -> float:
@@ -108,12 +164,15 @@ class GotoExpert:
     """The expert as a controller: observations (B, D) of `truss-obs/2` with the goal field
     -> actions (B,) (module docstring)."""
 
-    def __init__(self, truss: Truss, gaits: Gaits, cone_deg: float = FORWARD_CONE_DEG) -> None:
+    def __init__(self, truss: Truss, gaits: Gaits) -> None:
         fields = {f["name"]: f for f in observation_layout(truss, goal=True)["fields"]}
         self.valves_at = int(fields["valves"]["offset"])
         self.goal_at = int(fields["goal"]["offset"])
         self.n_channels = truss.n_channels
-        self.cos_cone = math.cos(math.radians(cone_deg))
+        seconds = gaits.cycle_seconds()
+        self.moves, self.seconds = gaits.moves, seconds
+        self.pace = gaits.moves[0, 0] / seconds[0]  # m/s forward
+        self.turn_rate = 0.5 * (gaits.moves[1, 2] - gaits.moves[2, 2]) / seconds[1:].mean()  # deg/s
         self.first = np.array([encode_valves(r[:1])[0] for r in gaits.rows], dtype=np.int64)
         # next action by gait and current valve state: the gait's next row, venting after its
         # last row; `holds` says which gaits hold a state. `fallback`: the first gait's next
@@ -134,13 +193,49 @@ class GotoExpert:
         fallback[0] = -1
         self.fallback = fallback
 
-    def choose(self, goal_body: np.ndarray) -> np.ndarray:
-        """Gait index (B,) for goals (B, 2) in the body frame: forward inside the cone, else
-        the turn towards the goal (left for a goal dead behind)."""
+    def time_left(self, goal_body: np.ndarray) -> np.ndarray:
+        """Estimated seconds (B,) to reach goals (B, 2) in the body frame: the turn to face
+        the goal at the turns' rate, then the walk to within reach at forward's pace."""
         g = np.asarray(goal_body, dtype=np.float64)
-        dist = np.hypot(g[:, 0], g[:, 1])
-        ahead = g[:, 0] >= self.cos_cone * dist
-        return np.where(ahead, 0, np.where(g[:, 1] >= 0, 1, 2))
+        bearing = np.degrees(np.abs(np.arctan2(g[:, 1], g[:, 0])))
+        walk = np.maximum(np.hypot(g[:, 0], g[:, 1]) - REACHED_M, 0.0)
+        return bearing / self.turn_rate + walk / self.pace
+
+    def after(self, goal_body: np.ndarray, g: int) -> tuple[np.ndarray, np.ndarray]:
+        """Goals (B, 2) seen from the body after a cycle of gait g, and the fraction (B,) of
+        the cycle at which the centre passes within reach of the goal (inf: it does not; the
+        move taken as a straight line)."""
+        dx, dy, turn = self.moves[g]
+        c, s = math.cos(math.radians(turn)), math.sin(math.radians(turn))
+        x, y = goal_body[:, 0] - dx, goal_body[:, 1] - dy
+        moved = np.stack([c * x + s * y, -s * x + c * y], axis=1)  # R(-turn) (goal - move)
+        along = (goal_body[:, 0] * dx + goal_body[:, 1] * dy) / max(dx * dx + dy * dy, 1e-12)
+        along = np.clip(along, 0.0, 1.0)
+        miss = np.hypot(goal_body[:, 0] - along * dx, goal_body[:, 1] - along * dy)
+        return moved, np.where(miss <= REACHED_M, along, np.inf)
+
+    def plan_seconds(self, goal_body: np.ndarray, first: int) -> np.ndarray:
+        """Seconds (B,) to reach goals (B, 2) starting with gait `first`, then the best
+        `LOOKAHEAD - 1` gaits, then `time_left`."""
+        goal = np.asarray(goal_body, dtype=np.float64)
+        best = np.full(len(goal), np.inf)
+        for rest in itertools.product(range(len(self.moves)), repeat=LOOKAHEAD - 1):
+            g, spent, done = goal, np.zeros(len(goal)), np.full(len(goal), np.inf)
+            for k in (first, *rest):
+                g, part = self.after(g, k)
+                done = np.where(
+                    np.isinf(done) & np.isfinite(part), spent + part * self.seconds[k], done
+                )
+                spent = spent + self.seconds[k]
+            best = np.minimum(best, np.where(np.isfinite(done), done, spent + self.time_left(g)))
+        return best
+
+    def choose(self, goal_body: np.ndarray) -> np.ndarray:
+        """Gait index (B,) for goals (B, 2) in the body frame: the first gait of the plan of
+        `LOOKAHEAD` cycles, each as measured from the standing pose, that reaches the goal
+        soonest (ties: the first gait)."""
+        cost = [self.plan_seconds(goal_body, g) for g in range(len(self.moves))]
+        return np.argmin(np.stack(cost, axis=1), axis=1)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         o = np.asarray(obs)

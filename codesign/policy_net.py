@@ -11,8 +11,9 @@ observation's episode progress (a feature the normaliser passes through raw):
 
 A goal-conditioned agent (``goal``, a ``GoalFeatures``) also gives its actor the goal's
 direction and distance, computed from the observation's goal field (passed through the
-normaliser raw), so a rule such as "forward while the goal is within 60 degrees of ahead" is
-one threshold on one input instead of a cone the network must carve out of two coordinates.
+normaliser raw): the expert's choice of gait depends mostly on the goal's bearing and
+distance, which are then inputs instead of shapes the network must carve out of two
+coordinates.
 
 The modules keep their state in ``state_dict`` and rebuild from JSON-able specs
 (``agent_specs`` / ``agent_from_specs``), so a policy file restores the agent's shape before

@@ -60,3 +60,13 @@ def test_held_objectives_are_per_layout_and_per_held_state() -> None:
     assert f.shape == (3, 2**C)
     states = constant_patterns(S, C)[:, 0] @ [1, 2]
     assert (f == np.arange(3)[:, None] * 10 + states[None, :]).all()
+
+
+def test_walk_cycles_loops_the_gait_past_the_sequences_seconds() -> None:
+    """The committed forward sequence (24 s) looped for 48 s keeps walking in every cycle."""
+    from bench.walk_cycles import cycle_travel
+
+    cycle, rows = cycle_travel("examples/table_design", 48.0)
+    assert [round(t) for t, _ in rows] == [round(cycle * c) for c in (1, 2, 3, 4)]
+    steps = np.diff([0.0] + [x for _, x in rows])
+    assert (steps > 0.5 * steps[0]).all()  # a walk, not a lunge that then stands

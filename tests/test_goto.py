@@ -3,6 +3,7 @@ expert, the policy file and the train/evaluate/export commands on a short budget
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 from pathlib import Path
@@ -295,3 +296,24 @@ def test_the_committed_goto_policy_takes_a_goal_and_reaches_near_ones() -> None:
     eps = [GoalEpisode(NOMINAL, (0.5, 0.3)), GoalEpisode(NOMINAL, (-0.3, -0.5))]
     res = play_goto(DESIGN, GOTO, CFG, eps, lambda obs: policy.run(obs)["action"], slots=2)
     assert res.success.all(), res.goal_distance_m
+
+
+def test_the_expert_plans_from_the_measured_cycles_of_any_design() -> None:
+    """The choice comes from each gait's measured cycle, not from a cone: with the committed
+    design's rows but the cycles of a design whose left turn carries the centre 0.25 m to
+    the right, a goal to the right is served by the right turn, and a goal the forward cycle
+    passes within reach of is walked to."""
+    gaits = goto_gaits(DESIGN)
+    assert gaits.moves[0, 0] > 0.3 and gaits.moves[1, 2] > 20.0 and gaits.moves[1, 1] > 0.2
+    other = dataclasses.replace(
+        gaits,
+        moves=np.array([[0.211, 0.0, 0.0], [0.076, -0.249, 42.95], [0.076, 0.249, -42.95]]),
+    )
+    ex = GotoExpert(DESIGN.truss, other)
+    assert ex.choose(np.array([(0.0, -1.0), (0.0, 1.0), (0.2, 0.1), (1.0, 0.0)])).tolist() == [
+        2,
+        1,
+        0,
+        0,
+    ]
+    assert ex.plan_seconds(np.array([(0.2, 0.1)]), 0)[0] < ex.seconds[0]  # reached part-way
