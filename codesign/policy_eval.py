@@ -116,6 +116,12 @@ def format_table(task: Task, results: dict[str, dict[str, np.ndarray]], episodes
             else:
                 cells.append(f"{v.mean():.4g} +- {v.std():.3g}")
         lines.append(f"{key + ' (' + unit + ')':<26}" + "".join(f"{x:>22}" for x in cells))
+    met = [task.met(results[c]) for c in cols]
+    shares = [
+        ("met" if m[0] else "missed") if "nominal" in c else f"{m.mean():.0%}"
+        for c, m in zip(cols, met, strict=True)
+    ]
+    lines.append(f"{'goal met':<26}" + "".join(f"{x:>22}" for x in shares))
     fallen = [int(np.asarray(results[c]["fallen"]).sum()) for c in cols]
     lines.append(f"{'fallen (count)':<26}" + "".join(f"{x:>22}" for x in fallen))
     return "\n".join(lines)

@@ -277,6 +277,10 @@ def test_trained_policy_exports_and_matches_torch_without_torch(tmp_path: Path) 
     assert table.exit_code == 0, table.output
     for cell in ("open-loop nominal", "policy perturbed", "objective (m)", "drop_m (m)", "+-"):
         assert cell in table.output
+    met = next(line for line in table.output.splitlines() if line.startswith("goal met"))
+    cells = met.split()[2:]  # nominal: met or missed; perturbed: the share of the 6 worlds
+    assert cells[0] in ("met", "missed") and cells[1] in ("met", "missed")
+    assert all(c in {f"{k / 6:.0%}" for k in range(7)} for c in cells[2:]), met
     onnx_path = tmp_path / "lower.onnx"
     res = runner.invoke(
         cli,
