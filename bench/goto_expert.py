@@ -5,8 +5,8 @@
 - The vented step between gaits: the forward sequence looped for 8 cycles from the standing
   pose, as the GA plays it and with every valve vented for one step between cycles, in
   `evaluate`'s 50 worlds: the steady walk (cycles 2-8) in m/min, mean and slowest world.
-- The gait choice: the expert (the gait whose measured cycle leaves the goal the least time
-  away) against a fixed cone (forward while the goal is within 40 to 70 degrees of straight
+- The gait choice: the expert (planning `LOOKAHEAD` measured gait cycles ahead) against a
+  fixed cone (forward while the goal is within 40 to 70 degrees of straight
   ahead, else the turn towards it), over N goto episodes (evaluate's family of worlds, goals
   uniform within 2 m) of seed S, which is neither the held-out seed nor the validation seed:
   success and mean time to reach.

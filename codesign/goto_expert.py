@@ -8,9 +8,9 @@ distils it into the policy (`codesign.goto_training`).
   left turn, so it turns right at the same rate (tests/test_goto.py measures it).
 - Cycle. A gait is played once through, one sequence row per control step, then every valve
   is vented for one step before the next gait starts: every gait then starts from about the
-  vented pose, as the GA evolved each sequence from the vented standing pose. On the table
-  the forward sequence looped without it walks 0.92 m/min in its later cycles (0.29 in the
-  slowest of evaluate's worlds), with it 1.27 m/min (0.85) (`python -m bench.goto_expert`).
+  vented pose, as the GA evolved each sequence from the vented standing pose, and the
+  vented state marks the end of a gait. The pause costs pace (`python -m bench.goto_expert`
+  measures the forward walk with and without it).
 - Choice. At each vented step the expert plans `LOOKAHEAD` gait cycles ahead and starts the
   plan that reaches the goal soonest. Each gait's cycle (its rows and the vented step) is
   measured once from the standing pose in the nominal world (`Gaits.moves`: the body
@@ -19,11 +19,8 @@ distils it into the policy (`codesign.goto_training`).
   (taken as a straight line) passes within reach, and adds, after its last cycle, the turn
   to face the goal at the turns' rate and the walk to within reach at forward's pace. No
   constant is tuned to one design: it serves a turn that swings the body centre towards the
-  turn or away from it, and any turn per cycle. A fixed cone (forward while the goal is
-  within 60 degrees of straight ahead, else the turn towards it) reached 97 % of the goals
-  on one table design and 12 % on the next, where the left turn moves the centre 0.25 m to
-  the right per cycle, more than a forward cycle advances (`python -m bench.goto_expert`,
-  docs/experiments.md).
+  turn or away from it, and any turn per cycle (`python -m bench.goto_expert` compares it
+  with fixed cones around straight ahead; docs/experiments.md).
 - What it reads. The expert's action is a function of the observation alone: the goal field
   and the valve state, which says where in its cycle the truss is, because the rows of each
   gait are different valve states and none is the vented one (`goto_gaits` refuses a design
@@ -72,10 +69,9 @@ class Gaits:
         return np.array([(len(r) + 1) * self.step_seconds for r in self.rows])
 
 
-def cycle_moves(
-    truss: Truss, design: Design, rows: tuple[np.ndarray, ...], step: float
-) -> np.ndarray:
+def cycle_moves(design: Design, rows: tuple[np.ndarray, ...], step: float) -> np.ndarray:
     """(forward m, left m, turn deg) (3, 3) of one cycle of each gait from the standing pose."""
+    truss = design.truss
     layout = {f["name"]: f for f in observation_layout(truss)["fields"]}
     h = int(layout["heading"]["offset"])
     out = np.zeros((len(rows), 3))
@@ -134,7 +130,7 @@ def goto_gaits(design: Design) -> Gaits:
                     "vented"
                 )
             seen[code] = name
-    moves = cycle_moves(truss, design, rows, fwd.step_seconds)
+    moves = cycle_moves(design, rows, fwd.step_seconds)
     if moves[0, 0] <= 0.0:
         raise SettingError(
             f"{where}: a cycle of the forward sequence moves the truss {moves[0, 0]:+.3f} m "
