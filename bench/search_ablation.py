@@ -10,10 +10,8 @@ pick is scored: how many tasks its robust objectives (worst over the run's world
 floor of, how many goals its nominal float64 replay meets, and the held-out worlds' share
 that meet each goal (`codesign.heldout`). Variants:
 
-- `default`: triage, candidates, pick, polish (the search as it runs);
+- `default`: triage, refinement of the candidates, hand-over (the search as it runs);
 - `no-triage`: no screening by held postures (`screen_share` 0): the first candidates are refined;
-- `no-candidates`: the pick is polished with the whole refinement budget;
-- `no-polish`: the candidates get the whole budget (`candidate_share` 1);
 - `ga-pick`: no refinement at all, the pick rule on the GA's front (the refinement's 40 %
   of the budget unspent);
 - `rank-sum`: the default stages with the rank-sum pick rule.
@@ -51,8 +49,6 @@ from sim.truss import load_truss
 VARIANTS = {
     "default": {},
     "no-triage": {"screen_share": 0.0},
-    "no-candidates": {"refine_candidates": 0},
-    "no-polish": {"candidate_share": 1.0},
     "ga-pick": {"refine_rounds": 0},
     "rank-sum": {"rule": "rank-sum"},
 }

@@ -3,19 +3,14 @@
 Given a channel map, task k's objective depends only on sequence k, so the sequences can be
 improved one task at a time without any trade-off between tasks. Each round evaluates every
 single-bit flip of every still-improving task's sequence as one batch and keeps the best
-flip when it beats the current sequence; with `pairs`, when none does, the pairs of flips
-(276 on the table's 4 x 6 bits) are tried in random order, `PAIR_CHUNK` a batch, and the
-best of the first batch that holds a better sequence is kept; a task stops when neither improves (a local
-optimum of both neighbourhoods) or its time is up. Pose tasks
-(`Task.pose`: lower, tilt) first try holding each of the 2^C valve states for the whole
-rollout, the smoothest way into a posture (a table lowering level). With `restarts` R, every
-task first tries R random sequences (half of them driving each mirror pair of channels
-alike, a straight gait on a symmetric truss) and keeps the best if it beats its own: a
-layout found good at one task often has a far better sequence for another than the hill
-climb can reach from the one it came with. With `starts` S, each task then climbs from its
-S best distinct sequences side by side and keeps the best end. This is our
-addition to the paper's GA (a memetic polish of the design it picks); every evaluation is
-counted, so baselines get the same budget.
+flip when it beats the current sequence; a task stops at a local optimum of the single flips
+or when its time is up. Pose tasks (`Task.pose`: lower, tilt) first try holding each of the
+2^C valve states for the whole rollout, the smoothest way into a posture (a table lowering
+level). With `restarts` R, every task first tries R random sequences (half of them driving
+each mirror pair of channels alike, a straight gait on a symmetric truss) and keeps the best
+if it beats its own: a layout found good at one task often has a far better sequence for
+another than the hill climb can reach from the one it came with. This is our addition to
+the paper's GA; every evaluation is counted, so baselines get the same budget.
 """
 
 from __future__ import annotations
@@ -27,11 +22,6 @@ import numpy as np
 from codesign.gene import Gene
 from codesign.tasks import get_task
 
-# Pair flips per batch when climbing (276 on the table's 4 x 6 bits, in random order): a
-# climb far from its optimum finds a better pair in the first batch or two instead of
-# paying for all of them.
-PAIR_CHUNK = 92
-
 TaskEvaluate = Callable[[list[Gene], np.random.SeedSequence, tuple[str, ...]], np.ndarray]
 
 
@@ -42,17 +32,6 @@ def single_flips(seq: np.ndarray) -> np.ndarray:
     idx = np.arange(S * C)
     out[idx, idx // C, idx % C] ^= True
     return out
-
-
-def double_flips(seq: np.ndarray) -> np.ndarray:
-    """Every pattern (P, S, C) that differs from seq (S, C) in exactly two bits."""
-    S, C = seq.shape
-    i, j = np.triu_indices(S * C, k=1)
-    out = np.repeat(seq.reshape(1, -1), len(i), axis=0)
-    rows = np.arange(len(i))
-    out[rows, i] ^= True
-    out[rows, j] ^= True
-    return out.reshape(-1, S, C)
 
 
 def constant_patterns(n_steps: int, n_channels: int) -> np.ndarray:
@@ -69,28 +48,20 @@ def refine_sequences(
     seed: int,
     rounds: int,
     should_stop: Callable[[], bool] = lambda: False,
-    pairs: bool = False,
     held: bool = True,
     restarts: int = 0,
     mirror_pairs: tuple[tuple[int, int], ...] = (),
-    starts: int = 1,
 ) -> tuple[Gene, np.ndarray, int, list[dict]]:
     """Hill-climb each task's sequence of `gene` (objectives F (K,)); returns the refined
-    gene, its objectives, the number of evaluations and one log record per round. `pairs`
-    also tries every pair of flips when no single flip improves; `held` first tries every
-    held valve state on the pose tasks; `restarts` first tries that many random sequences
-    per task, half of them copying channel a's column onto b for each (a, b) of
-    `mirror_pairs`. With `starts` S > 1, each task climbs from S sequences side by side (its
-    best so far and the next best distinct ones the restarts and held states found) and
-    keeps the best end: the climb from the best start is often not the best climb (on the
-    table's best lowering layout, 1024 random gaits walked at most 0.77 m, and the climbs
-    from the four best ended at 0.81-1.01 m, the best from the third)."""
+    gene, its objectives, the number of evaluations and one log record per round. `held`
+    first tries every held valve state on the pose tasks; `restarts` first tries that many
+    random sequences per task, half of them copying channel a's column onto b for each
+    (a, b) of `mirror_pairs`."""
     gene = gene.copy()
     F = np.asarray(F, dtype=np.float64).copy()
     n_eval = 0
     log = []
     S, C = gene.sequences.shape[1:]
-    found: list[list[tuple[float, np.ndarray]]] = [[] for _ in tasks]  # other good starts
 
     def score(k: int, cands: np.ndarray, key: tuple[int, ...]) -> np.ndarray:
         """Objectives of candidate sequences (P, S, C) for task k."""
@@ -100,14 +71,12 @@ def refine_sequences(
         return evaluate(genes, np.random.SeedSequence(seed, spawn_key=key), (tasks[k],))[:, 0]
 
     def adopt_best(k: int, cands: np.ndarray, key: tuple[int, ...]) -> None:
-        """Evaluate candidate sequences for task k; take the best if it beats the current,
-        and keep the best few as climbing starts."""
+        """Evaluate candidate sequences for task k; take the best if it beats the current."""
         f = score(k, cands, key)
-        top = np.argsort(-f, kind="stable")[:starts]
-        found[k].extend((float(f[i]), cands[i]) for i in top)
-        if f[top[0]] > F[k] + 1e-12:
-            gene.sequences[k] = cands[top[0]]
-            F[k] = f[top[0]]
+        best = int(np.argmax(f))
+        if f[best] > F[k] + 1e-12:
+            gene.sequences[k] = cands[best]
+            F[k] = f[best]
 
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(4,)))
     for k, name in enumerate(tasks):
@@ -121,61 +90,26 @@ def refine_sequences(
         adopt_best(k, constant_patterns(S, C), (3, k))
         log.append({"round": 0, "held_state": name, "objective": float(F[k])})
 
-    # Climbers [task, sequence, objective]: each task's best, then its next best distinct
-    # starts, in rounds that step every task's best climber first, then every task's second:
-    # a deadline mid-round cuts the later starts, not the last tasks' best climbs.
-    per_task: list[list[list]] = []
-    for k in range(len(tasks)):
-        keys = {gene.sequences[k].tobytes()}
-        per_task.append([[k, gene.sequences[k].copy(), F[k]]])
-        for f, c in sorted(found[k], key=lambda fc: -fc[0]):
-            if len(keys) >= starts:
-                break
-            if c.tobytes() not in keys:
-                keys.add(c.tobytes())
-                per_task[k].append([k, c.copy(), f])
-    climbers = [c[rank] for rank in range(starts) for c in per_task if rank < len(c)]
-    order = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(6,)))
-
-    def step(j: int, r: int) -> bool | None:
-        """One climbing step of climber j: True if it moved, False at a local optimum,
-        None when stopped before it knew. Single flips are one batch; pair flips go in
-        random order, `PAIR_CHUNK` a batch, and the first batch holding a better one wins."""
-        k, seq, f_now = climbers[j]
-        for n_bits in (1, 2)[: 1 + pairs]:
-            cands = single_flips(seq) if n_bits == 1 else double_flips(seq)
-            chunk = len(cands)
-            if n_bits == 2:
-                cands, chunk = cands[order.permutation(len(cands))], PAIR_CHUNK
-            for c0 in range(0, len(cands), chunk):
-                if should_stop():
-                    return None
-                part = cands[c0 : c0 + chunk]
-                f = score(k, part, (2, r, j, n_bits, c0))
-                best = int(np.argmax(f))
-                if f[best] > f_now + 1e-12:
-                    climbers[j][1:] = [part[best], float(f[best])]
-                    return True
-        return False
-
-    active = list(range(len(climbers)))
+    active = list(range(len(tasks)))
     for r in range(rounds):
         if not active or should_stop():
             break
         improved = []
-        for j in list(active):
-            moved = step(j, r)
-            if moved:
-                improved.append(tasks[climbers[j][0]])
-            elif moved is False:
-                active.remove(j)
-        for k, seq, f_now in climbers:
-            if f_now > F[k] + 1e-12:
-                gene.sequences[k], F[k] = seq, f_now
+        for k in list(active):
+            if should_stop():
+                break
+            cands = single_flips(gene.sequences[k])
+            f = score(k, cands, (2, r, k, 1, 0))
+            best = int(np.argmax(f))
+            if f[best] > F[k] + 1e-12:
+                gene.sequences[k], F[k] = cands[best], float(f[best])
+                improved.append(tasks[k])
+            else:
+                active.remove(k)  # a local optimum of the single flips
         log.append(
             {
                 "round": r + 1,
-                "improved": sorted(set(improved)),
+                "improved": sorted(improved),
                 "objectives": dict(zip(tasks, F.tolist(), strict=True)),
             }
         )

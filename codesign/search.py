@@ -20,16 +20,13 @@ Refinement (`refine_front`), after the GA:
 - triage, when a posture task is asked: every candidate tries every held valve state on the
   posture tasks (`refine.screen_held`: the posture fewest front members reach first, the next
   only when a held state reached its floor), then so do the other front members, nearest that
-  scarcest posture first, for `screen_share` of the candidates' rollouts. Only those that then
+  scarcest posture first, for `screen_share` of the refinement's rollouts. Only those that then
   reach every posture floor (the first candidates when none does) are refined: a layout that
   cannot hold a posture never gets there by climbing;
 - refinement of those: `restarts` random sequences per task, then hill climbing
-  (`refine.refine_sequences`), each an equal share of `candidate_share` of the rollouts;
-- the pick (`pick_rule` among the front after dropping what the refined designs dominate),
-  then its polish with the rest: `polish_restarts` random sequences per task, then
-  `polish_starts` climbs per task with single and paired flips;
-- the hand-over (`hand_over`): of the front members reaching the most task floors, the
-  rule's first.
+  (`refine.refine_sequences`), each an equal share of the refinement's rollouts;
+- the hand-over (`hand_over`): once what the refined designs dominate is dropped from the
+  front, of the members reaching the most task floors, the pick rule's first.
 """
 
 from __future__ import annotations
@@ -97,16 +94,10 @@ class SearchConfig:
     """Hill-climbing rounds per refined design (0 = no refinement)."""
     refine_candidates: int = 6
     """Front members refined before the pick."""
-    candidate_share: float = 0.6
-    """Of the refinement's rollouts for the candidates; the rest polishes the pick."""
     screen_share: float = 0.25
-    """Of the candidates' rollouts for screening held postures (0 = no triage)."""
+    """Of the refinement's rollouts for screening held postures (0 = no triage)."""
     restarts: int = 128
     """Random sequences per task tried on each refined candidate first."""
-    polish_restarts: int = 256
-    """Random sequences per task tried on the pick before its polish."""
-    polish_starts: int = 3
-    """Climbs per task in the polish (its best sequence and two restarts)."""
     random_search: bool = False
     """Baseline: the whole budget on random buildable designs, no refinement."""
     max_minutes: float = 0.0
@@ -285,8 +276,7 @@ def refine_front(
     records: list[dict] = []
     start = ev.count
     total = start + cfg.refine_budget(ga.rollouts)
-    share_end = start + cfg.candidate_share * (total - start)
-    screen_end = start + cfg.screen_share * (share_end - start)
+    screen_end = start + cfg.screen_share * (total - start)
 
     def refine(i: int, n: int, until: float, label: str, how=refine_sequences, **kw) -> None:
         if "restarts" in kw:  # restarts are one batch per task: no more than half the share
@@ -321,7 +311,7 @@ def refine_front(
             refine(
                 i,
                 n,
-                share_end,
+                total,
                 f"held states of candidate {n + 1}",
                 how=screen_held,
                 floor=floor,
@@ -345,7 +335,7 @@ def refine_front(
             )
         holds = list(range(min(n_cand, len(screened))))
     for m, n in enumerate(holds):
-        until = ev.count + (share_end - ev.count) / (len(holds) - m)
+        until = ev.count + (total - ev.count) / (len(holds) - m)
         refine(
             order[n],
             n,
@@ -356,33 +346,15 @@ def refine_front(
             held=False,
             mirror_pairs=ga.truss.mirror_pairs,
         )
-    refined = {ga.archive.genes[order[n]].key() for n in holds}
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what the refined beat
-    chosen = pick(ga.archive.F, tasks, cfg.rule, *scales)  # the member to polish
-    if ga.archive.genes[chosen].key() not in refined:
-        echo("note: the pick is a front member that was not refined")
-    if ev.count < total and not stops.timed_out():
-        refine(
-            chosen,
-            len(screened),
-            total,
-            "polished the pick",
-            rounds=cfg.refine_rounds,
-            pairs=True,
-            held=False,
-            restarts=cfg.polish_restarts,
-            starts=cfg.polish_starts,
-            mirror_pairs=ga.truss.mirror_pairs,
-        )
-        ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)
     records.append({"refinement_rollouts": ev.count - start})
     return hand_over(ga, cfg), records
 
 
 def hand_over(ga: GA, cfg: SearchConfig) -> int:
     """Index of the front member the search hands over: of those reaching the most task
-    floors, the pick rule's first. The refinement's candidates and the member it polishes
-    follow the rule with every floor first (`pick_order`): there the order says where
+    floors, the pick rule's first. The refinement's candidates follow the rule with every
+    floor first (`pick_order`): there the order says where
     rollouts go; here the count says how many tasks the design does."""
     tasks = ga.spec.tasks
     return pick(ga.archive.F, tasks, cfg.rule, *pick_scales(ga.truss, tasks), most_floors=True)
