@@ -7,7 +7,8 @@ distils it into the policy (`codesign.goto_training`).
   mirror-symmetric channel map (every loaded map is one) that is the mirror image of the
   left turn, so it turns right at the same rate (tests/test_goto.py measures it).
 - Cycle. A gait is played once through, one sequence row per control step, then every valve
-  is vented for one step before the next gait starts: every gait then starts from about the
+  is vented for one step before the next gait starts (a gait whose sequence returns to an
+  earlier valve state or vents is played only up to that row: see "What it reads"): every gait then starts from about the
   vented pose, as the GA evolved each sequence from the vented standing pose, and the
   vented state marks the end of a gait. The pause costs pace (`python -m bench.goto_expert`
   measures the forward walk with and without it).
@@ -23,8 +24,9 @@ distils it into the policy (`codesign.goto_training`).
   with fixed cones around straight ahead; docs/experiments.md).
 - What it reads. The expert's action is a function of the observation alone: the goal field
   and the valve state, which says where in its cycle the truss is, because the rows of each
-  gait are different valve states and none is the vented one (`goto_gaits` refuses a design
-  where two rows of one gait coincide). A state that two gaits share is continued in the
+  gait as played are different valve states and none is the vented one: `goto_gaits` plays
+  a gait only up to the first row that repeats an earlier one or vents (`distinct_rows`;
+  `Gaits.cuts` says which gaits it cut), and measures the cycle as played. A state that two gaits share is continued in the
   gait the goal's bearing picks when that gait holds it, else in the first gait (forward,
   turn_left, turn_right) that does. So the student policy can do exactly what the expert
   does; the expert knows the cycle phase only as the valves tell it. Any other valve state
@@ -63,6 +65,8 @@ class Gaits:
     rows: tuple[np.ndarray, ...]
     step_seconds: float
     moves: np.ndarray
+    cuts: tuple[str, ...] = ()
+    """One line per gait that goto plays only a part of (`distinct_rows`), saying which."""
 
     def cycle_seconds(self) -> np.ndarray:
         """Seconds (3,) of one cycle of each gait, the vented step included."""
@@ -97,9 +101,11 @@ def cycle_moves(design: Design, rows: tuple[np.ndarray, ...], step: float) -> np
 
 
 def goto_gaits(design: Design) -> Gaits:
-    """forward, turn_left and the mirrored turn_left of a design (module docstring); refuses,
-    naming the cause, a truss without a mirror plane, sequences of different steps, and rows
-    of one gait the valves cannot tell apart."""
+    """forward, turn_left and the mirrored turn_left of a design, each cut before its first
+    row the valves cannot tell apart from an earlier one (`distinct_rows`, module
+    docstring); refuses, naming the cause, a truss without a mirror plane, sequences of
+    different steps, a gait that starts vented, and gaits that as played do not advance or
+    turn left."""
     truss = design.truss
     where = design.folder / "sequences.json"
     if truss.symmetry is None:
@@ -113,35 +119,52 @@ def goto_gaits(design: Design) -> Gaits:
             f"{where}: forward steps {fwd.step_seconds:g} s and turn_left {left.step_seconds:g} s; "
             "goto chains them one row per control step, so they need the same step"
         )
+    cuts: list[str] = []
     rows = (
         np.asarray(fwd.pattern, dtype=bool),
         np.asarray(left.pattern, dtype=bool),
         mirror_valves(truss, np.asarray(left.pattern, dtype=bool)),
     )
+    played = []
     for g, pattern in zip(GAITS, rows, strict=True):
-        seen: dict[int, str] = {0: "the vented state"}
-        for r, code in enumerate(encode_valves(pattern).tolist()):
-            name = f"{g} row {r}"
-            if code in seen:
-                raise SettingError(
-                    f"{where}: {name} is the same valve state as {seen[code]}, so a policy "
-                    "cannot tell from the valves where in its gait it is; goto needs the rows "
-                    "of each of forward, turn_left and mirrored turn_left distinct and not "
-                    "vented"
-                )
-            seen[code] = name
+        n, why = distinct_rows(pattern)
+        if n == 0:
+            raise SettingError(
+                f"{where}: {g} row 0 is the vented state, which marks the end of a gait in "
+                "goto; goto needs each of forward, turn_left and mirrored turn_left to start "
+                "by pressurising a channel"
+            )
+        played.append(pattern[:n])
+        if why:
+            cuts.append(f"goto plays rows 0-{n - 1} of {g}'s {len(pattern)} ({why})")
+    rows = tuple(played)
     moves = cycle_moves(design, rows, fwd.step_seconds)
+    cut = "".join(f"; {c}" for c in cuts)
     if moves[0, 0] <= 0.0:
         raise SettingError(
-            f"{where}: a cycle of the forward sequence moves the truss {moves[0, 0]:+.3f} m "
-            "forward; goto needs a forward gait that advances"
+            f"{where}: a cycle of the forward sequence as goto plays it moves the truss "
+            f"{moves[0, 0]:+.3f} m forward; goto needs a forward gait that advances{cut}"
         )
     if min(moves[1, 2], -moves[2, 2]) <= 0.0:
         raise SettingError(
             f"{where}: a cycle of turn_left turns {moves[1, 2]:+.1f} deg (mirrored "
-            f"{moves[2, 2]:+.1f}); goto needs a left turn that turns left"
+            f"{moves[2, 2]:+.1f}); goto needs a left turn that turns left{cut}"
         )
-    return Gaits(rows, fwd.step_seconds, moves)
+    return Gaits(rows, fwd.step_seconds, moves, tuple(cuts))
+
+
+def distinct_rows(pattern: np.ndarray) -> tuple[int, str]:
+    """How many rows (R, C) of a gait goto plays: those before the first that is the vented
+    state or repeats an earlier row (the valves then could not tell where in the gait the
+    truss is), and why it stops early ("" when it plays them all)."""
+    seen: dict[int, int] = {}
+    for r, code in enumerate(encode_valves(pattern).tolist()):
+        if code == 0:
+            return r, f"row {r} is the vented state"
+        if code in seen:
+            return r, f"row {r} is the same valve state as row {seen[code]}"
+        seen[code] = r
+    return len(pattern), ""
 
 
 def expert_period(gaits: Gaits, period: float | None) -> float:

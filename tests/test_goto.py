@@ -23,7 +23,7 @@ from codesign.goto import (
     held_out_goal_episodes,
     play_goto,
 )
-from codesign.goto_expert import GAITS, GotoExpert, expert_period, goto_gaits
+from codesign.goto_expert import GAITS, GotoExpert, distinct_rows, expert_period, goto_gaits
 from codesign.tasks import GOAL_RADIUS_M, get_task
 from codesign.worlds import NOMINAL, EpisodeDraw
 from export.design_files import Sequence
@@ -155,13 +155,19 @@ def _design_with(gait: str, row: int, valves: np.ndarray) -> Design:
     return Design(DESIGN.folder, DESIGN.truss, DESIGN.channel_map, DESIGN.channel_doc, seqs)
 
 
-def test_rows_of_one_gait_the_valves_cannot_tell_apart_are_refused() -> None:
+def test_a_gait_is_played_up_to_the_first_row_the_valves_cannot_tell_apart() -> None:
     fwd = DESIGN.sequence("forward").pattern
-    with pytest.raises(
-        SettingError, match="forward row 2 is the same valve state as forward row 1"
-    ):
-        goto_gaits(_design_with("forward", 2, fwd[1]))
-    with pytest.raises(SettingError, match="turn_left row 0 is the same valve state as the vented"):
+    assert distinct_rows(fwd) == (len(fwd), "")
+    assert goto_gaits(DESIGN).cuts == ()
+    gaits = goto_gaits(_design_with("forward", 2, fwd[1]))
+    assert len(gaits.rows[0]) == 2 and (gaits.rows[0] == fwd[:2]).all()
+    assert gaits.cuts == (
+        "goto plays rows 0-1 of forward's 4 (row 2 is the same valve state as row 1)",
+    )
+    assert gaits.moves[0, 0] > 0 and gaits.cycle_seconds()[0] == 3 * gaits.step_seconds
+    vented = goto_gaits(_design_with("forward", 3, np.zeros_like(fwd[0])))
+    assert vented.cuts == ("goto plays rows 0-2 of forward's 4 (row 3 is the vented state)",)
+    with pytest.raises(SettingError, match="turn_left row 0 is the vented state"):
         goto_gaits(_design_with("turn_left", 0, np.zeros_like(fwd[0])))
 
 

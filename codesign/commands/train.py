@@ -359,6 +359,8 @@ def _goal_run(design, task, o: dict) -> _Run:
     if o["expert"] is not None:
         raise UserError(f"--task {task.name}: the warm start distils the goto expert; no --expert")
     gaits = goto_gaits(design)
+    for line in gaits.cuts:
+        click.echo(f"note: {line}")
     period = expert_period(gaits, o["control_period"])
     cfg = EnvConfig(
         control_period_s=period, episode_seconds=task.seconds, randomize=True, dtype="float32"
