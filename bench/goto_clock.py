@@ -37,7 +37,6 @@ def main() -> None:
     cfg = EnvConfig(
         control_period_s=meta["control_period_s"],
         episode_seconds=meta["episode_seconds"],
-        dtype="float32",
     )
     eps = held_out_goal_episodes(args.goals)
     for pinned in (None, 1.0, 0.0):

@@ -11,7 +11,7 @@
   uniform within 2 m) of seed S, which is neither the held-out seed nor the validation seed:
   success and mean time to reach.
 
-float32 physics, 3 s control periods (the sequences' step), as training plays them.
+float64 physics, 3 s control periods (the sequences' step), as training plays them.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def forward_walk(design, vent: bool) -> np.ndarray:
         np.repeat(design.channel_map.channels[None], n, 0),
         contraction=design.channel_map.contraction,
         variation=var,
-        dtype=np.float32,
+        dtype=np.float64,
     )
     start = np.stack([place(settled_start(truss), w.yaw_deg, w.offset_m) for w in worlds])
     sim.reset(start)
@@ -92,7 +92,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=11)
     args = ap.parse_args()
     design = load_design(args.design)
-    print(f"goto expert on {args.design}: float32, 3 s control periods")
+    print(f"goto expert on {args.design}: float64, 3 s control periods")
     for vent in (False, True):
         v = forward_walk(design, vent)
         how = "with a vented step" if vent else "as the GA loops it"
@@ -103,7 +103,7 @@ def main() -> None:
     task = get_task("goto")
     gaits = goto_gaits(design)
     cfg = EnvConfig(
-        control_period_s=gaits.step_seconds, episode_seconds=task.seconds, dtype="float32"
+        control_period_s=gaits.step_seconds, episode_seconds=task.seconds
     )
     eps = goal_episodes(args.goals, args.seed, EVALUATION_RANGES)
     experts = [("the expert's choice", GotoExpert(design.truss, gaits))] + [

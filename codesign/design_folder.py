@@ -4,7 +4,9 @@ actions.
 - The control period is the GA sequence's step duration unless a caller asks for a period
   that divides it, so the open-loop sequence is one particular policy of the same env:
   action t = its row t (looped for the sequence's seconds), `open_loop_actions`.
-- The simulator runs in float32 for training and evaluation, like the GA's fitness.
+- The simulator runs in float64 for training and evaluation, as the search and the replays
+  do: a gait that float32 rounding tips off its course (a mirror-symmetric walk is an
+  unstable balance in yaw) is then trained on as the search found it.
 """
 
 from __future__ import annotations
@@ -56,13 +58,12 @@ def env_config(design: Design, task: Task, randomize: bool, **overrides: Any) ->
     """The env of a design's task: control period = the sequence's step, episodes as long as
     the sequence plays, or for a task that stops (a turn) as long as the task's time limit
     (`Task.time_limit_s`: a policy in a slow world may need longer than the sequence),
-    float32 physics."""
+    float64 physics (`EnvConfig`'s)."""
     seq = design.sequence(task.name)
     base = dict(
         control_period_s=seq.step_seconds,
         episode_seconds=task.time_limit_s if task.stops else seq.seconds,
         randomize=randomize,
-        dtype="float32",
     )
     return EnvConfig(**{**base, **overrides})
 
@@ -74,9 +75,14 @@ def open_loop_actions(seq: Sequence, n_steps: int, period: float | None = None) 
     the step itself)."""
     period = period or seq.step_seconds
     per_row = rows_per_step(period, seq.step_seconds)
-    played = max(1, round(seq.seconds / period))
+    played = played_steps(seq, period)
     rows = (np.minimum(np.arange(n_steps), played - 1) // per_row) % len(seq.pattern)
     return encode_valves(seq.pattern[rows])
+
+
+def played_steps(seq: Sequence, period: float) -> int:
+    """Control steps of `period` the sequence plays before it holds (`open_loop_actions`)."""
+    return max(1, round(seq.seconds / period))
 
 
 def rows_per_step(period: float, step_seconds: float) -> int:

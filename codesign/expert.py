@@ -1,4 +1,5 @@
-"""A rollout expert: the GA sequence, paused where a look ahead in the (known) world says so.
+"""A rollout expert: the GA sequence, paused, stopped early or played on where a look ahead in
+the (known) world says so.
 
 The warm start of `truss-codesign train` imitates it instead of the plain sequence for gaits
 (`train --expert rollout`). It is the rollout algorithm of approximate dynamic programming
@@ -7,22 +8,29 @@ knows (a privileged teacher the student policy, which only sees its observation,
 distilled from):
 
 - Every `decide_every` control steps (the sequence's step, so a decision lasts as long as a
-  sequence row) the expert tries two valve states for the next decision interval, the
-  sequence's next row and the state it is holding (a pause), each followed by the rest of
-  the sequence to the episode's end in the same world, and keeps the better final
-  objective. A pause stops the sequence's clock: the row it held back comes after it, so a
-  pause lets a stroke finish in a world slower than the nominal one, and the sequence's
-  last rows drop off the episode's end (a sequence that stops before the episode ends, as a
-  turn's does, holds its last row there: the pause spends that slack). A pause must beat
-  the sequence's continuation by `margin` (objective units) to be taken, so that numerical
-  ties never become labels.
+  sequence row) the expert tries three plans in the same world, each to the episode's end,
+  and keeps the one with the best final objective: the sequence's next row and then the rest
+  of the sequence; a pause (the state it is holding for the decision interval) and then the
+  rest of the sequence; and, for a task whose sequence stops (`Task.stops`: a turn, a
+  posture), a stop (the state it is holding, to the episode's end). A pause
+  stops the sequence's clock: the row it held back comes after it, so a pause lets a stroke
+  finish in a world slower than the nominal one, and the sequence's last rows drop off the
+  episode's end (a sequence that stops before the episode ends, as a turn's does, holds its
+  last row there: the pause spends that slack). A stop ends the sequence early, where a
+  world faster than the nominal one has already turned or lowered far enough. Once the
+  sequence has stopped, the sequence's choice is to hold, and the first plan plays one more
+  interval of its rows (looped) before holding: a slow world's turn goes on to its target.
+  A plan other than the sequence's own must beat it by `margin` (objective units) to be
+  taken, so that numerical ties never become labels.
 - Because the sequence is always a candidate, the expert's objective is never below the
   sequence's in any world it plays (deterministic physics); `rollout_expert` reports both.
-- Only pauses are candidates: an expert that also flips single channels plays its own worlds
-  better, but its choices depend on the world more than on anything the student sees, and
-  its student does worse than the sequence (docs/experiments.md).
-- Cost: per world and decision, two rollouts of the rest of the episode, all worlds in one
-  batched simulator per decision; about n_decisions + 1 episodes per world.
+- Every plan plays the sequence's rows or holds: an expert that also flips single channels
+  plays its own worlds better, but its choices depend on the world more than on anything
+  the student sees, and its student does worse than the sequence (docs/experiments.md).
+- Cost: per world and decision, two rollouts of the rest of the episode (three with the
+  stop), all worlds in one batched simulator per decision. A walk has no stop: standing
+  still would beat its sequence in every world where the sequence goes backwards, and the
+  student cannot see which worlds those are.
 """
 
 from __future__ import annotations
@@ -54,7 +62,8 @@ class ExpertEpisodes:
     sequence_objective: np.ndarray
     """(W,) the sequence's objective in the same worlds."""
     deviations: int
-    """Decisions where the expert paused (held its state instead of the sequence's row)."""
+    """Decisions where the expert's action differs from the sequence's (a pause or a stop
+    while the sequence plays, a row more once it has stopped)."""
 
 
 def rollout_expert(
@@ -68,13 +77,16 @@ def rollout_expert(
     contraction: np.ndarray | None = None,
     margin: float = 0.0,
     progress: Callable[[int, int], None] = lambda t, t_max: None,
+    played: int | None = None,
 ) -> ExpertEpisodes:
-    """Play the rollout expert over the open-loop actions `base` (T,) in one world per
-    generator of `rngs` (drawn as an env with `config` would), deciding every `decide_every`
-    steps; `progress(t, T)` is called before each decision. See the module docstring."""
+    """Play the rollout expert over the sequence's actions `base` (T,), its rows looped for
+    the whole episode, of which the sequence plays the first `played` (None: all) and then
+    holds, in one world per generator of `rngs` (drawn as an env with `config` would),
+    deciding every `decide_every` steps; `progress(t, T)` is called before each decision.
+    See the module docstring."""
     if decide_every < 1:
         raise ValueError(f"decide_every must be >= 1, got {decide_every}")
-    k = 2  # candidates per decision: the sequence's row, then the held state
+    k = 3 if task.stops else 2  # plans per decision: the sequence's row, a pause, a stop
     w = len(rngs)
     cfg = dataclasses.replace(config, reward="terminal")
     core = TrussBatch(truss, channels, task, cfg, w * k, contraction)
@@ -82,6 +94,7 @@ def rollout_expert(
     t_max = core.n_steps
     if len(base) < t_max:
         raise ValueError(f"base has {len(base)} actions, the episode {t_max} steps")
+    played = t_max if played is None else int(played)
     seen, acts, phis = [obs[::k]], [], [np.zeros(w)]
     current = np.zeros(w, dtype=np.int64)
     clock = np.zeros(w, dtype=np.int64)  # each world's position in `base` (behind t by its pauses)
@@ -91,25 +104,35 @@ def rollout_expert(
         if t % decide_every == 0:
             progress(t, t_max)
             end = min(t + decide_every, t_max)
-            # Candidate 0 plays the sequence from its clock on; candidate 1 holds its state
-            # until `end`, then plays the sequence from the same clock.
-            start = np.repeat(clock, k)
-            holds = np.tile(np.arange(k) == 1, w)
-            held = np.repeat(current, k)
+            # Each candidate holds its state until `hold`, then plays `base` from the clock
+            # until it reaches `stop`, then holds the last row it played. 0: the next row, then
+            # the sequence to its end (past its end: one decision's rows more); 1: a pause
+            # until `end`, then the sequence to its end; 2: a stop, holding to the episode end.
+            c = np.repeat(clock, k)
+            kind = np.tile(np.arange(k), w)
+            hold = np.choose(kind, [t, end, t_max][:k])
+            stop = np.where(kind == 0, np.maximum(played, c + (end - t)), np.maximum(played, c))
+            last = np.repeat(current, k)
             trial = copy.deepcopy(core)
             for u in range(t, t_max):
-                if u < end:
-                    trial.step(np.where(holds, held, base[start + (u - t)]))
-                else:
-                    trial.step(base[start + (u - t) - holds * (end - t)])
+                pos = c + (u - hold)
+                plays = (u >= hold) & (pos < stop)
+                last = np.where(plays, base[np.minimum(pos, t_max - 1)], last)
+                trial.step(last)
             score = task.objective(truss, trial.trajectory()).reshape(w, k)
-            on_base = score[:, 0]
             if sequence_obj is None:
-                sequence_obj = on_base.copy()
-            pause = (score[:, 1] > on_base + margin) & (current != base[clock])
-            deviations += int(pause.sum())
-        chosen = np.where(pause, current, base[clock])
-        clock = clock + ~pause
+                sequence_obj = score[:, 0].copy()
+            # The sequence's own choice: its next row while it plays, a hold once it stops
+            # (plan 1 then holds for good, as plan 2 does).
+            own = np.where(clock < played, 0, 1)
+            best = np.argmax(score, axis=1)
+            beats = score[np.arange(w), best] > score[np.arange(w), own] + margin
+            choice = np.where(beats, best, own)
+            differs = current != base[clock]
+            hold_now = (choice != 0) & differs
+            deviations += int((((choice == 0) != (own == 0)) & differs).sum())
+        chosen = np.where(hold_now, current, base[clock])
+        clock = clock + ~hold_now
         obs, _, _ = core.step(np.repeat(chosen, k))
         acts.append(chosen.copy())
         current = chosen

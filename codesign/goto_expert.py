@@ -60,7 +60,7 @@ class Gaits:
     """The expert's gaits: `rows[g]` (R_g, C) bool valve rows of gait `GAITS[g]`, each held
     for one control step of `step_seconds`; `moves[g]` = (forward m, left m, turn deg) of one
     cycle of gait g (its rows, then the vented step) from the standing pose, in its start
-    frame, nominal world, float32 as training plays it."""
+    frame, nominal world, float64 as training plays it."""
 
     rows: tuple[np.ndarray, ...]
     step_seconds: float
@@ -86,7 +86,7 @@ def cycle_moves(design: Design, rows: tuple[np.ndarray, ...], step: float) -> np
             truss,
             design.channel_map.channels[None],
             contraction=design.channel_map.contraction,
-            dtype=np.float32,
+            dtype=np.float64,
         )
         sim.reset(start)
         for row in [*pattern, vented[0]]:

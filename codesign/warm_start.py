@@ -13,9 +13,11 @@ sequence-derived modules it trains with (`sequence_prior`, `nominal_anchor`).
 - Rollout expert (`train --expert rollout`, the default for gaits; why: docs/policies.md).
   The student imitates the sequence *paused* where that pays: in `EXPERT_WORLDS` training
   worlds, once per sequence step, a rollout of the rest of the episode decides between the
-  sequence's row and holding the current valve state (`codesign.expert`). That expert knows
-  its world; the student only its observation, so it learns what the pauses have in common
-  (a turn that is ahead of the sequence's own heading pauses). Its episodes weigh
+  sequence's row, holding the current valve state for a step, and holding it for good
+  (once the sequence has stopped: one more step of its rows, or holding)
+  (`codesign.expert`). That expert knows its world; the student only its observation, so
+  it learns what those choices have in common (a turn that is ahead of the sequence's own
+  heading pauses or stops; one that is behind it at the sequence's end turns on). Its episodes weigh
   `EXPERT_REPEAT` times the sequence's noisy DAgger episodes, which are kept so that the
   student recovers from strays; the sequence's clean episodes are left out (they would teach
   "never pause").
@@ -39,7 +41,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from codesign.design_folder import Design, open_loop_actions
+from codesign.design_folder import Design, open_loop_actions, played_steps
 from codesign.env import EnvConfig, TrussBatch, TrussVecEnv
 from codesign.expert import ExpertEpisodes, rollout_expert
 from codesign.policy_net import NominalAnchor, SequencePrior
@@ -175,7 +177,7 @@ def warm_start(
     out: dict[str, Any] = {"expert": expert}
     obs, _ = env.reset()
     if expert == "rollout":
-        ex = _rollout_expert_episodes(design, task, env, seq, acts, trainer.config.seed, echo)
+        ex = _rollout_expert_episodes(design, task, env, seq, trainer.config.seed, echo)
         r = EXPERT_REPEAT
         xs.append(np.repeat(ex.obs.reshape(-1, ex.obs.shape[-1]), r, axis=0))
         ys.append(np.repeat(ex.actions.reshape(-1), r))
@@ -272,7 +274,6 @@ def _rollout_expert_episodes(
     task: Task,
     env: TrussVecEnv,
     seq: Sequence,
-    acts: np.ndarray,
     seed: int,
     echo: Callable[[str], None] = lambda line: None,
 ) -> ExpertEpisodes:
@@ -283,17 +284,19 @@ def _rollout_expert_episodes(
     per_row = max(1, round(seq.step_seconds / core.period))
     worlds = EXPERT_WORLDS if core.config.randomize else 1
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([seed, 6]).spawn(worlds)]
+    looped = dataclasses.replace(seq, seconds=core.n_steps * core.period)
     return rollout_expert(
         design.truss,
         design.channel_map.channels,
         task,
         core.config,
         rngs,
-        acts,
+        open_loop_actions(looped, core.n_steps, core.period),
         per_row,
         design.channel_map.contraction,
         margin=EXPERT_MARGIN * core.return_scale,
         progress=lambda t, n: echo(
             f"warm start: rollout expert in {worlds} worlds, step {t + 1}/{n}"
         ),
+        played=played_steps(seq, core.period),
     )

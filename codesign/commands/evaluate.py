@@ -60,7 +60,6 @@ def _goal_table(design, task, agent, meta: dict, episodes: int, seed: int) -> st
     cfg = EnvConfig(
         control_period_s=meta["control_period_s"],
         episode_seconds=meta["episode_seconds"],
-        dtype="float32",
     )
     expert = GotoExpert(design.truss, goto_gaits(design))
     results = goto_evaluation(design, task, agent, expert, cfg, episodes, seed)
