@@ -102,9 +102,7 @@ def main() -> None:
         )
     task = get_task("goto")
     gaits = goto_gaits(design)
-    cfg = EnvConfig(
-        control_period_s=gaits.step_seconds, episode_seconds=task.seconds
-    )
+    cfg = EnvConfig(control_period_s=gaits.step_seconds, episode_seconds=task.seconds)
     eps = goal_episodes(args.goals, args.seed, EVALUATION_RANGES)
     experts = [("the expert's choice", GotoExpert(design.truss, gaits))] + [
         (f"cone {cone:g} deg", ConeExpert(design.truss, gaits, cone)) for cone in CONES_DEG

@@ -362,9 +362,7 @@ def _goal_run(design, task, o: dict) -> _Run:
     for line in gaits.cuts:
         click.echo(f"note: {line}")
     period = expert_period(gaits, o["control_period"])
-    cfg = EnvConfig(
-        control_period_s=period, episode_seconds=task.seconds, randomize=True
-    )
+    cfg = EnvConfig(control_period_s=period, episode_seconds=task.seconds, randomize=True)
     seed = o["seed"]
     env = GotoVecEnv(
         design.truss,
