@@ -56,8 +56,8 @@ def run_episodes(
 
 
 HEADLINE = {
-    "forward": ("forward_m", "max_abs_heading_deg"),
-    "turn_left": ("heading_deg", "turn_error_deg"),
+    "forward": ("forward_m", "max_abs_heading_deg", "max_tilt_deg"),
+    "turn_left": ("heading_deg", "turn_error_deg", "max_tilt_deg"),
     "lower": ("held_drop_m", "max_tilt_deg"),
     "tilt": ("tilt_deg", "tilt_error_deg"),
 }
