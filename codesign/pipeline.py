@@ -3,7 +3,7 @@
 on the table with the default search; the end-to-end test runs it on the small truss with a
 budget of seconds.
 
-Training at the default budget takes 10-15 min per task on 2 cores, so the demo's budget names
+Training at the default budget takes 1-12 min per task on 2 cores, so the demo's budget names
 the committed design and its policies (`Budget.trained`): the search's budget is counted in
 work, so seed 0 reproduces the committed design on any machine, and then the pipeline plays the
 policies `truss-codesign train` made for it instead of training again. A search that gives
@@ -226,7 +226,7 @@ def run_pipeline(
         say(
             f"\n==> the search reproduced {budget.trained[0]}: playing the policies trained on "
             f"it ({policies}) instead of training again (`truss-codesign train {design} --task "
-            "TASK --randomize` makes them, 10-15 min per task on 2 cores)"
+            "TASK --randomize` makes them, 1-12 min per task on 2 cores)"
         )
     else:
         policies = out / "policies"

@@ -199,17 +199,23 @@ def _when_busy(scheduler, action, timeout: float = 30.0) -> threading.Thread:
 
 
 def _on_call(monkeypatch, n: int, hook) -> None:
-    """Call hook() when the GA starts its n-th evaluation (a generation's first)."""
-    calls = {"n": 0}
-    real = GA._evaluate
+    """Call hook() when the GA's n-th generation starts its first evaluation (a posture
+    specialist's generation may evaluate more than once: its held-state screen first)."""
+    state = {"generation": 0, "fired": False}
+    real_step, real_evaluate = GA.step, GA._evaluate
 
-    def wrapped(self, genes, only=None):
-        calls["n"] += 1
-        if calls["n"] == n:
+    def step(self):
+        state["generation"] += 1
+        return real_step(self)
+
+    def evaluate(self, genes, only=None):
+        if state["generation"] == n and not state["fired"]:
+            state["fired"] = True
             hook()
-        return real(self, genes, only)
+        return real_evaluate(self, genes, only)
 
-    monkeypatch.setattr(GA, "_evaluate", wrapped)
+    monkeypatch.setattr(GA, "step", step)
+    monkeypatch.setattr(GA, "_evaluate", evaluate)
 
 
 @pytest.mark.slow
