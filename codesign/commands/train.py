@@ -45,6 +45,7 @@ RESUME_KEYS = (
     "randomize",
     "reward",
     "control_period_s",
+    "dtype",
     "anchored",
     "anchor_fade",
     "expert",
@@ -254,6 +255,7 @@ def _record(task, o: dict, cfg, updates: int, anchored: bool, fade, expert) -> d
         "randomize": o["randomize"],
         "reward": o["reward"],
         "control_period_s": cfg.control_period_s,
+        "dtype": cfg.dtype,
         "anchored": anchored,
         "anchor_fade": fade if anchored else None,
         "expert": expert,
@@ -359,10 +361,10 @@ def _goal_run(design, task, o: dict) -> _Run:
     if o["expert"] is not None:
         raise UserError(f"--task {task.name}: the warm start distils the goto expert; no --expert")
     gaits = goto_gaits(design)
+    for line in gaits.cuts:
+        click.echo(f"note: {line}")
     period = expert_period(gaits, o["control_period"])
-    cfg = EnvConfig(
-        control_period_s=period, episode_seconds=task.seconds, randomize=True, dtype="float32"
-    )
+    cfg = EnvConfig(control_period_s=period, episode_seconds=task.seconds, randomize=True)
     seed = o["seed"]
     env = GotoVecEnv(
         design.truss,
