@@ -8,20 +8,19 @@ knows (a privileged teacher the student policy, which only sees its observation,
 distilled from):
 
 - Every `decide_every` control steps (the sequence's step, so a decision lasts as long as a
-  sequence row) the expert tries three plans in the same world, each to the episode's end,
+  sequence row) the expert tries its plans in the same world, each to the episode's end,
   and keeps the one with the best final objective: the sequence's next row and then the rest
   of the sequence; a pause (the state it is holding for the decision interval) and then the
-  rest of the sequence; and, for a task whose sequence stops (`Task.stops`: a turn, a
-  posture), a stop (the state it is holding, to the episode's end). A pause
-  stops the sequence's clock: the row it held back comes after it, so a pause lets a stroke
-  finish in a world slower than the nominal one, and the sequence's last rows drop off the
-  episode's end (a sequence that stops before the episode ends, as a turn's does, holds its
-  last row there: the pause spends that slack). A stop ends the sequence early, where a
-  world faster than the nominal one has already turned or lowered far enough. Once the
-  sequence has stopped, the sequence's choice is to hold, and the first plan plays one more
-  interval of its rows (looped) before holding: a slow world's turn goes on to its target.
-  A plan other than the sequence's own must beat it by `margin` (objective units) to be
-  taken, so that numerical ties never become labels.
+  rest of the sequence; and, for a task whose sequence stops (`Task.stops`: a turn), a stop
+  (the state it is holding, to the episode's end). A pause stops the sequence's clock: the
+  row it held back comes after it, so a pause lets a stroke finish in a world slower than
+  the nominal one, and the sequence's last rows drop off the episode's end (a sequence that
+  stops before the episode ends, as a turn's does, holds its last row there: the pause
+  spends that slack). A stop ends the sequence early, where a world faster than the nominal
+  one has already turned far enough. Once the sequence has stopped, the sequence's choice is
+  to hold, and the first plan plays one more interval of its rows (looped) before holding: a
+  slow world's turn goes on to its target. A plan other than the sequence's own must beat
+  it by `margin` (objective units) to be taken, so that numerical ties never become labels.
 - Because the sequence is always a candidate, the expert's objective is never below the
   sequence's in any world it plays (deterministic physics); `rollout_expert` reports both.
 - Every plan plays the sequence's rows or holds: an expert that also flips single channels

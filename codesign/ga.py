@@ -30,7 +30,7 @@ A posture task's first specialist generation (`posture_screen` L > 0) starts wit
 states: random layouts are tried with every one of the 2^C states held throughout, one layout
 after the other, until one reaches the task's floor or L layouts are tried; the rest of the N
 random genes follow. A layout that can hold a posture usually can at only one or two of its
-states, so random sequences seldom show it (docs/experiments.md, 2026-12-24).
+states, so random sequences seldom show it (docs/experiments.md).
 `random_search=True` replaces every generation's offspring by fresh random genes (N per
 generation), for baselines: same bookkeeping, no evolution.
 

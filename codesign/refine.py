@@ -99,7 +99,7 @@ def refine_sequences(
             if should_stop():
                 break
             cands = single_flips(gene.sequences[k])
-            f = score(k, cands, (2, r, k, 1, 0))
+            f = score(k, cands, (2, r, k))
             best = int(np.argmax(f))
             if f[best] > F[k] + 1e-12:
                 gene.sequences[k], F[k] = cands[best], float(f[best])
