@@ -911,6 +911,46 @@ def test_goal_run_reaches_three_waypoints_in_a_row_on_the_emulated_table(
     assert np.linalg.norm(path[-1][-1, :2] - world[2]) <= REACHED_M + 1e-6
 
 
+README_TOUR = [[0.5, 0.0], [1.0, 0.5], [1.0, 1.0]]  # the README's waypoints file
+
+
+@pytest.mark.slow
+def test_the_committed_goto_policy_walks_the_readme_tour_on_the_emulated_table(
+    sil_factory, tmp_path
+):
+    """The committed goto policy, steering by the emulated table itself (`--observer
+    plant`), reaches the README's three waypoints one after another: the goto policy's own
+    walk and turns, not a wrapped gait (measured: 90 s of truss time). Steering by the twin
+    instead, as on a board, it reaches them too by the twin's account (105 s); the plant,
+    which the twin does not see, then ends 0.06-0.33 m from the last waypoint at 10x, the
+    link's timing at that speed moving it off the twin's path."""
+    policy = ROOT / "examples" / "table_policies" / "goto.onnx"
+    goals = tmp_path / "tour.json"
+    goals.write_text(json.dumps({"format": "truss-goals/1", "waypoints": README_TOUR}))
+    sock = str(tmp_path / "plant.sock")
+    sil = sil_factory("--policy", str(policy), "--speed", GOAL_SPEED, "--link", sock)
+    r = host(
+        "run",
+        "--port",
+        sil.port,
+        "--policy",
+        str(policy),
+        "--goal-file",
+        str(goals),
+        "--link",
+        sock,
+        "--observer",
+        "plant",
+    )
+    assert r.returncode == 0, r.stderr
+    assert "goal: reached waypoint 3 of 3, the last, after " in r.stdout, r.stdout[-1500:]
+    legs = re.findall(r"waypoint (\d) \(([+-][\d.]+), ([+-][\d.]+)\) m: reached after", r.stdout)
+    assert [(int(k), [float(x), float(y)]) for k, x, y in legs] == list(
+        enumerate(README_TOUR, start=1)
+    )
+    assert "valves vented" in r.stdout
+
+
 @pytest.mark.slow
 def test_goal_run_out_of_reach_ends_timed_out_or_stopped(sil_factory, tmp_path):
     """The last waypoint out of the policy's reach: without --steps the run ends when its
