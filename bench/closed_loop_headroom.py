@@ -4,9 +4,9 @@ oracles that bound what a policy built on the sequence can reach.
     python -m bench.closed_loop_headroom [DIR]          (default examples/table_design)
 
 Everything plays on `evaluate`'s 50 perturbed worlds (same seed, random yaw and offset,
-friction +-30 %, actuator speed +-20 %), float32, at 1 s control periods, in episodes of the
-policy's length (`design_folder.env_config`: the turn's 60 s time limit), and prints each
-task's goal share (`Task.met`) or the objective as mean +- std. None of these is a policy:
+friction +-30 %, actuator speed +-20 %), in float64 as `train` plays, at 1 s control
+periods, in episodes of the policy's length (`design_folder.env_config`: the turn's 60 s
+time limit), and prints each task's goal share (`Task.met`) or the objective as mean +- std. None of these is a policy:
 the probes read only what a policy observes (the heading, the elapsed time), the oracles
 know the world, and both show whether reacting pays at all and how far it can go.
 

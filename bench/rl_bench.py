@@ -1,7 +1,7 @@
 """Environment throughput for PPO: env steps per second of one `TrussEnv` and of a batched
 `TrussVecEnv` (one control period = 3 s of simulated time per env step on the table), on
 both simulator backends in the same run; and the training env of `truss-codesign train`
-(the committed design's forward task, 1 s periods, float32, randomised) in simulated
+(the committed design's forward task, 1 s periods, float64, randomised) in simulated
 truss-seconds per wall second and per CPU second, for several batch sizes and thread counts."""
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def _truss_seconds_rate(vec, rng, steps: int) -> tuple[float, float]:
 
 
 def training_env_rows(design_dir: str = "examples/table_design", steps: int = 24) -> list[dict]:
-    """Truss-seconds per second of `train`'s env (forward, 1 s periods, float32, randomised)
+    """Truss-seconds per second of `train`'s env (forward, 1 s periods, float64, randomised)
     on the committed design: numpy at N = 32, compiled at N = 32, 64, 128 on 1 and 2 threads."""
     from codesign.design_folder import env_config, load_design
 
@@ -78,7 +78,7 @@ def training_env_rows(design_dir: str = "examples/table_design", steps: int = 24
                     "name": f"train env N={n} ({where})",
                     "value": value,
                     "unit": f"truss-s / {per} s",
-                    "detail": "table_design forward, 1 s periods, float32, randomised",
+                    "detail": "table_design forward, 1 s periods, float64, randomised",
                 }
             )
     return rows

@@ -4,8 +4,11 @@ at every cycle end:
 
     python -m bench.walk_cycles DIR [DIR...] [--seconds S]      (default 96 s)
 
-float32 physics at the sequence's step, as `train` plays it. A walk advances about as far in
-every cycle; a lunge advances in the first and then creeps.
+float64 physics at the sequence's step, as `train` plays it. A walk advances about as far in
+every cycle; a lunge advances in the first and then creeps. A mirror-symmetric walk keeps
+its heading only while its symmetry lasts: open loop, its yaw is an unstable balance (the
+committed forward gait walks straight for 36 s, then swings up to 26 degrees either way by
+144 s and advances 0.11-0.20 m per cycle instead of 0.30), which a closed loop corrects.
 """
 
 from __future__ import annotations
