@@ -6,9 +6,10 @@ oracles that bound what a policy built on the sequence can reach.
 Everything plays on `evaluate`'s 50 perturbed worlds (same seed, random yaw and offset,
 friction +-30 %, actuator speed +-20 %), in float64 as `train` plays, at 1 s control
 periods, in episodes of the policy's length (`design_folder.env_config`: the turn's 60 s
-time limit), and prints each task's goal share (`Task.met`) or the objective as mean +- std. None of these is a policy:
-the probes read only what a policy observes (the heading, the elapsed time), the oracles
-know the world, and both show whether reacting pays at all and how far it can go.
+time limit), and prints each task's goal share (`Task.met`) or the objective as mean +-
+std. None of these is a policy: the probes read only what a policy observes (the heading,
+the elapsed time), the oracles know the world, and both show whether reacting pays at all
+and how far it can go.
 
 - turn_left: the sequence (it stops, then holds its last row); the sequence looped until the
   heading passes `STOP_DEG`, then its valve state held; the same stop predicted from the
