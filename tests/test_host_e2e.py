@@ -813,6 +813,31 @@ TABLE_WAYPOINTS = [[0.25, 0.0], [0.5, 0.0], [0.75, 0.0]]
 GOAL_SPEED = "10"
 
 
+def _tour(sil_factory, tmp_path: Path, policy: Path, waypoints, observer: str, *extra: str):
+    """`truss-host run --goal-file` of `waypoints` with a goal `policy` on a fresh emulator at
+    GOAL_SPEED, its plant linked (observed with `--observer plant`); the finished run."""
+    goals = tmp_path / "tour.json"
+    goals.write_text(json.dumps({"format": "truss-goals/1", "waypoints": waypoints}))
+    sock = str(tmp_path / "plant.sock")
+    sil = sil_factory("--policy", str(policy), "--speed", GOAL_SPEED, "--link", sock)
+    r = host(
+        "run",
+        "--port",
+        sil.port,
+        "--policy",
+        str(policy),
+        "--goal-file",
+        str(goals),
+        "--link",
+        sock,
+        "--observer",
+        observer,
+        *extra,
+    )
+    assert r.returncode == 0, r.stderr
+    return r
+
+
 def _strips(path: Path, entity: str) -> list[np.ndarray]:
     """The line strips logged at `entity`, in logging order: one (K, 3) array per row."""
     from rerun.chunk import RrdReader
@@ -843,27 +868,8 @@ def test_goal_run_reaches_three_waypoints_in_a_row_on_the_emulated_table(
     from sim.truss import load_truss
 
     policy = write_goal_wrapper(tmp_path / "goto.onnx", TABLE_POLICY)
-    goals = tmp_path / "line.json"
-    goals.write_text(json.dumps({"format": "truss-goals/1", "waypoints": TABLE_WAYPOINTS}))
-    sock = str(tmp_path / "plant.sock")
-    sil = sil_factory("--policy", str(policy), "--speed", GOAL_SPEED, "--link", sock)
     rrd = tmp_path / "goto.rrd"
-    r = host(
-        "run",
-        "--port",
-        sil.port,
-        "--policy",
-        str(policy),
-        "--goal-file",
-        str(goals),
-        "--link",
-        sock,
-        "--observer",
-        observer,
-        "--rrd",
-        str(rrd),
-    )
-    assert r.returncode == 0, r.stderr
+    r = _tour(sil_factory, tmp_path, policy, TABLE_WAYPOINTS, observer, "--rrd", str(rrd))
     head = re.match(r"run: goto policy, 3 waypoints, at most (\d+) steps of 1 s", r.stdout)
     assert head, r.stdout[:300]
     n = len(step_masks(r.stdout))
@@ -924,25 +930,9 @@ def test_the_committed_goto_policy_walks_the_readme_tour_on_the_emulated_table(
     instead, as on a board, it reaches them too by the twin's account (105 s); the plant,
     which the twin does not see, then ends 0.06-0.33 m from the last waypoint at 10x, the
     link's timing at that speed moving it off the twin's path."""
-    policy = ROOT / "examples" / "table_policies" / "goto.onnx"
-    goals = tmp_path / "tour.json"
-    goals.write_text(json.dumps({"format": "truss-goals/1", "waypoints": README_TOUR}))
-    sock = str(tmp_path / "plant.sock")
-    sil = sil_factory("--policy", str(policy), "--speed", GOAL_SPEED, "--link", sock)
-    r = host(
-        "run",
-        "--port",
-        sil.port,
-        "--policy",
-        str(policy),
-        "--goal-file",
-        str(goals),
-        "--link",
-        sock,
-        "--observer",
-        "plant",
+    r = _tour(
+        sil_factory, tmp_path, ROOT / "examples/table_policies/goto.onnx", README_TOUR, "plant"
     )
-    assert r.returncode == 0, r.stderr
     assert "goal: reached waypoint 3 of 3, the last, after " in r.stdout, r.stdout[-1500:]
     legs = re.findall(r"waypoint (\d) \(([+-][\d.]+), ([+-][\d.]+)\) m: reached after", r.stdout)
     assert [(int(k), [float(x), float(y)]) for k, x, y in legs] == list(
