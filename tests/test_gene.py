@@ -125,23 +125,24 @@ def test_mutation_changes_channels_or_one_sequence_and_crossover_mixes_tasks() -
     assert any(from_b) and all(p or q for p, q in zip(from_a, from_b, strict=True))
 
 
+def _sequence_mutations(n: int, seed: int, **chances: float):
+    """n (half graph, parent, child) of the table whose mutations change sequences only,
+    by the sequence-mutation `chances` given (the others 0)."""
+    hg = half_graph(TRUSSES["table"])
+    base = dict(p_mirror_sequence=0.0, p_hold_sequence=0.0, p_mirror_gait=0.0)
+    spec = GeneSpec(tasks=SPEC.tasks, n_steps=4, p_channel_mutation=0.0, **{**base, **chances})
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        parent = random_gene(hg, spec, rng)
+        yield hg, parent, mutate(hg, parent, spec, rng)
+
+
 def test_mirror_sequence_mutation_drives_a_mirror_pair_alike() -> None:
     """With p_mirror_sequence = 1 a sequence mutation copies a channel onto its mirror (or,
     when they already agree, flips bits); the child always differs from its parent."""
     truss = TRUSSES["table"]
-    hg = half_graph(truss)
-    spec = GeneSpec(
-        tasks=SPEC.tasks,
-        n_steps=4,
-        p_channel_mutation=0.0,
-        p_mirror_sequence=1.0,
-        p_hold_sequence=0.0,
-    )
-    rng = np.random.default_rng(11)
     mirrored = 0
-    for _ in range(50):
-        parent = random_gene(hg, spec, rng)
-        child = mutate(hg, parent, spec, rng)
+    for _, parent, child in _sequence_mutations(50, 11, p_mirror_sequence=1.0):
         assert child.key() != parent.key()
         (k,) = np.flatnonzero((child.sequences != parent.sequences).any(axis=(1, 2)))
         changed = np.flatnonzero((child.sequences[k] != parent.sequences[k]).any(axis=0))
@@ -156,20 +157,8 @@ def test_mirror_sequence_mutation_drives_a_mirror_pair_alike() -> None:
 
 
 def test_hold_sequence_mutation_makes_a_posture() -> None:
-    truss = TRUSSES["table"]
-    hg = half_graph(truss)
-    spec = GeneSpec(
-        tasks=SPEC.tasks,
-        n_steps=4,
-        p_channel_mutation=0.0,
-        p_mirror_sequence=0.0,
-        p_hold_sequence=1.0,
-    )
-    rng = np.random.default_rng(12)
     held = 0
-    for _ in range(30):
-        parent = random_gene(hg, spec, rng)
-        child = mutate(hg, parent, spec, rng)
+    for _, parent, child in _sequence_mutations(30, 12, p_hold_sequence=1.0):
         assert child.key() != parent.key()
         held += any((seq == seq[0]).all() for seq in child.sequences)
     assert held == 30
@@ -195,24 +184,11 @@ def test_the_ga_starts_about_half_the_posture_sequences_held_and_no_gait() -> No
 def test_mirror_gait_mutation_plays_every_channel_as_its_mirror() -> None:
     """A gait mirrored through the channel mirror (a right turn becomes a left one): one
     task's sequence, every column taken from its mirror channel's."""
-    truss = TRUSSES["table"]
-    hg = half_graph(truss)
-    spec = GeneSpec(
-        tasks=SPEC.tasks,
-        n_steps=4,
-        p_channel_mutation=0.0,
-        p_mirror_sequence=0.0,
-        p_hold_sequence=0.0,
-        p_mirror_gait=1.0,
-    )
-    rng = np.random.default_rng(3)
     mirrored = 0
-    for _ in range(30):
-        parent = random_gene(hg, spec, rng)
-        child = mutate(hg, parent, spec, rng)
+    for hg, parent, child in _sequence_mutations(30, 3, p_mirror_gait=1.0):
         changed = [
             k
-            for k in range(len(spec.tasks))
+            for k in range(len(SPEC.tasks))
             if not np.array_equal(child.sequences[k], parent.sequences[k])
         ]
         assert len(changed) == 1
