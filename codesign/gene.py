@@ -29,11 +29,7 @@ Choices where the paper's pseudo-code is loose:
   not a constraint: turning needs unlike pairs and bit flips still break the symmetry.
   Likewise a sequence mutation sometimes holds one of its rows for the whole sequence
   (`p_hold_sequence`): the smoothest way into a posture (lowering, tilting), which bit flips
-  reach with odds of 2^-((steps - 1) x channels). And it sometimes mirrors the whole gait,
-  every channel playing its mirror channel's column (`p_mirror_gait`): on a symmetric
-  layout that is the mirror-image motion, so a layout whose gait turns right turns left by
-  it in one move (bit flips would have to rebuild the turn), and a random layout's turning
-  gaits count whichever way they turn (see docs/experiments.md).
+  reach with odds of 2^-((steps - 1) x channels).
 """
 
 from __future__ import annotations
