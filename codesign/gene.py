@@ -61,7 +61,6 @@ class GeneSpec:
     p_crossover: float = 0.3  # chance that a child takes some tasks' sequences from a partner
     p_mirror_sequence: float = 0.25  # chance that a sequence mutation mirrors a channel column
     p_hold_sequence: float = 0.1  # chance that a sequence mutation holds one row throughout
-    p_mirror_gait: float = 0.1  # chance that a sequence mutation mirrors the whole gait
     p_hold_start: float = 0.5  # chance that the GA starts a posture task's sequence held
 
 
@@ -287,8 +286,6 @@ def mutate(hg: HalfGraph, gene: Gene, spec: GeneSpec, rng: np.random.Generator) 
             seq[:, b] = seq[:, a]  # channel b now does what its mirror a does
         elif u > 1.0 - spec.p_hold_sequence:
             seq[:] = seq[int(rng.integers(S))]  # one valve state held: a posture
-        elif pairs and u < spec.p_mirror_sequence + spec.p_mirror_gait:
-            seq[:] = seq[:, hg.channel_mirror]  # the gait mirrored: a right turn turns left
         if np.array_equal(seq, gene.sequences[k]):
             n = min(S * C, 1 + int(rng.poisson(spec.extra_bit_flips)))
             bits = rng.choice(S * C, size=n, replace=False)

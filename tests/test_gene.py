@@ -129,7 +129,7 @@ def _sequence_mutations(n: int, seed: int, **chances: float):
     """n (half graph, parent, child) of the table whose mutations change sequences only,
     by the sequence-mutation `chances` given (the others 0)."""
     hg = half_graph(TRUSSES["table"])
-    base = dict(p_mirror_sequence=0.0, p_hold_sequence=0.0, p_mirror_gait=0.0)
+    base = dict(p_mirror_sequence=0.0, p_hold_sequence=0.0)
     spec = GeneSpec(tasks=SPEC.tasks, n_steps=4, p_channel_mutation=0.0, **{**base, **chances})
     rng = np.random.default_rng(seed)
     for _ in range(n):
@@ -179,19 +179,3 @@ def test_the_ga_starts_about_half_the_posture_sequences_held_and_no_gait() -> No
     never = GeneSpec(tasks=SPEC.tasks, n_steps=4, p_hold_start=0.0)
     g = random_gene(hg, never, rng)
     assert hold_postures(g.copy(), never, rng).key() == g.key()
-
-
-def test_mirror_gait_mutation_plays_every_channel_as_its_mirror() -> None:
-    """A gait mirrored through the channel mirror (a right turn becomes a left one): one
-    task's sequence, every column taken from its mirror channel's."""
-    mirrored = 0
-    for hg, parent, child in _sequence_mutations(30, 3, p_mirror_gait=1.0):
-        changed = [
-            k
-            for k in range(len(SPEC.tasks))
-            if not np.array_equal(child.sequences[k], parent.sequences[k])
-        ]
-        assert len(changed) == 1
-        k = changed[0]
-        mirrored += np.array_equal(child.sequences[k], parent.sequences[k][:, hg.channel_mirror])
-    assert mirrored >= 25  # the rest were mirror images of themselves and got bit flips
