@@ -815,7 +815,7 @@ GOAL_SPEED = "10"
 
 def _tour(sil_factory, tmp_path: Path, policy: Path, waypoints, observer: str, *extra: str):
     """`truss-host run --goal-file` of `waypoints` with a goal `policy` on a fresh emulator at
-    GOAL_SPEED, its plant linked (observed with `--observer plant`); the finished run."""
+    GOAL_SPEED, its plant linked, observed by `observer` (twin or plant); the finished run."""
     goals = tmp_path / "tour.json"
     goals.write_text(json.dumps({"format": "truss-goals/1", "waypoints": waypoints}))
     sock = str(tmp_path / "plant.sock")
