@@ -10,8 +10,8 @@ distils it into the policy (`codesign.goto_training`).
   is vented for one step before the next gait starts (a gait whose sequence returns to an
   earlier valve state or vents is played only up to that row: see "What it reads"): every
   gait then starts from about the vented pose, as the GA evolved each sequence from the
-  vented standing pose, and the vented state marks the end of a gait. The pause costs pace (`python -m bench.goto_expert`
-  measures the forward walk with and without it).
+  vented standing pose, and the vented state marks the end of a gait. The pause costs pace
+  (`python -m bench.goto_expert` measures the forward walk with and without it).
 - Choice. At each vented step the expert plans `LOOKAHEAD` gait cycles ahead and starts the
   plan that reaches the goal soonest. Each gait's cycle (its rows and the vented step) is
   measured once from the standing pose in the nominal world (`Gaits.moves`: the body
@@ -27,8 +27,8 @@ distils it into the policy (`codesign.goto_training`).
   gait as played are different valve states and none is the vented one: `goto_gaits` plays
   a gait only up to the first row that repeats an earlier one or vents (`distinct_rows`;
   `Gaits.cuts` says which gaits it cut), and measures the cycle as played. A state that
-  two gaits share is continued in the gait the goal's bearing picks when that gait holds it, else in the first gait (forward,
-  turn_left, turn_right) that does. So the student policy can do exactly what the expert
+  two gaits share is continued in the gait the goal's bearing picks when that gait holds
+  it, else in the first gait (forward, turn_left, turn_right) that does. So the student policy can do exactly what the expert
   does; the expert knows the cycle phase only as the valves tell it. Any other valve state
   (a stray) is answered by venting, from where a gait starts again.
 - It plays one row per control step, so it needs the control period to be the sequences'
