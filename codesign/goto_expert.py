@@ -28,9 +28,10 @@ distils it into the policy (`codesign.goto_training`).
   a gait only up to the first row that repeats an earlier one or vents (`distinct_rows`;
   `Gaits.cuts` says which gaits it cut), and measures the cycle as played. A state that
   two gaits share is continued in the gait the goal's bearing picks when that gait holds
-  it, else in the first gait (forward, turn_left, turn_right) that does. So the student policy can do exactly what the expert
-  does; the expert knows the cycle phase only as the valves tell it. Any other valve state
-  (a stray) is answered by venting, from where a gait starts again.
+  it, else in the first gait (forward, turn_left, turn_right) that does. So the student
+  policy can do exactly what the expert does; the expert knows the cycle phase only as the
+  valves tell it. Any other valve state (a stray) is answered by venting, from where a gait
+  starts again.
 - It plays one row per control step, so it needs the control period to be the sequences'
   step (`expert_period`).
 """
