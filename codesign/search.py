@@ -59,7 +59,7 @@ from sim.truss import Truss
 
 PARETO_FORMAT = "truss-pareto/1"
 DEFAULT_TASKS = ("forward", "turn_left", "lower", "tilt")
-SPECIALIST_GENERATIONS = 16  # per task, when the budget alone bounds the GA
+SPECIALIST_GENERATIONS = 16  # per task, when the budget alone bounds the GA and pays for it
 
 
 @dataclass(frozen=True)
@@ -73,8 +73,10 @@ class SearchConfig:
     """GA generations in all, the specialist phase included; None = until the GA's share of
     the budget is spent."""
     specialist_generations: int | None = None
-    """Single-task generations per task first; None = 16, or with `generations` at most
-    generations // (2 x tasks), so a short run is mostly multi-task."""
+    """Single-task generations per task first. None = 16, as many as half the GA's share of
+    the budget pays for when that is fewer (one costs about population / 2 rollouts), or with
+    `generations` at most generations // (2 x tasks): a short or small run is mostly
+    multi-task."""
     loop_generations: int = 20
     """Generations per exploration loop (elite pool refresh)."""
     n_steps: int = 4
@@ -133,11 +135,10 @@ class SearchConfig:
         """(specialist generations per task, multi-task generations cap)."""
         K = len(self.tasks)
         if self.generations is None:
-            S = (
-                SPECIALIST_GENERATIONS
-                if self.specialist_generations is None
-                else self.specialist_generations
-            )
+            S = self.specialist_generations
+            if S is None:  # at most half the GA's share: a small budget is a small run
+                children = self.population - self.population // 2
+                S = min(SPECIALIST_GENERATIONS, self.ga_budget // (2 * K * children))
             return S, 10**9
         S = self.specialist_generations
         if S is None:

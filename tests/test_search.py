@@ -211,6 +211,17 @@ def test_a_bigger_budget_runs_longer_and_a_generation_cap_stops_it(tmp_path: Pat
     assert capped.generation == 4  # 2 specialist generations (1 per task), 2 multi-task
 
 
+def test_a_small_budget_keeps_the_specialists_within_it(tmp_path: Path) -> None:
+    """The GA's share of 100 rollouts is 60: 5 specialist generations per task (2 tasks, 3
+    children each) fit in half of it, where the full 16 would spend 96."""
+    ga, outcome = _search(tmp_path / "small", workers=1, budget=100, specialist_generations=None)
+    assert ga.specialist_total == 10 and outcome.measures is not None
+    hist = [
+        json.loads(ln) for ln in (tmp_path / "small" / "history.jsonl").read_text().splitlines()
+    ]
+    assert hist[-1]["rollouts"] < 60 + 6 * 3  # its share, at most one generation past it
+
+
 def test_a_safety_stop_in_the_specialist_phase_still_writes_a_design(
     tmp_path: Path, monkeypatch
 ) -> None:
@@ -244,6 +255,10 @@ def test_the_refinement_spends_its_share_of_what_the_ga_spent() -> None:
     assert SearchConfig(generations=2).schedule() == (0, 2)
     assert SearchConfig(generations=128).schedule() == (16, 64)
     assert SearchConfig().schedule()[0] == 16
+    # A small budget is a small run: the specialists take at most half the GA's share (of
+    # 1 000 rollouts the GA's is 600; half pays for 2 generations x 4 tasks x 32 children).
+    assert SearchConfig(budget=1000).schedule()[0] == 2
+    assert SearchConfig(budget=100).schedule()[0] == 0
 
 
 def test_settings_out_of_range_are_refused_by_name() -> None:

@@ -86,7 +86,8 @@ def _stopped_by(lost: ClusterLost, generation: int, out: Path) -> ClusterLost:
     type=int,
     default=D.specialist_generations,
     help="Single-task generations per task before the multi-task ones [default: "
-    f"{SPECIALIST_GENERATIONS}, or with --generations at most generations / (2 x tasks)].",
+    f"{SPECIALIST_GENERATIONS}, fewer when half the GA's share of --budget pays for fewer, or "
+    "with --generations at most generations / (2 x tasks)].",
 )
 @click.option(
     "--loop",
