@@ -2,8 +2,9 @@
 
     python -m bench.ga_vs_random GA_DIR RANDOM_DIR
 
-GA_DIR is an `evolve` run; RANDOM_DIR an `evolve --random-search` run of the same truss, tasks,
-seed and --budget (the same worlds, the whole budget on random designs). For each task it
+GA_DIR is an `evolve` run; RANDOM_DIR an `evolve --random-search` run of the same truss, tasks
+and seed (the same worlds, the whole budget on random designs) with --budget times the GA run's
+starts (a random search has one start). For each task it
 prints the chosen design's objective (as the search evaluated it: the worst over the run's
 worlds, the same evaluator as the random designs), the best objective any random design
 reached on that task (each task's best may be a different design), and whether the chosen

@@ -31,6 +31,18 @@ states: random layouts are tried with every one of the 2^C states held throughou
 after the other, until one reaches the task's floor or L layouts are tried; the rest of the N
 random genes follow. A layout that can hold a posture usually can at only one or two of its
 states, so random sequences seldom show it (docs/experiments.md).
+Specialist stages (`stages`, our addition): instead of apart, the specialists evolve in
+stages that build on each other. The posture tasks (`Task.pose`) come first, then the
+others, the last named first (`stage_order`; on the table: lower, tilt, turn_left, forward).
+The first stage starts from N random genes (for a posture, the held-state screen above
+first); each later stage from the previous stage's survivors and their children. Survival
+(duplicates dropped) and the tournaments rank a design first by how many of the earlier
+stages' task floors it reaches, then by its objective on the stage's own task; only the
+stages' tasks so far are simulated (the others stay NaN), and a child mutates the channels or
+the sequence of one of those tasks. The last stage's survivors, every task then simulated,
+seed the first multi-task loop, random genes filling the population to N. A layout keeps the
+abilities it was selected for while it learns the next; the two schemes find layouts that
+do every task on different seeds (docs/experiments.md).
 `random_search=True` replaces every generation's offspring by fresh random genes (N per
 generation), for baselines: same bookkeeping, no evolution.
 
@@ -50,6 +62,7 @@ import numpy as np
 from codesign import nsga2
 from codesign.gene import Gene, GeneSpec, crossover, hold_postures, mutate, random_gene
 from codesign.half_graph import half_graph
+from codesign.tasks import TASKS
 from sim.errors import SettingError
 from sim.jsonio import FileFormatError
 from sim.truss import Truss
@@ -69,6 +82,7 @@ class GAConfig:
     specialist_generations: int = 0  # single-task generations per task first (see module doc)
     reuse: bool = True  # reuse simulated (channels, task, sequence) objectives, see `GA`
     posture_screen: int = 16  # layouts tried with every held state first (`_held_start`)
+    stages: bool = False  # specialists in stages that build on each other (module doc)
 
 
 @dataclass
@@ -160,6 +174,10 @@ class GA:
         # Specialist phase: the task now evolving alone (K when done), its generations so far,
         # and the phase's generations in all.
         self.spec_task = 0 if self.specialists_on else k
+        known = [TASKS.get(t) for t in spec.tasks]  # an evaluator may score tasks of its own
+        self.pose = [i for i, t in enumerate(known) if t is not None and t.pose]
+        self.stage_order = self.pose + [i for i in reversed(range(k)) if i not in self.pose]
+        self.floors = np.array([-np.inf if t is None else t.floor_for(truss) for t in known])
         self.spec_gen = 0
         self.spec_used = 0
 
@@ -167,7 +185,7 @@ class GA:
         """Memory key of task k's rollout; a one-task gene (specialist phase) holds only
         task k's sequence."""
         c = b"" if gene.contraction is None else gene.contraction.astype(np.int8).tobytes()
-        seq = np.packbits(gene.sequences[k if len(gene.sequences) > 1 else 0]).tobytes()
+        seq = np.packbits(self._sequence(gene, k)).tobytes()
         return bytes([k]) + gene.half.astype(np.int8).tobytes() + c + seq
 
     def remember(self, pool: Pool) -> None:
@@ -205,45 +223,33 @@ class GA:
         """Generations of the specialist phase (0 without it)."""
         return self.cfg.specialist_generations * len(self.spec.tasks) if self.specialists_on else 0
 
-    def _evaluate(self, genes: list[Gene], only: int | None = None) -> Pool:
+    def _evaluate(self, genes: list[Gene], columns: list[int] | None = None) -> Pool:
         """Objectives of `genes`: remembered ones reused, the rest simulated in one batch per
         task (a batch's cost grows with its size, so small batches would waste the reuse).
-        With `only` (one-task genes of the specialist phase), just that task's column, the
-        others NaN; such genes still count as evaluated designs, as a random baseline's do."""
+        With `columns` (the specialist phase), only those tasks, the others NaN; such genes
+        still count as evaluated designs, as a random baseline's do. A one-task gene (the
+        specialists evolved apart) holds only its task's sequence."""
         seed = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation))
         tasks = self.spec.tasks
         K = len(tasks)
-        if only is not None:  # one-task genes of the specialist phase
-            F = np.full((len(genes), K), np.nan)
-            if self.cfg.reuse:
-                F[:, only] = [self.memo.get(self.task_key(g, only), np.nan) for g in genes]
-            rows = np.flatnonzero(np.isnan(F[:, only]))
-            if len(rows):
-                ss = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation, only + 1))
-                got = self.evaluate([genes[i] for i in rows], ss, (tasks[only],))
-                F[rows, only] = np.asarray(got)[:, 0]
-                self.rollouts += len(rows)
-            pool = Pool(genes, F)
-            self.remember(pool)  # NaN columns are skipped
-            self.evaluations += len(genes)
-            self.best_ever[only] = max(self.best_ever[only], float(F[:, only].max()))
-            return pool
-        if not self.cfg.reuse:
+        if not self.cfg.reuse and columns is None:
             F = np.asarray(self.evaluate(genes, seed), dtype=np.float64)
             self.rollouts += len(genes) * K
         else:
+            cols = list(range(K)) if columns is None else list(columns)
             F = np.full((len(genes), K), np.nan)
-            keys = [[self.task_key(g, k) for k in range(K)] for g in genes]
-            for i, ks in enumerate(keys):
-                for k, key in enumerate(ks):
-                    F[i, k] = self.memo.get(key, np.nan)
+            keys = [{k: self.task_key(g, k) for k in cols} for g in genes]
+            if self.cfg.reuse:
+                for i, ks in enumerate(keys):
+                    for k in cols:
+                        F[i, k] = self.memo.get(ks[k], np.nan)
             asks, where = [], []  # one batch per task: every gene that task has not seen
-            for k in range(K):
+            for k in cols:
                 rows = np.flatnonzero(np.isnan(F[:, k]))
                 if not len(rows):
                     continue
                 sub = [
-                    Gene(genes[i].half, genes[i].sequences[k : k + 1], genes[i].contraction)
+                    Gene(genes[i].half, self._sequence(genes[i], k)[None], genes[i].contraction)
                     for i in rows
                 ]
                 ss = np.random.SeedSequence(self.seed, spawn_key=(1, self.generation, k + 1))
@@ -252,12 +258,20 @@ class GA:
             for (rows, k), got in zip(where, self._ask(asks), strict=True):
                 F[rows, k] = np.asarray(got)[:, 0]
                 self.rollouts += len(rows)
-            for i, ks in enumerate(keys):
-                for k, key in enumerate(ks):
-                    self.memo[key] = float(F[i, k])
+            if self.cfg.reuse:
+                for i, ks in enumerate(keys):
+                    for k in cols:
+                        self.memo[ks[k]] = float(F[i, k])
         self.evaluations += len(genes)
-        self.best_ever = np.maximum(self.best_ever, F.max(axis=0))
+        known = ~np.isnan(F).all(axis=0)
+        if len(genes):
+            self.best_ever[known] = np.maximum(self.best_ever[known], F[:, known].max(axis=0))
         return Pool(genes, F)
+
+    @staticmethod
+    def _sequence(gene: Gene, k: int) -> np.ndarray:
+        """Task k's sequence of a gene, or the only one of a one-task gene."""
+        return gene.sequences[k if len(gene.sequences) > 1 else 0]
 
     def _ask(self, requests: list) -> list[np.ndarray]:
         """Several (genes, seed, tasks) evaluations at once when the evaluator takes them
@@ -314,13 +328,15 @@ class GA:
 
     def _specialist_step(self) -> Pool:
         """One generation of the specialist phase (module docstring); returns its pool."""
+        if self.cfg.stages:
+            return self._stage_step()
         N, S, K = self.cfg.population, self.cfg.specialist_generations, len(self.spec.tasks)
         k, g = self.spec_task, self.spec_gen
         if g == 0:
             new = self._held_start(self.random_genes(N, only=k), k)
             pool = new
         else:
-            new = self._evaluate(self._offspring(N - self.n_keep, only=k), only=k)
+            new = self._evaluate(self._offspring(N - self.n_keep, only=k), [k])
             pool = self.survivors + new
         self.survivors = self._survive_on(pool, self.n_keep, k)
         self.spec_gen += 1
@@ -332,6 +348,88 @@ class GA:
             self.spec_task, self.spec_gen = k + 1, 0
         return pool
 
+    def stage_tasks(self) -> list[int]:
+        """The tasks of the specialist stages so far, the current stage's last."""
+        return self.stage_order[: self.spec_task + 1]
+
+    def _stage_key(self, F: np.ndarray, ks: list[int]) -> np.ndarray:
+        """Order of designs (higher first) in the stage of tasks `ks`: how many of the earlier
+        stages' floors they reach, then their objective on the stage's task (unknown = worst;
+        objectives lie within +-1e6)."""
+        earlier = ks[:-1]
+        n = (F[:, earlier] >= self.floors[earlier]).sum(axis=1)
+        return n * 1e7 + np.clip(np.nan_to_num(F[:, ks[-1]], nan=-1e9), -1e6, 1e6)
+
+    def _stage_survive(self, pool: Pool, ks: list[int]) -> Pool:
+        """The n_keep first distinct genes of a pool by `_stage_key` (earlier ones on ties)."""
+        first: dict[bytes, int] = {}
+        for i, g in enumerate(pool.genes):
+            first.setdefault(g.key(), i)
+        rows = np.array(sorted(first.values()))
+        order = rows[np.argsort(-self._stage_key(pool.F[rows], ks), kind="stable")]
+        return pool.take(np.sort(order[: self.n_keep]))
+
+    def _stage_offspring(self, n: int, ks: list[int]) -> list[Gene]:
+        """n children of tournament winners by `_stage_key`, each mutating the channels or the
+        sequence of one of the tasks `ks`."""
+        key = self._stage_key(self.survivors.F, ks)
+        rank = np.argsort(np.argsort(-key, kind="stable"), kind="stable")
+        parents = nsga2.binary_tournament(rank, np.zeros(len(rank)), n, self.rng)
+        spec = replace(self.spec, tasks=tuple(self.spec.tasks[k] for k in ks))
+        out = []
+        for i in parents.tolist():
+            g = self.survivors.genes[i]
+            m = mutate(self.hg, Gene(g.half, g.sequences[ks], g.contraction), spec, self.rng)
+            child = Gene(m.half, g.sequences.copy(), m.contraction)
+            child.sequences[ks] = m.sequences
+            out.append(child)
+        return out
+
+    def _stage_step(self) -> Pool:
+        """One generation of the specialist stages (module docstring); returns its pool."""
+        N, S, K = self.cfg.population, self.cfg.specialist_generations, len(self.spec.tasks)
+        ks = self.stage_tasks()
+        if self.spec_task == 0 and self.spec_gen == 0:
+            pool = self._first_stage(ks[0])
+        else:
+            children = self._stage_offspring(N - self.n_keep, ks)
+            pool = self._evaluate(self.survivors.genes, ks) + self._evaluate(children, ks)
+        self.survivors = self._stage_survive(pool, ks)
+        self.spec_gen += 1
+        self.spec_used += 1
+        if self.spec_gen >= S:
+            self.spec_task, self.spec_gen = self.spec_task + 1, 0
+            if self.spec_task >= K:  # the last stage's survivors seed the first loop
+                self.elites = self._evaluate(self.survivors.genes)
+        return pool
+
+    def _first_stage(self, k: int) -> Pool:
+        """The first generation of the first stage (task k): N random genes. For a posture
+        task, layouts are first tried with every held valve state, one layout after the
+        other, until one reaches the task's floor or `posture_screen` layouts are tried; the
+        rest keep their random sequences."""
+        from codesign.refine import constant_patterns
+
+        genes = [
+            hold_postures(random_gene(self.hg, self.spec, self.rng), self.spec, self.rng)
+            for _ in range(self.cfg.population)
+        ]
+        if k not in self.pose or self.cfg.posture_screen <= 0:
+            return self._evaluate(genes, [k])
+        pool, n = Pool(F=np.zeros((0, len(self.spec.tasks)))), 0
+        for g in genes[: self.cfg.posture_screen]:
+            tried = []
+            for h in constant_patterns(*g.sequences.shape[1:]):
+                c = g.copy()
+                c.sequences[k] = h
+                tried.append(c)
+            tried = self._evaluate(tried, [k])
+            pool, n = pool + tried, n + 1
+            if tried.F[:, k].max() >= self.floors[k]:
+                break
+        rest = genes[n:]  # empty when every layout of a small population was tried
+        return pool + self._evaluate(rest, [k]) if rest else pool
+
     def _held_start(self, genes: list[Gene], k: int) -> Pool:
         """The first specialist generation of task k. For a posture task, layouts are tried
         with every held valve state, one layout after the other, until one reaches the task's
@@ -341,23 +439,27 @@ class GA:
 
         task = TASKS.get(self.spec.tasks[k])
         if task is None or not task.pose or self.cfg.posture_screen <= 0:
-            return self._evaluate(genes, only=k)
+            return self._evaluate(genes, [k])
         floor = task.floor_for(self.truss)
         held = constant_patterns(*genes[0].sequences.shape[1:])
         pool, n = Pool(F=np.zeros((0, len(self.spec.tasks)))), 0
         for g in genes[: self.cfg.posture_screen]:
-            tried = self._evaluate([Gene(g.half, h[None], g.contraction) for h in held], only=k)
+            tried = self._evaluate([Gene(g.half, h[None], g.contraction) for h in held], [k])
             pool, n = pool + tried, n + 1
             if tried.F[:, k].max() >= floor:
                 break
         rest = genes[n:]  # empty when every layout of a small population was tried
-        return pool + self._evaluate(rest, only=k) if rest else pool
+        return pool + self._evaluate(rest, [k]) if rest else pool
 
     def _specialist_seeds(self) -> list[Gene]:
         """The specialists in the elite pool as whole genes: each keeps the channels and the
         sequence of the task it was evolved for and gets random sequences for the others.
         Empties the elite pool."""
         seeds = []
+        if self.cfg.stages:  # the last stage's survivors, every task simulated
+            seeds = list(self.elites.genes)
+            self.elites = Pool(F=np.zeros((0, len(self.spec.tasks))))
+            return seeds
         for g, f in zip(self.elites.genes, self.elites.F, strict=True):
             (k,) = np.flatnonzero(~np.isnan(f))
             full = hold_postures(random_gene(self.hg, self.spec, self.rng), self.spec, self.rng)
@@ -381,6 +483,12 @@ class GA:
         resume continues the phase where it was cut."""
         if not self.in_specialists:
             return 0
+        if self.cfg.stages:  # the current stage's survivors
+            if not len(self.survivors):
+                return 0
+            new = self._evaluate(self.survivors.genes)
+            self.archive = front_of(self.archive + new, self.cfg.archive_size, self.rng)
+            return len(new)
         if self.spec_gen > 0:
             k, K = self.spec_task, len(self.spec.tasks)
             self.elites = self.elites + self._survive_on(
@@ -411,7 +519,8 @@ class GA:
         N, g = self.cfg.population, self.generation
         phase = "multi-task"
         if self.in_specialists:
-            phase = f"specialist:{self.spec.tasks[self.spec_task]}"
+            k = self.stage_order[self.spec_task] if self.cfg.stages else self.spec_task
+            phase = f"specialist:{self.spec.tasks[k]}"
             pool = self._specialist_step()
         else:
             if self.cfg.random_search:

@@ -15,7 +15,14 @@ import numpy as np
 
 from codesign.rollouts import RECORD_EVERY_S, simulate_task
 from codesign.tasks import get_task
-from codesign.worlds import EVAL_SEED, EVAL_WORLDS, EVALUATION_RANGES, NOMINAL, draw_episode
+from codesign.worlds import (
+    EVAL_SEED,
+    EVAL_WORLDS,
+    EVALUATION_RANGES,
+    NOMINAL,
+    EpisodeDraw,
+    draw_episode,
+)
 from export.design_files import ChannelMap, Sequence
 from sim.truss import Truss
 
@@ -49,7 +56,18 @@ def held_out(
 ) -> list[HeldOut]:
     """Each task of `sequences` played open loop in the nominal world and in n held-out
     worlds, all in one simulator call per task (float64)."""
-    worlds = held_out_worlds(n, seed)
+    return played_in(truss, cmap, sequences, held_out_worlds(n, seed))
+
+
+def played_in(
+    truss: Truss,
+    cmap: ChannelMap,
+    sequences: dict[str, Sequence],
+    worlds: tuple[EpisodeDraw, ...],
+) -> list[HeldOut]:
+    """Each task of `sequences` played open loop in the nominal world and in `worlds` (the
+    perturbed ones), all in one simulator call per task (float64)."""
+    n = len(worlds)
     out = []
     con = None if cmap.contraction is None else cmap.contraction[None]
     for name, seq in sequences.items():

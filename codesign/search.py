@@ -1,5 +1,13 @@
 """The co-design search behind `truss-codesign evolve`: the GA, then the refinement of its
-front, then the pick, all within one budget of work.
+front, then the pick, all within one budget of work, once per start.
+
+Starts (`SearchConfig.starts`): the search runs one start per specialist scheme (the
+specialists evolved apart, and in stages that build on each other: `codesign.ga`), with the
+same seed and worlds, one after the other, each spending the budget, and hands over the start
+whose pick meets the most task goals in every world of the run, then in the nominal one (the
+first start on a tie; `goals_met`, float64 replays). The two schemes find layouts that do
+every task on different seeds (docs/experiments.md). Without a specialist phase every scheme
+is the same run, and the search has one start.
 
 The budget counts task rollouts: one design doing one task, in every world of the run (the
 nominal one and `SearchConfig.worlds` perturbed ones, `codesign.worlds.draw_worlds`, fixed per
@@ -42,6 +50,7 @@ import numpy as np
 from codesign.ga import GA, GAConfig, front_of, pick, pick_order
 from codesign.gene import Gene, GeneSpec
 from codesign.half_graph import half_graph
+from codesign.heldout import played_in
 from codesign.refine import refine_sequences, screen_held
 from codesign.rollouts import EvalConfig, replay, sequence_seconds
 from codesign.tasks import fell, get_task, show_objective
@@ -59,6 +68,7 @@ from sim.truss import Truss
 
 PARETO_FORMAT = "truss-pareto/1"
 DEFAULT_TASKS = ("forward", "turn_left", "lower", "tilt")
+SPECIALISTS = ("apart", "stages")  # how a start's specialists evolve (`codesign.ga`)
 SPECIALIST_GENERATIONS = 16  # per task, when the budget alone bounds the GA and pays for it
 
 
@@ -83,8 +93,11 @@ class SearchConfig:
     """Valve pattern rows per task sequence."""
     contraction: bool = False
     """Also evolve each beam's contraction setting."""
+    starts: tuple[str, ...] = SPECIALISTS
+    """One start (GA and refinement, the same seed and worlds) per specialist scheme of
+    `SPECIALISTS`; the search hands over the start whose pick meets the most goals."""
     budget: int = 8000
-    """Task rollouts in all (one design on one task, in all its worlds)."""
+    """Task rollouts per start (one design on one task, in all its worlds)."""
     worlds: int = 4
     """Perturbed worlds each rollout also runs in (0 = the nominal world only)."""
     ga_share: float = 0.6
@@ -115,6 +128,11 @@ class SearchConfig:
                 )
         if not self.tasks:
             raise SettingError("tasks: at least one")
+        bad = [s for s in self.starts if s not in SPECIALISTS]
+        if bad or not self.starts or len(set(self.starts)) < len(self.starts):
+            raise SettingError(
+                f"starts: {','.join(self.starts)!r}, distinct names of {', '.join(SPECIALISTS)}"
+            )
         checks = [
             ("population", self.population >= 4, "at least 4"),
             ("generations", self.generations is None or self.generations >= 1, "at least 1"),
@@ -145,9 +163,10 @@ class SearchConfig:
             S = min(SPECIALIST_GENERATIONS, self.generations // (2 * K)) if K > 1 else 0
         return S, max(1, self.generations - S * (K if K > 1 else 0))
 
-    def ga_config(self) -> GAConfig:
+    def ga_config(self, stages: bool = False) -> GAConfig:
         S, multi = self.schedule()
         return GAConfig(
+            stages=stages,
             population=self.population,
             generations=multi,
             loop_generations=self.loop_generations,
@@ -174,7 +193,15 @@ class SearchConfig:
     def checked(self) -> dict:
         """What a resumed run must share with the checkpoint's (the GA checks its own)."""
         d = asdict(self)
-        return {k: d[k] for k in ("budget", "worlds", "ga_share")}
+        return {**{k: d[k] for k in ("budget", "worlds", "ga_share")}, "starts": list(self.starts)}
+
+    @property
+    def schemes(self) -> tuple[str, ...]:
+        """The starts' specialist schemes: one start when there is no specialist phase (random
+        search, one task, a run too short for one), where every scheme is the same run."""
+        if self.random_search or len(self.tasks) < 2 or self.schedule()[0] == 0:
+            return self.starts[:1]
+        return self.starts
 
 
 class Counting:
@@ -456,6 +483,7 @@ def write_results(
     rrd: bool = True,
     chosen_index: int | None = None,
     refinement: list[dict] | None = None,
+    extra: dict | None = None,
 ) -> dict:
     """Write channels and sequences of the chosen front member (by the pick rule unless
     given), pareto.json and evolve.rrd. Returns the chosen design's nominal float64 replay
@@ -508,6 +536,7 @@ def write_results(
             "chosen_replay": measures,
             "refinement": refinement or [],
             "members": members,
+            **(extra or {}),
         },
     )
     if rrd:
@@ -561,6 +590,21 @@ def format_measures(task: str, m: dict[str, float]) -> str:
     return " ".join(parts)
 
 
+def run_exists(out: Path) -> bool:
+    """Whether `out` holds a search's checkpoint (of one start, or of the first of several)."""
+    return (out / "checkpoint.json").exists() or (out / "start1" / "checkpoint.json").exists()
+
+
+def goals_met(truss: Truss, cfg: SearchConfig, seed: int, gene: Gene) -> tuple[int, int]:
+    """How many tasks' goals a design meets in every world of the run (the nominal one and
+    the perturbed ones) and in the nominal one, replayed in float64 as the search scored it."""
+    worlds = cfg.eval_config(seed).worlds  # the nominal one first
+    cmap, seqs = design_files(truss, gene, cfg.tasks, worlds)
+    played = played_in(truss, cmap, seqs, worlds[1:])
+    every = sum(h.nominal_met and h.met == h.worlds for h in played)
+    return every, sum(h.nominal_met for h in played)
+
+
 def run_search(
     truss: Truss,
     truss_path: str,
@@ -574,12 +618,125 @@ def run_search(
     warn: Callable[[str], None] = print,
     interrupts: tuple[type[BaseException], ...] = (),
 ) -> tuple[GA, Outcome]:
-    """The whole search into `out`: GA, refinement, pick and the result files, and
-    out/truss.json (the folder is self-contained: later commands find the truss there). Ctrl-C (and `interrupts`, a lost cluster) stop it with the last
-    generation's checkpoint intact and its pick written, no refinement; the exception is in
-    the outcome for the caller to report."""
+    """The whole search into `out`: every start (`SearchConfig.starts`), then the hand-over
+    and the result files, and out/truss.json (the folder is self-contained: later commands
+    find the truss there). One start writes into `out` itself; several each write a whole run
+    into out/startN (checkpoint, history, pareto, design), one after the other, and the start
+    whose pick meets the most goals in every world of the run, then in the nominal one (the
+    first on a tie), is written into `out` as well, its pareto.json listing every start.
+    Ctrl-C (and `interrupts`, a lost cluster) stop a start with the last generation's
+    checkpoint intact and its pick written, no refinement, and no later start runs; the
+    exception is in the outcome for the caller to report, and `resume` continues there."""
+    schemes = cfg.schemes
+    if len(schemes) == 1:
+        return _run_start(
+            truss,
+            truss_path,
+            cfg,
+            seed,
+            evaluate,
+            out,
+            resume,
+            rrd,
+            echo,
+            warn,
+            interrupts,
+            schemes[0],
+        )
+    runs, last = [], None
+    for n, scheme in enumerate(schemes, 1):
+        sub = out / f"start{n}"
+        sub.mkdir(parents=True, exist_ok=True)
+        echo(f"start {n} of {len(schemes)}: specialists {scheme}")
+        again = resume and (sub / "checkpoint.json").exists()
+        ga, outcome = _run_start(
+            truss,
+            truss_path,
+            cfg,
+            seed,
+            evaluate,
+            sub,
+            again,
+            False,
+            echo,
+            warn,
+            interrupts,
+            scheme,
+        )
+        last = (ga, outcome)
+        if outcome.measures is not None:
+            gene = ga.archive.genes[
+                hand_over(ga, cfg) if outcome.chosen is None else outcome.chosen
+            ]
+            runs.append((n, scheme, ga, outcome, goals_met(truss, cfg, seed, gene)))
+        if outcome.interrupted is not None or outcome.stopped:
+            break
+    if not runs:
+        return last
+    best = max(runs, key=lambda r: (*r[4], -r[0]))
+    n, scheme, ga, outcome, _ = best
+    for r in runs:
+        echo(
+            f"start {r[0]} (specialists {r[1]}): its pick meets {r[4][0]} goals in every "
+            f"world of the run, {r[4][1]} in the nominal one"
+            + ("  <- handed over" if r is best else "")
+        )
+    starts = [
+        {
+            "start": r[0],
+            "specialists": r[1],
+            "folder": f"start{r[0]}",
+            "rollouts": read_json(out / f"start{r[0]}" / "pareto.json")["rollouts"],
+            "goals_met_every_world": r[4][0],
+            "goals_met_nominal": r[4][1],
+        }
+        for r in runs
+    ]
+    save_design_truss(out, truss)
+    hist = (out / f"start{n}" / "history.jsonl").read_text()
+    (out / "history.jsonl").write_text(hist)
+    measures = write_results(
+        out,
+        truss,
+        ga,
+        cfg,
+        rrd,
+        outcome.chosen,
+        outcome.refinement,
+        {
+            "rollouts": sum(r["rollouts"] for r in starts),  # the whole search's work
+            "chosen_start": n,
+            "starts": starts,
+        },
+    )
+    ga_last, out_last = last
+    cut = Outcome(
+        chosen=outcome.chosen,
+        refinement=outcome.refinement,
+        stopped=out_last.stopped,
+        interrupted=out_last.interrupted,
+        measures=measures,
+    )
+    return (ga_last if out_last.interrupted is not None else ga), cut
+
+
+def _run_start(
+    truss: Truss,
+    truss_path: str,
+    cfg: SearchConfig,
+    seed: int,
+    evaluate: Callable,
+    out: Path,
+    resume: bool,
+    rrd: bool,
+    echo: Callable[[str], None],
+    warn: Callable[[str], None],
+    interrupts: tuple[type[BaseException], ...],
+    scheme: str,
+) -> tuple[GA, Outcome]:
+    """One start into `out`: GA, refinement, pick and the result files (`run_search`)."""
     ev = Counting(evaluate, len(cfg.tasks))
-    ga = GA(truss, cfg.gene_spec(), cfg.ga_config(), seed, ev)
+    ga = GA(truss, cfg.gene_spec(), cfg.ga_config(stages=scheme == "stages"), seed, ev)
     ckpt, hist = out / "checkpoint.json", out / "history.jsonl"
     if resume:
         load_checkpoint(ga, cfg, out)

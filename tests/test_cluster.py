@@ -96,6 +96,8 @@ def _run_evolve(out: Path, *extra: str, gens: int = 6):
         "1",
         "--specialists",
         "1",
+        "--starts",
+        "apart",  # one start: the cluster is under test, not the starts
         "--max-minutes",
         "0",
         "--no-rrd",

@@ -270,6 +270,21 @@ def _tilt_held_all_on(genes, seed, tasks) -> np.ndarray:
     return out
 
 
+def _check_held_screen(screened: list[list]) -> list[bool]:
+    """Each batch of a held-state screen is one layout with each of its 2^C held states; the
+    screen goes on only while no layout reached the floor. Whether each layout can hold."""
+    n_held = 2**SMALL.n_channels
+    for genes in screened:
+        assert len(genes) == n_held and all(np.array_equal(g.half, genes[0].half) for g in genes)
+        held = {g.sequences[0][0].tobytes() for g in genes}
+        assert len(held) == n_held and all(
+            (g.sequences[0] == g.sequences[0][0]).all() for g in genes
+        )
+    can_hold = [_layout_can_hold(genes[0]) for genes in screened]
+    assert not any(can_hold[:-1])
+    return can_hold
+
+
 @pytest.mark.parametrize("screen", [16, 2, 0])
 def test_posture_specialists_start_by_trying_every_held_state(screen: int) -> None:
     """The first generation of a posture task's specialists tries layouts with each of the
@@ -291,14 +306,7 @@ def test_posture_specialists_start_by_trying_every_held_state(screen: int) -> No
     tilt = [g for t, g in calls[1:]]
     screened, rest = tilt[:-1], tilt[-1]
     n_held = 2**SMALL.n_channels
-    for genes in screened:
-        assert len(genes) == n_held and all(np.array_equal(g.half, genes[0].half) for g in genes)
-        held = {g.sequences[0][0].tobytes() for g in genes}
-        assert len(held) == n_held and all(
-            (g.sequences[0] == g.sequences[0][0]).all() for g in genes
-        )
-    can_hold = [_layout_can_hold(genes[0]) for genes in screened]
-    assert not any(can_hold[:-1])  # it goes on only while no layout reached the floor
+    can_hold = _check_held_screen(screened)
     assert len(screened) <= screen
     if screened and not can_hold[-1]:
         assert len(screened) == screen
@@ -309,6 +317,115 @@ def test_posture_specialists_start_by_trying_every_held_state(screen: int) -> No
     # This seed's screen of 16 finds a layout that holds on its third try; two tries
     # with held states are not enough.
     assert [len(screened), any(can_hold)] == {16: [3, True], 2: [2, False], 0: [0, False]}[screen]
+
+
+def _descends(g, parents) -> bool:
+    """Whether g is one of `parents` or one mutation from one: the same channels (a sequence
+    mutated) or the same sequences (the channels moved)."""
+    return any(
+        np.array_equal(g.half, p.half) or np.array_equal(g.sequences, p.sequences) for p in parents
+    )
+
+
+def test_specialist_stages_build_on_each_other_then_seed_the_first_loop() -> None:
+    """Tasks the registry does not know have no floor and are not postures: the stages take
+    them last named first, each simulating its own task and the earlier stages' ones."""
+    spec = GeneSpec(tasks=("x", "y"), n_steps=2)
+    cfg = GAConfig(
+        population=6, generations=3, loop_generations=2, specialist_generations=3, stages=True
+    )
+    ga = GA(SMALL, spec, cfg, 0, _fake_objectives)
+    assert ga.specialist_total == 6 and ga.total_generations == 9
+    records, first = [], []
+    for _ in range(6):
+        records.append(ga.step())
+        if len(records) == 3:
+            first = list(ga.survivors.genes)
+        if len(records) == 4:  # the second stage starts from the first stage's survivors
+            assert all(_descends(g, first) for g in ga.survivors.genes)
+    assert [h["phase"] for h in records] == ["specialist:y"] * 3 + ["specialist:x"] * 3
+    for h, tasks in zip(records, [["y"]] * 3 + [["x", "y"]] * 3, strict=True):
+        assert sorted(h["objectives"]) == tasks  # the stages' tasks so far are simulated
+    assert len(ga.archive) == 0  # nothing has every objective yet
+    assert records[2]["best_ever"]["x"] is None
+    # Survival by the stage's objective (no floors to keep) keeps its best.
+    for stage, t in ((records[:3], "y"), (records[3:], "x")):
+        bests = [h["objectives"][t]["best"] for h in stage]
+        assert bests == sorted(bests)
+    assert ga.spec_task == 2 and len(ga.elites) == ga.n_keep
+    assert not np.isnan(ga.elites.F).any()
+    seeds = [g.key() for g in ga.elites.genes]
+    # Resuming after the phase continues exactly.
+    again = GA(SMALL, spec, cfg, 0, _fake_objectives)
+    again.load_state(json.loads(json.dumps(ga.state())))
+    h = ga.step()
+    h2 = again.step()
+    assert h["phase"] == "multi-task" and h == h2
+    assert not np.isnan(ga.archive.F).any() and ga.elites.genes == []
+    grown = {g.key() for g in ga.survivors.genes + ga.archive.genes}
+    assert grown & set(seeds)  # the last stage's survivors took part in the first loop
+
+
+def test_a_later_stage_keeps_the_designs_reaching_an_earlier_stage_floor() -> None:
+    """_ga_tilt (a posture, floor -5) is the first stage. In the _ga_forward stage the one
+    layouts that can hold the tilt walk worst of all (a fake that pays forward only to the
+    others): ranked by forward alone they would be dropped; ranked by the floors they keep
+    first, they survive the stage and seed the multi-task loop."""
+
+    def evaluate(genes, seed, tasks):
+        out = _tilt_held_all_on(genes, seed, tasks)
+        for j, t in enumerate(tasks):
+            if t == "_ga_forward":
+                holds = np.array([_layout_can_hold(g) for g in genes])
+                out[:, j] = np.where(holds, 0.0, 1.0 + 0.01 * out[:, j])
+        return out
+
+    spec = GeneSpec(tasks=("_ga_forward", "_ga_tilt"), n_steps=2)
+    cfg = GAConfig(population=20, generations=2, specialist_generations=3, stages=True)
+    ga = GA(SMALL, spec, cfg, 3, evaluate)
+    for _ in range(6):
+        h = ga.step()
+    assert h["phase"] == "specialist:_ga_forward" and ga.stage_order == [1, 0]
+    assert ga.best_ever[0] > 1.0  # the stage saw walkers that miss the tilt...
+    assert (ga.elites.F[:, 1] >= -5.0).all()  # ...and kept the designs that hold it
+
+
+@pytest.mark.parametrize("screen", [16, 2, 0])
+def test_a_posture_stage_comes_first_and_starts_by_trying_every_held_state(screen: int) -> None:
+    """The posture task is the first stage; its first generation tries layouts with each of
+    the 2^C held states, one layout per batch, until one reaches the floor or
+    `posture_screen` layouts are tried; the other random genes follow in one batch. The next
+    stage (the walking task) simulates only its own task: the posture's are remembered."""
+    calls = []
+
+    def evaluate(genes, seed, tasks):
+        calls.append((tasks, genes))
+        return _tilt_held_all_on(genes, seed, tasks)
+
+    spec = GeneSpec(tasks=("_ga_forward", "_ga_tilt"), n_steps=2)
+    cfg = GAConfig(
+        population=20, generations=2, specialist_generations=1, posture_screen=screen, stages=True
+    )
+    ga = GA(SMALL, spec, cfg, 3, evaluate)
+    h = ga.step()
+    assert h["phase"] == "specialist:_ga_tilt" and {t for t, _ in calls} == {("_ga_tilt",)}
+    tilt = [g for t, g in calls]
+    screened, rest = tilt[:-1], tilt[-1]
+    n_held = 2**SMALL.n_channels
+    can_hold = _check_held_screen(screened)
+    tried = 20 - len(rest)  # layouts screened (a repeated layout's states are remembered)
+    assert len(screened) <= tried <= screen
+    if not any(can_hold):
+        assert tried == screen
+    assert ga.rollouts == len(screened) * n_held + len(rest)
+    everything = [g for genes in tilt for g in genes]
+    assert ga.best_ever[1] == _tilt_held_all_on(everything, None, ("_ga_tilt",)).max()
+    calls.clear()
+    assert ga.step()["phase"] == "specialist:_ga_forward"
+    assert calls and all(t == ("_ga_forward",) or len(g) < 20 for t, g in calls)
+    # This seed's screen of 16 finds a layout that holds on its eighth try; two tries
+    # with held states are not enough.
+    assert [tried, any(can_hold)] == {16: [8, True], 2: [2, False], 0: [0, False]}[screen]
 
 
 def test_specialist_phase_is_off_for_one_task_and_random_search() -> None:

@@ -172,7 +172,9 @@ def test_the_triage_screens_the_rest_of_the_front_scarcest_posture_first() -> No
     assert ga.archive.genes[chosen].half.tobytes() in holders and ga.archive.F[chosen, 1] == 1.0
 
 
-def _search(out: Path, workers: int, budget: int = 400, **kw) -> tuple[GA, object]:
+def _search(
+    out: Path, workers: int, budget: int = 400, resume: bool = False, **kw
+) -> tuple[GA, object]:
     cfg = SearchConfig(
         tasks=TASK_NAMES,
         population=6,
@@ -186,7 +188,9 @@ def _search(out: Path, workers: int, budget: int = 400, **kw) -> tuple[GA, objec
     )
     out.mkdir(parents=True, exist_ok=True)
     with Evaluator(SMALL, cfg.eval_config(3), workers=workers) as ev:
-        return run_search(SMALL, SMALL_PATH, cfg, 3, ev, out, rrd=False, echo=lambda s: None)
+        return run_search(
+            SMALL, SMALL_PATH, cfg, 3, ev, out, resume, rrd=False, echo=lambda s: None
+        )
 
 
 def test_the_budget_gives_the_same_run_with_one_or_two_workers(tmp_path: Path) -> None:
@@ -201,6 +205,43 @@ def test_the_budget_gives_the_same_run_with_one_or_two_workers(tmp_path: Path) -
     # The GA stops at the first generation end past its share (0.6 x 400 rollouts).
     hist = [json.loads(ln) for ln in h1.splitlines()]
     assert hist[-1]["rollouts"] >= 240 > hist[-2]["rollouts"]
+
+
+def _read(folder: Path, name: str):
+    return json.loads((folder / name).read_text())
+
+
+def test_two_starts_hand_over_the_one_whose_pick_meets_more_goals(tmp_path: Path) -> None:
+    """The default: a start with the specialists apart and one with the stages, each a whole
+    run in its folder; `out` holds the handed-over one, its pareto.json listing both."""
+    ga, outcome = _search(tmp_path / "two", workers=1)
+    out = tmp_path / "two"
+    p = _read(out, "pareto.json")
+    starts = p["starts"]
+    assert [s["specialists"] for s in starts] == ["apart", "stages"]
+    key = [(s["goals_met_every_world"], s["goals_met_nominal"], -s["start"]) for s in starts]
+    assert p["chosen_start"] == starts[max(range(2), key=key.__getitem__)]["start"]
+    chosen = out / f"start{p['chosen_start']}"
+    for name in ("channels.json", "sequences.json", "history.jsonl"):
+        assert (out / name).read_text() == (chosen / name).read_text(), name
+    assert p["members"] == _read(chosen, "pareto.json")["members"]
+    assert p["rollouts"] == sum(s["rollouts"] for s in starts)
+    assert outcome.measures == p["chosen_replay"]
+    met = [
+        bool(get_task(t).met({k: np.array([v]) for k, v in m.items()})[0])
+        for t, m in p["chosen_replay"].items()
+    ]
+    assert starts[p["chosen_start"] - 1]["goals_met_nominal"] == sum(met)
+    assert _read(out / "start1", "checkpoint.json")["config"]["stages"] is False
+    assert _read(out / "start2", "checkpoint.json")["config"]["stages"] is True
+    # Each start is the run of its scheme alone, and a resumed search gives the same.
+    _search(tmp_path / "stages", workers=1, starts=("stages",))
+    assert (
+        _read(tmp_path / "stages", "pareto.json")["members"]
+        == _read(out / "start2", "pareto.json")["members"]
+    )
+    _search(out, workers=1, resume=True)
+    assert _read(out, "pareto.json")["members"] == p["members"]
 
 
 def test_a_bigger_budget_runs_longer_and_a_generation_cap_stops_it(tmp_path: Path) -> None:

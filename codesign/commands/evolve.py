@@ -23,7 +23,14 @@ import click
 
 from codesign.cluster import ClusterLost, open_evaluator, parse_scheduler
 from codesign.rollouts import DEFAULT_CHUNK_SIZE
-from codesign.search import SPECIALIST_GENERATIONS, SearchConfig, format_measures, run_search
+from codesign.search import (
+    SPECIALIST_GENERATIONS,
+    SPECIALISTS,
+    SearchConfig,
+    format_measures,
+    run_exists,
+    run_search,
+)
 from sim.cli_errors import UserError
 from sim.errors import SettingError
 from sim.truss import load_truss
@@ -55,7 +62,7 @@ def _stopped_by(lost: ClusterLost, generation: int, out: Path) -> ClusterLost:
     type=int,
     default=D.budget,
     show_default=True,
-    help="Task rollouts in all (one design doing one task, in every world); the "
+    help="Task rollouts per start (one design doing one task, in every world); the "
     f"GA spends {D.ga_share:.0%}, the refinement the rest.",
 )
 @click.option(
@@ -88,6 +95,15 @@ def _stopped_by(lost: ClusterLost, generation: int, out: Path) -> ClusterLost:
     help="Single-task generations per task before the multi-task ones [default: "
     f"{SPECIALIST_GENERATIONS}, fewer when half the GA's share of --budget pays for fewer, or "
     "with --generations at most generations / (2 x tasks)].",
+)
+@click.option(
+    "--starts",
+    default=",".join(D.starts),
+    show_default=True,
+    help="One start (GA and refinement, the same seed and worlds) per specialist scheme, "
+    f"comma-separated, of {', '.join(SPECIALISTS)} (apart: each task evolved alone; stages: "
+    "each stage building on the last); the start whose pick meets the most goals is handed "
+    "over. Each start spends --budget.",
 )
 @click.option(
     "--loop",
@@ -173,6 +189,7 @@ def evolve(
     population,
     generations,
     specialist_generations,
+    starts,
     loop_generations,
     n_steps,
     contraction,
@@ -204,6 +221,7 @@ def evolve(
         population=population,
         generations=generations,
         specialist_generations=specialist_generations,
+        starts=tuple(t.strip() for t in starts.split(",") if t.strip()),
         loop_generations=loop_generations,
         n_steps=n_steps,
         contraction=contraction,
@@ -224,9 +242,9 @@ def evolve(
     if chunk_size < 1:
         raise click.BadParameter("at least 1", param_hint="--chunk-size")
     out = Path(out_dir)
-    if (out / "checkpoint.json").exists() and not resume:
+    if run_exists(out) and not resume:
         raise click.ClickException(f"{out} already holds a run; pass --resume or another --out")
-    if resume and not (out / "checkpoint.json").exists():
+    if resume and not run_exists(out):
         raise click.ClickException(f"--resume: no checkpoint in {out}")
     out.mkdir(parents=True, exist_ok=True)
     signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as cleanly as Ctrl-C
