@@ -151,6 +151,8 @@ def test_evolve_end_to_end_and_resume(tmp_path: Path, short_tasks) -> None:
     assert set(seqs) == set(TASK_NAMES) and seqs["_ga_turn"].pattern.shape == (2, 3)
     pareto = json.loads((out / "pareto.json").read_text())
     assert pareto["format"] == "truss-pareto/1" and pareto["members"]
+    assert [s["folder"] for s in pareto["starts"]] == ["start1", "start2"]  # the two starts
+    assert all((out / f"start{n}" / "checkpoint.json").exists() for n in (1, 2))
     assert set(pareto["members"][pareto["chosen"]]["objectives"]) == set(TASK_NAMES)
     from sim.rerun_truss import summarize_rrd
 

@@ -308,6 +308,9 @@ def test_settings_out_of_range_are_refused_by_name() -> None:
         ({"budget": 0}, "budget"),
         ({"worlds": -1}, "worlds"),
         ({"rule": "best:fly"}, "fly"),
+        ({"starts": ("apart", "fly")}, "starts: 'apart,fly'"),
+        ({"starts": ("stages", "stages")}, "starts"),
+        ({"starts": ()}, "starts"),
     ):
         with pytest.raises(ValueError, match=name):
             SearchConfig(**kw).validate()
