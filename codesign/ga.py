@@ -404,49 +404,29 @@ class GA:
         return pool
 
     def _first_stage(self, k: int) -> Pool:
-        """The first generation of the first stage (task k): N random genes. For a posture
-        task, layouts are first tried with every held valve state, one layout after the
-        other, until one reaches the task's floor or `posture_screen` layouts are tried; the
-        rest keep their random sequences."""
-        from codesign.refine import constant_patterns
-
+        """The first generation of the first stage (task k): N random whole genes, screened
+        by `_held_start`."""
         genes = [
             hold_postures(random_gene(self.hg, self.spec, self.rng), self.spec, self.rng)
             for _ in range(self.cfg.population)
         ]
-        if k not in self.pose or self.cfg.posture_screen <= 0:
-            return self._evaluate(genes, [k])
-        pool, n = Pool(F=np.zeros((0, len(self.spec.tasks)))), 0
-        for g in genes[: self.cfg.posture_screen]:
-            tried = []
-            for h in constant_patterns(*g.sequences.shape[1:]):
-                c = g.copy()
-                c.sequences[k] = h
-                tried.append(c)
-            tried = self._evaluate(tried, [k])
-            pool, n = pool + tried, n + 1
-            if tried.F[:, k].max() >= self.floors[k]:
-                break
-        rest = genes[n:]  # empty when every layout of a small population was tried
-        return pool + self._evaluate(rest, [k]) if rest else pool
+        return self._held_start(genes, k)
 
     def _held_start(self, genes: list[Gene], k: int) -> Pool:
-        """The first specialist generation of task k. For a posture task, layouts are tried
-        with every held valve state, one layout after the other, until one reaches the task's
+        """The first generation of task k's specialists (one-task genes when evolved apart,
+        whole genes in stages). For a posture task, layouts are tried with every held valve
+        state as task k's sequence, one layout after the other, until one reaches the task's
         floor or `posture_screen` layouts are tried; the rest keep their random sequences."""
         from codesign.refine import constant_patterns
-        from codesign.tasks import TASKS
 
-        task = TASKS.get(self.spec.tasks[k])
-        if task is None or not task.pose or self.cfg.posture_screen <= 0:
+        if k not in self.pose or self.cfg.posture_screen <= 0:
             return self._evaluate(genes, [k])
-        floor = task.floor_for(self.truss)
         held = constant_patterns(*genes[0].sequences.shape[1:])
         pool, n = Pool(F=np.zeros((0, len(self.spec.tasks)))), 0
         for g in genes[: self.cfg.posture_screen]:
-            tried = self._evaluate([Gene(g.half, h[None], g.contraction) for h in held], [k])
+            tried = self._evaluate([_with_sequence(g, k, h) for h in held], [k])
             pool, n = pool + tried, n + 1
-            if tried.F[:, k].max() >= floor:
+            if tried.F[:, k].max() >= self.floors[k]:
                 break
         rest = genes[n:]  # empty when every layout of a small population was tried
         return pool + self._evaluate(rest, [k]) if rest else pool
@@ -617,6 +597,15 @@ class GA:
 
 
 # ------------------------------------------------------------------- picking
+def _with_sequence(gene: Gene, k: int, seq: np.ndarray) -> Gene:
+    """The gene with task k's sequence (the only one of a one-task gene) replaced by seq."""
+    if len(gene.sequences) == 1:
+        return Gene(gene.half, seq[None], gene.contraction)
+    out = gene.copy()
+    out.sequences[k] = seq
+    return out
+
+
 def _ranks_desc(F: np.ndarray) -> np.ndarray:
     """Per objective, each row's rank (0 = best) among the rows, ties sharing the best rank."""
     out = np.zeros(F.shape, dtype=np.int64)

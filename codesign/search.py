@@ -63,7 +63,7 @@ from export.design_files import (
     save_sequences,
 )
 from sim.errors import SettingError
-from sim.jsonio import FileFormatError, atomic_write_json, read_json
+from sim.jsonio import FileFormatError, atomic_write_bytes, atomic_write_json, read_json
 from sim.truss import Truss
 
 PARETO_FORMAT = "truss-pareto/1"
@@ -529,8 +529,7 @@ def write_results(
             "budget": cfg.budget,
             "generations": ga.generation,
             "evaluations": ga.evaluations,
-            "rollouts": ga.rollouts
-            + sum(r.get("refinement_rollouts", 0) for r in refinement or []),
+            "rollouts": rollouts_spent(ga, refinement),
             "pick_rule": cfg.rule,
             "chosen": i,
             "chosen_replay": measures,
@@ -686,15 +685,14 @@ def run_search(
             "start": r[0],
             "specialists": r[1],
             "folder": f"start{r[0]}",
-            "rollouts": read_json(out / f"start{r[0]}" / "pareto.json")["rollouts"],
+            "rollouts": rollouts_spent(r[2], r[3].refinement),
             "goals_met_every_world": r[4][0],
             "goals_met_nominal": r[4][1],
         }
         for r in runs
     ]
     save_design_truss(out, truss)
-    hist = (out / f"start{n}" / "history.jsonl").read_text()
-    (out / "history.jsonl").write_text(hist)
+    atomic_write_bytes(out / "history.jsonl", (out / f"start{n}" / "history.jsonl").read_bytes())
     measures = write_results(
         out,
         truss,
@@ -718,6 +716,11 @@ def run_search(
         measures=measures,
     )
     return (ga_last if out_last.interrupted is not None else ga), cut
+
+
+def rollouts_spent(ga: GA, refinement: list[dict] | None) -> int:
+    """Task rollouts one start spent: its GA's and its refinement's."""
+    return ga.rollouts + sum(r.get("refinement_rollouts", 0) for r in refinement or [])
 
 
 def _run_start(
