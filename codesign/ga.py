@@ -28,7 +28,8 @@ is weak, and a channel layout that can do a rare motion (lowering the table leve
 was never found in 60 generations, while 20 generations on that task alone found one.
 A posture task's first specialist generation (`posture_screen` L > 0) starts with held valve
 states: random layouts are tried with every one of the 2^C states held throughout, one layout
-after the other, until one reaches the task's floor or L layouts are tried; the rest of the N
+after the other, until one reaches the task's floor, L layouts are tried or the next would
+take the screen past `screen_rollouts` (the search's budget sets it); the rest of the N
 random genes follow. A layout that can hold a posture usually can at only one or two of its
 states, so random sequences seldom show it (docs/experiments.md).
 Specialist stages (`stages`, our addition): instead of apart, the specialists evolve in
@@ -82,6 +83,7 @@ class GAConfig:
     specialist_generations: int = 0  # single-task generations per task first (see module doc)
     reuse: bool = True  # reuse simulated (channels, task, sequence) objectives, see `GA`
     posture_screen: int = 16  # layouts tried with every held state first (`_held_start`)
+    screen_rollouts: int | None = None  # most rollouts one task's screen spends (None: no cap)
     stages: bool = False  # specialists in stages that build on each other (module doc)
 
 
@@ -416,14 +418,18 @@ class GA:
         """The first generation of task k's specialists (one-task genes when evolved apart,
         whole genes in stages). For a posture task, layouts are tried with every held valve
         state as task k's sequence, one layout after the other, until one reaches the task's
-        floor or `posture_screen` layouts are tried; the rest keep their random sequences."""
+        floor, `posture_screen` layouts are tried or the next would take the screen past
+        `screen_rollouts`; the rest keep their random sequences."""
         from codesign.refine import constant_patterns
 
         if k not in self.pose or self.cfg.posture_screen <= 0:
             return self._evaluate(genes, [k])
         held = constant_patterns(*genes[0].sequences.shape[1:])
+        cap, start = self.cfg.screen_rollouts, self.rollouts
         pool, n = Pool(F=np.zeros((0, len(self.spec.tasks)))), 0
         for g in genes[: self.cfg.posture_screen]:
+            if cap is not None and self.rollouts - start + len(held) > cap:
+                break
             tried = self._evaluate([_with_sequence(g, k, h) for h in held], [k])
             pool, n = pool + tried, n + 1
             if tried.F[:, k].max() >= self.floors[k]:

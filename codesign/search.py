@@ -70,6 +70,7 @@ PARETO_FORMAT = "truss-pareto/1"
 DEFAULT_TASKS = ("forward", "turn_left", "lower", "tilt")
 SPECIALISTS = ("apart", "stages")  # how a start's specialists evolve (`codesign.ga`)
 SPECIALIST_GENERATIONS = 16  # per task, when the budget alone bounds the GA and pays for it
+POSTURE_SCREEN_SHARE = 0.25  # of the GA's share: the most one posture task's screen spends
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,7 @@ class SearchConfig:
             loop_generations=self.loop_generations,
             random_search=self.random_search,
             specialist_generations=S,
+            screen_rollouts=int(POSTURE_SCREEN_SHARE * self.ga_budget),
         )
 
     def gene_spec(self) -> GeneSpec:

@@ -285,12 +285,16 @@ def _check_held_screen(screened: list[list]) -> list[bool]:
     return can_hold
 
 
-@pytest.mark.parametrize("screen", [16, 2, 0])
-def test_posture_specialists_start_by_trying_every_held_state(screen: int) -> None:
+@pytest.mark.parametrize("screen, cap_layouts", [(16, None), (2, None), (0, None), (16, 2.5)])
+def test_posture_specialists_start_by_trying_every_held_state(
+    screen: int, cap_layouts: float | None
+) -> None:
     """The first generation of a posture task's specialists tries layouts with each of the
-    2^C held states, one layout per batch, until one reaches the floor or `posture_screen`
-    layouts are tried; the other random genes follow in one batch. A walking task's first
-    generation is random genes only."""
+    2^C held states, one layout per batch, until one reaches the floor, `posture_screen`
+    layouts are tried or the next would pass `screen_rollouts`; the other random genes follow
+    in one batch. A walking task's first generation is random genes only."""
+    n_held = 2**SMALL.n_channels
+    cap = None if cap_layouts is None else int(cap_layouts * n_held)
     calls = []
 
     def evaluate(genes, seed, tasks):
@@ -298,25 +302,32 @@ def test_posture_specialists_start_by_trying_every_held_state(screen: int) -> No
         return _tilt_held_all_on(genes, seed, tasks)
 
     spec = GeneSpec(tasks=("_ga_forward", "_ga_tilt"), n_steps=2)
-    cfg = GAConfig(population=20, generations=2, specialist_generations=1, posture_screen=screen)
+    cfg = GAConfig(
+        population=20,
+        generations=2,
+        specialist_generations=1,
+        posture_screen=screen,
+        screen_rollouts=cap,
+    )
     ga = GA(SMALL, spec, cfg, 3, evaluate)
     ga.step()
     assert [(t, len(g)) for t, g in calls] == [(("_ga_forward",), 20)]
     ga.step()
     tilt = [g for t, g in calls[1:]]
     screened, rest = tilt[:-1], tilt[-1]
-    n_held = 2**SMALL.n_channels
     can_hold = _check_held_screen(screened)
-    assert len(screened) <= screen
+    most = screen if cap is None else min(screen, cap // n_held)
+    assert len(screened) <= most
     if screened and not can_hold[-1]:
-        assert len(screened) == screen
+        assert len(screened) == most
     assert len(rest) == 20 - len(screened)
     assert ga.rollouts == 20 + len(screened) * n_held + len(rest)
     everything = [g for genes in tilt for g in genes]
     assert ga.best_ever[1] == _tilt_held_all_on(everything, None, ("_ga_tilt",)).max()
     # This seed's screen of 16 finds a layout that holds on its third try; two tries
-    # with held states are not enough.
-    assert [len(screened), any(can_hold)] == {16: [3, True], 2: [2, False], 0: [0, False]}[screen]
+    # with held states (two layouts, or a cap that pays for two and a half) are not enough.
+    want = {16: [3, True], 2: [2, False], 0: [0, False]}[screen] if cap is None else [2, False]
+    assert [len(screened), any(can_hold)] == want
 
 
 def _descends(g, parents) -> bool:

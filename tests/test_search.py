@@ -300,6 +300,10 @@ def test_the_refinement_spends_its_share_of_what_the_ga_spent() -> None:
     # 1 000 rollouts the GA's is 600; half pays for 2 generations x 4 tasks x 32 children).
     assert SearchConfig(budget=1000).schedule()[0] == 2
     assert SearchConfig(budget=100).schedule()[0] == 0
+    # ... and a posture task's held-state screen at most a quarter of the GA's share: the
+    # default's 1 200 pay for 16 layouts x 64 held states, 1 000 rollouts' 150 for two.
+    assert SearchConfig().ga_config().screen_rollouts == 1200
+    assert SearchConfig(budget=1000).ga_config().screen_rollouts == 150
 
 
 def test_settings_out_of_range_are_refused_by_name() -> None:
