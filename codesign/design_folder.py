@@ -75,14 +75,9 @@ def open_loop_actions(seq: Sequence, n_steps: int, period: float | None = None) 
     the step itself)."""
     period = period or seq.step_seconds
     per_row = rows_per_step(period, seq.step_seconds)
-    played = played_steps(seq, period)
+    played = seq.played_steps(period)
     rows = (np.minimum(np.arange(n_steps), played - 1) // per_row) % len(seq.pattern)
     return encode_valves(seq.pattern[rows])
-
-
-def played_steps(seq: Sequence, period: float) -> int:
-    """Control steps of `period` the sequence plays before it holds (`open_loop_actions`)."""
-    return max(1, round(seq.seconds / period))
 
 
 def rows_per_step(period: float, step_seconds: float) -> int:

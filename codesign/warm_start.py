@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from codesign.design_folder import Design, open_loop_actions, played_steps
+from codesign.design_folder import Design, open_loop_actions
 from codesign.env import EnvConfig, TrussBatch, TrussVecEnv
 from codesign.expert import ExpertEpisodes, rollout_expert
 from codesign.policy_net import NominalAnchor, SequencePrior
@@ -298,5 +298,5 @@ def _rollout_expert_episodes(
         progress=lambda t, n: echo(
             f"warm start: rollout expert in {worlds} worlds, step {t + 1}/{n}"
         ),
-        played=played_steps(seq, core.period),
+        played=seq.played_steps(core.period),
     )

@@ -62,6 +62,12 @@ class Sequence:
     seconds: float
     step_seconds: float
 
+    def played_steps(self, period: float | None = None) -> int:
+        """Control steps of `period` (default: a row's) in the sequence's seconds: what a
+        player plays before it stops or holds its last row (a turn's seconds end at the row
+        end the search scored, which need not end a loop)."""
+        return max(1, round(self.seconds / (period or self.step_seconds)))
+
 
 def _fail(where: str, msg: str) -> None:
     raise FileFormatError(f"{where}: {msg}")

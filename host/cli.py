@@ -432,7 +432,11 @@ def sibling(path: str, given: str | None, name: str, option: str) -> str:
 @port_option
 @click.option("--sequences", "seq_path", required=True, type=click.Path(dir_okay=False))
 @click.option("--task", required=True, help="task name in the sequences file")
-@click.option("--loops", type=int, help="times through the pattern (default: its seconds)")
+@click.option(
+    "--loops",
+    type=int,
+    help="times through the pattern [the sequence's seconds: a turn stops where it was scored]",
+)
 @click.option(
     "--truss",
     "truss_path",
@@ -484,10 +488,9 @@ def play(
     if task not in seqs:
         raise UserError(f"{seq_path}: no task {task!r} (it has {', '.join(sorted(seqs))})")
     seq = seqs[task]
-    rows = len(seq.pattern)
-    n_loops = loops if loops is not None else max(1, round(seq.seconds / (rows * seq.step_seconds)))
-    if n_loops < 1:
+    if loops is not None and loops < 1:
         raise UserError(f"--loops {loops}: give at least 1")
+    steps = loops * len(seq.pattern) if loops is not None else seq.played_steps()
     plant = PlantLink(link_path) if link_path else None
     emulator = emulator_for(port, plant, truss, cmap.hash, f"the design {channels_file}")
     speed = loop_speed(speed, emulator, port)
@@ -496,11 +499,11 @@ def play(
         with vent_on_exit(open_link(port, reconnect, truss.n_channels, clear, deadman_ms)) as link:
             twin = Twin(truss, cmap.channels, cmap.contraction)
             click.echo(
-                f"play: {task}, {n_loops} x {rows} steps of {seq.step_seconds:g} s at "
-                f"{speed:g}x, on {port} ({describe(link)})"
+                f"play: {task}, {steps} steps of {seq.step_seconds:g} s "
+                f"({steps * seq.step_seconds:g} s) at {speed:g}x, on {port} ({describe(link)})"
             )
             result = play_sequence(
-                link, twin, seq.pattern, seq.step_seconds, n_loops, speed, plant, recorder
+                link, twin, seq.pattern, seq.step_seconds, steps, speed, plant, recorder
             )
         summarize(result)
     finally:

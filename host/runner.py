@@ -362,16 +362,16 @@ def play_sequence(
     twin: Twin,
     pattern: np.ndarray,
     step_seconds: float,
-    loops: int,
+    steps: int,
     speed: float = 1.0,
     plant: PlantLink | None = None,
     recorder: RunRecorder | None = None,
     status: StatusLine | None = None,
 ) -> RunResult:
-    """Open loop: each row of `pattern` (S, C) held for `step_seconds`, `loops` times over."""
+    """Open loop: `steps` rows of `pattern` (S, C) looped, each held for `step_seconds`."""
     rows = np.asarray(pattern, dtype=bool)
     loop = Loop(link, twin, step_seconds, speed, recorder, plant, status)
-    n = loops * len(rows)
+    n = steps
     for k in range(n):
         started = time.perf_counter()
         mask = valves_to_mask(rows[k % len(rows)])

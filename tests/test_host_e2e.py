@@ -173,7 +173,8 @@ def _small_design_files(tmp_path: Path) -> Path:
     cmap = load_policy(POLICY).channel_map
     save_channels(tmp_path / "channels.json", truss, cmap)
     pattern = np.array([[1, 0, 0], [1, 1, 0], [0, 1, 1]], dtype=bool)
-    seqs = {"forward": Sequence(pattern, 9.0, 3.0)}
+    # turn_left stops mid-loop, as a searched turn stops at the row end it was scored at.
+    seqs = {"forward": Sequence(pattern, 9.0, 3.0), "turn_left": Sequence(pattern, 15.0, 3.0)}
     save_sequences(tmp_path / "sequences.json", truss, cmap, seqs)
     return tmp_path / "sequences.json"
 
@@ -202,6 +203,11 @@ def test_play_sequence_against_sil(sil_factory, tmp_path):
     sil.wait_pins(lambda p: p.mask == 0, 2.0, start=len(sil.pins()) - 1)
     assert dedup(sil.masks()) == [0b001, 0b011, 0b110, 0b001, 0b011, 0b110, 0]
     assert summarize_rrd(rrd)["/twin/joints"]["rows"] == 7
+    # Without --loops a sequence plays its seconds row by row: 15 s of 3-s rows are 5 rows,
+    # one loop and two rows, not two loops.
+    turn = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "turn_left")
+    assert turn.returncode == 0, turn.stderr
+    assert step_masks(turn.stdout) == [0b001, 0b011, 0b110, 0b001, 0b011]
     bad = host("play", "--port", sil.port, "--sequences", str(seq), "--task", "moonwalk")
     assert bad.returncode == 1
     assert bad.stderr.strip().splitlines()[-1].startswith("error: ")
