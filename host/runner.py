@@ -371,10 +371,9 @@ def play_sequence(
     """Open loop: `steps` rows of `pattern` (S, C) looped, each held for `step_seconds`."""
     rows = np.asarray(pattern, dtype=bool)
     loop = Loop(link, twin, step_seconds, speed, recorder, plant, status)
-    n = steps
-    for k in range(n):
+    for k in range(steps):
         started = time.perf_counter()
         mask = valves_to_mask(rows[k % len(rows)])
         acked, t_link = loop.command(mask)
-        loop.finish_step(k, n, mask, acked, {"link": t_link}, started, None)
+        loop.finish_step(k, steps, mask, acked, {"link": t_link}, started, None)
     return loop.end()
