@@ -285,6 +285,21 @@ def _check_held_screen(screened: list[list]) -> list[bool]:
     return can_hold
 
 
+def _screening_ga(**cfg) -> tuple[GA, list]:
+    """A GA on a walking task and a tilt only some layouts hold, with every valve open
+    (`_tilt_held_all_on`; 20 genes, one specialist generation per task), and the (tasks,
+    genes) of every evaluation it asks for."""
+    calls: list = []
+
+    def evaluate(genes, seed, tasks):
+        calls.append((tasks, genes))
+        return _tilt_held_all_on(genes, seed, tasks)
+
+    spec = GeneSpec(tasks=("_ga_forward", "_ga_tilt"), n_steps=2)
+    config = GAConfig(population=20, generations=2, specialist_generations=1, **cfg)
+    return GA(SMALL, spec, config, 3, evaluate), calls
+
+
 @pytest.mark.parametrize("screen, cap_layouts", [(16, None), (2, None), (0, None), (16, 2.5)])
 def test_posture_specialists_start_by_trying_every_held_state(
     screen: int, cap_layouts: float | None
@@ -295,21 +310,7 @@ def test_posture_specialists_start_by_trying_every_held_state(
     in one batch. A walking task's first generation is random genes only."""
     n_held = 2**SMALL.n_channels
     cap = None if cap_layouts is None else int(cap_layouts * n_held)
-    calls = []
-
-    def evaluate(genes, seed, tasks):
-        calls.append((tasks, genes))
-        return _tilt_held_all_on(genes, seed, tasks)
-
-    spec = GeneSpec(tasks=("_ga_forward", "_ga_tilt"), n_steps=2)
-    cfg = GAConfig(
-        population=20,
-        generations=2,
-        specialist_generations=1,
-        posture_screen=screen,
-        screen_rollouts=cap,
-    )
-    ga = GA(SMALL, spec, cfg, 3, evaluate)
+    ga, calls = _screening_ga(posture_screen=screen, screen_rollouts=cap)
     ga.step()
     assert [(t, len(g)) for t, g in calls] == [(("_ga_forward",), 20)]
     ga.step()
@@ -407,17 +408,7 @@ def test_a_posture_stage_comes_first_and_starts_by_trying_every_held_state(scree
     the 2^C held states, one layout per batch, until one reaches the floor or
     `posture_screen` layouts are tried; the other random genes follow in one batch. The next
     stage (the walking task) simulates only its own task: the posture's are remembered."""
-    calls = []
-
-    def evaluate(genes, seed, tasks):
-        calls.append((tasks, genes))
-        return _tilt_held_all_on(genes, seed, tasks)
-
-    spec = GeneSpec(tasks=("_ga_forward", "_ga_tilt"), n_steps=2)
-    cfg = GAConfig(
-        population=20, generations=2, specialist_generations=1, posture_screen=screen, stages=True
-    )
-    ga = GA(SMALL, spec, cfg, 3, evaluate)
+    ga, calls = _screening_ga(posture_screen=screen, stages=True)
     h = ga.step()
     assert h["phase"] == "specialist:_ga_tilt" and {t for t, _ in calls} == {("_ga_tilt",)}
     tilt = [g for t, g in calls]
