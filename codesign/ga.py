@@ -321,12 +321,7 @@ class GA:
     @staticmethod
     def _survive_on(pool: Pool, n: int, k: int) -> Pool:
         """The n best distinct genes of a pool on objective k (earlier ones first on ties)."""
-        first: dict[bytes, int] = {}
-        for i, g in enumerate(pool.genes):
-            first.setdefault(g.key(), i)
-        rows = np.array(sorted(first.values()))
-        order = rows[np.argsort(-pool.F[rows, k], kind="stable")]
-        return pool.take(np.sort(order[:n]))
+        return _best_distinct(pool, n, pool.F[:, k])
 
     def _specialist_step(self) -> Pool:
         """One generation of the specialist phase (module docstring); returns its pool."""
@@ -364,12 +359,7 @@ class GA:
 
     def _stage_survive(self, pool: Pool, ks: list[int]) -> Pool:
         """The n_keep first distinct genes of a pool by `_stage_key` (earlier ones on ties)."""
-        first: dict[bytes, int] = {}
-        for i, g in enumerate(pool.genes):
-            first.setdefault(g.key(), i)
-        rows = np.array(sorted(first.values()))
-        order = rows[np.argsort(-self._stage_key(pool.F[rows], ks), kind="stable")]
-        return pool.take(np.sort(order[: self.n_keep]))
+        return _best_distinct(pool, self.n_keep, self._stage_key(pool.F, ks))
 
     def _stage_offspring(self, n: int, ks: list[int]) -> list[Gene]:
         """n children of tournament winners by `_stage_key`, each mutating the channels or the
@@ -603,6 +593,17 @@ class GA:
 
 
 # ------------------------------------------------------------------- picking
+def _best_distinct(pool: Pool, n: int, score: np.ndarray) -> Pool:
+    """The n distinct genes of a pool (a repeat's first copy) with the highest `score` (one
+    per gene), earlier ones first on ties, in pool order."""
+    first: dict[bytes, int] = {}
+    for i, g in enumerate(pool.genes):
+        first.setdefault(g.key(), i)
+    rows = np.array(sorted(first.values()), dtype=np.int64)
+    order = rows[np.argsort(-score[rows], kind="stable")]
+    return pool.take(np.sort(order[:n]))
+
+
 def _with_sequence(gene: Gene, k: int, seq: np.ndarray) -> Gene:
     """The gene with task k's sequence (the only one of a one-task gene) replaced by seq."""
     if len(gene.sequences) == 1:
