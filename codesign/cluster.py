@@ -270,13 +270,18 @@ def _verify_here(ctx: _Context) -> None:
 
 
 def evaluate_chunk(
-    ctx: _Context, genes: list[Gene], tasks: tuple[str, ...], seed: np.random.SeedSequence
+    ctx: _Context,
+    genes: list[Gene],
+    tasks: tuple[str, ...],
+    seed: np.random.SeedSequence,
+    n_worlds: int,
 ) -> np.ndarray:
     """One chunk's objectives on a worker: its tasks from the run's scattered definitions,
-    the compiled simulator on this Dask thread alone."""
+    in the first `n_worlds` of the run's worlds, the compiled simulator on this Dask thread
+    alone."""
     compiled.set_threads(1)  # numba's thread count is per calling thread
     _verify_here(ctx)
-    cfg = replace(ctx.cfg, tasks=tuple(tasks))
+    cfg = replace(ctx.cfg, tasks=tuple(tasks), worlds=ctx.cfg.worlds[:n_worlds])
     return evaluate_chunks(ctx.truss, genes, cfg, [len(genes)], [seed], ctx.tasks)
 
 
@@ -323,7 +328,13 @@ class DaskEvaluator(Evaluator):
                 for (a, b), s in zip(parts, seeds, strict=True):
                     futs.append(
                         self.client.submit(
-                            evaluate_chunk, self._ctx, genes[a:b], cfg.tasks, s, pure=False
+                            evaluate_chunk,
+                            self._ctx,
+                            genes[a:b],
+                            cfg.tasks,
+                            s,
+                            len(cfg.worlds),
+                            pure=False,
                         )
                     )
             while True:  # wait, noticing a lost scheduler at once (Dask would keep trying)

@@ -25,6 +25,23 @@ from codesign.tasks import get_task
 TaskEvaluate = Callable[[list[Gene], np.random.SeedSequence, tuple[str, ...]], np.ndarray]
 
 
+BETTER = 1e-12  # a candidate replaces a task's sequence when it scores this much higher
+
+
+def judge(
+    evaluate: TaskEvaluate, genes: list[Gene], seed: np.random.SeedSequence, task: str, bar: float
+) -> np.ndarray:
+    """Objectives (N,) of one-task `genes` where they beat `bar`, elsewhere at most `bar`: the
+    evaluator's `above` when it has one (`codesign.rollouts.Evaluator.above`: a design that
+    cannot beat `bar` in the nominal world is not run in the others), else every objective.
+    The refinement only asks which candidate beats the current sequence and by how much, so
+    both give it the same climb."""
+    above = getattr(evaluate, "above", None)
+    if above is None:
+        return evaluate(genes, seed, (task,))[:, 0]
+    return above(genes, seed, task, bar)[:, 0]
+
+
 def single_flips(seq: np.ndarray) -> np.ndarray:
     """Every pattern (S*C, S, C) that differs from seq (S, C) in exactly one bit."""
     S, C = seq.shape
@@ -64,17 +81,19 @@ def refine_sequences(
     S, C = gene.sequences.shape[1:]
 
     def score(k: int, cands: np.ndarray, key: tuple[int, ...]) -> np.ndarray:
-        """Objectives of candidate sequences (P, S, C) for task k."""
+        """Objectives of candidate sequences (P, S, C) for task k where they beat the
+        current one (`judge`)."""
         nonlocal n_eval
         genes = [Gene(gene.half, c[None], gene.contraction) for c in cands]
         n_eval += len(genes)
-        return evaluate(genes, np.random.SeedSequence(seed, spawn_key=key), (tasks[k],))[:, 0]
+        ss = np.random.SeedSequence(seed, spawn_key=key)
+        return judge(evaluate, genes, ss, tasks[k], F[k] + BETTER)
 
     def adopt_best(k: int, cands: np.ndarray, key: tuple[int, ...]) -> None:
         """Evaluate candidate sequences for task k; take the best if it beats the current."""
         f = score(k, cands, key)
         best = int(np.argmax(f))
-        if f[best] > F[k] + 1e-12:
+        if f[best] > F[k] + BETTER:
             gene.sequences[k] = cands[best]
             F[k] = f[best]
 
@@ -101,7 +120,7 @@ def refine_sequences(
             cands = single_flips(gene.sequences[k])
             f = score(k, cands, (2, r, k))
             best = int(np.argmax(f))
-            if f[best] > F[k] + 1e-12:
+            if f[best] > F[k] + BETTER:
                 gene.sequences[k], F[k] = cands[best], float(f[best])
                 improved.append(tasks[k])
             else:
@@ -139,10 +158,11 @@ def screen_held(
         if should_stop():
             break
         genes = [Gene(gene.half, h[None], gene.contraction) for h in held]
-        f = evaluate(genes, np.random.SeedSequence(seed, spawn_key=(3, k)), (tasks[k],))[:, 0]
+        ss = np.random.SeedSequence(seed, spawn_key=(3, k))
+        f = judge(evaluate, genes, ss, tasks[k], F[k] + BETTER)
         n_eval += len(genes)
         b = int(np.argmax(f))
-        if f[b] > F[k] + 1e-12:
+        if f[b] > F[k] + BETTER:
             gene.sequences[k], F[k] = held[b], f[b]
         log.append({"round": 0, "held_state": tasks[k], "objective": float(F[k])})
         if F[k] < floor[k]:

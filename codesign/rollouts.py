@@ -284,6 +284,7 @@ class Evaluator:
         self.chunk_size = int(chunk_size)
         self.workers = max(1, int(workers))
         self._own = executor is None and self.workers > 1
+        self.cut = 0  # designs `above` judged by the first world alone
         self.executor = executor
         if self._own:
             # Compile (or load) the kernel once here, so that forked workers inherit it.
@@ -303,13 +304,39 @@ class Evaluator:
         With `tasks`, only those tasks are simulated (the genes' sequences must match them)."""
         return self.many([(genes, seed, tasks)])[0]
 
-    def many(self, requests: list[Request]) -> list[np.ndarray]:
+    def above(
+        self, genes: list[Gene], seed: np.random.SeedSequence, task: str, bar: float
+    ) -> np.ndarray:
+        """Objectives (N, 1) of `genes` on `task` where they beat `bar`; elsewhere a bound
+        <= bar. Every design runs in the first of the config's worlds (the nominal one)
+        first, and only those whose objective there could beat `bar` run in all of them:
+        the worst over the worlds is at most the first world's objective (a fall in any
+        world scores the fall penalty, so at most that or the penalty). A caller that only
+        asks which designs beat `bar`, and by how much (the refinement's climb), gets the
+        answers of `__call__` for about a fifth of the work on those that cannot. With
+        physics variation the two stages would draw different variations, so every design
+        runs in every world."""
+        if self.cfg.variation > 0 or len(self.cfg.worlds) < 2:
+            return self.many([(genes, seed, (task,))])[0]
+        first = self.many([(genes, seed, (task,))], n_worlds=1)[0][:, 0]
+        out = np.maximum(first, -get_task(task).fall_penalty)[:, None]
+        rows = np.flatnonzero(out[:, 0] > bar)
+        self.cut += len(genes) - len(rows)
+        if len(rows):
+            out[rows] = self.many([([genes[i] for i in rows], seed, (task,))])[0]
+        return out
+
+    def many(self, requests: list[Request], n_worlds: int | None = None) -> list[np.ndarray]:
         """The objectives of several requests (genes, seed, tasks), as `__call__` gives each,
         with every chunk of all of them in flight at once: the workers never wait for one
-        request's slowest chunk before starting the next."""
+        request's slowest chunk before starting the next. With `n_worlds`, only the config's
+        first n worlds."""
         jobs: list[Job] = []
+        base = (
+            self.cfg if n_worlds is None else replace(self.cfg, worlds=self.cfg.worlds[:n_worlds])
+        )
         for genes, seed, tasks in requests:
-            cfg = self.cfg if tasks is None else replace(self.cfg, tasks=tuple(tasks))
+            cfg = base if tasks is None else replace(base, tasks=tuple(tasks))
             parts = chunk_bounds(len(genes), self.chunk_size)
             jobs.append((genes, cfg, parts, chunk_seeds(seed, len(parts))))
         todo = [j for j in jobs if j[0]]

@@ -33,6 +33,10 @@ Refinement (`refine_front`), after the GA:
   cannot hold a posture never gets there by climbing;
 - refinement of those: `restarts` random sequences per task, then hill climbing
   (`refine.refine_sequences`), each an equal share of the refinement's rollouts;
+- the refinement only asks which candidate sequence beats a task's current one, so a
+  candidate that cannot in the nominal world is not run in the others
+  (`rollouts.Evaluator.above`); it still counts as one rollout, so the run is the same
+  whatever the saving;
 - the hand-over (`hand_over`): once what the refined designs dominate is dropped from the
   front, of the members reaching the most task floors, the pick rule's first.
 """
@@ -216,6 +220,19 @@ class Counting:
         self.count += len(genes) * (self.n_tasks if tasks is None else len(tasks))
         return self.evaluate(genes, seed, tasks)
 
+    def above(self, genes, seed, task, bar):
+        """`Evaluator.above` where the evaluator has it, else every objective; each design
+        counts as one rollout either way, so that the budget (and with it the run) does not
+        depend on how cheaply a design was judged."""
+        self.count += len(genes)
+        above = getattr(self.evaluate, "above", None)
+        return above(genes, seed, task, bar) if above else self.evaluate(genes, seed, (task,))
+
+    @property
+    def cut(self) -> int:
+        """Designs judged by the first world alone (`Evaluator.above`)."""
+        return getattr(self.evaluate, "cut", 0)
+
     def many(self, requests):
         """Several requests at once (`Evaluator.many`), counted as they would be one by one."""
         for genes, _, tasks in requests:
@@ -304,7 +321,7 @@ def refine_front(
         by_posture = np.argsort(-ga.archive.F[:, postures[0]], kind="stable").tolist()
         order += [i for i in by_posture if i not in order]
     records: list[dict] = []
-    start = ev.count
+    start, cut = ev.count, ev.cut
     total = start + cfg.refine_budget(ga.rollouts)
     screen_end = start + cfg.screen_share * (total - start)
 
@@ -377,7 +394,11 @@ def refine_front(
             mirror_pairs=ga.truss.mirror_pairs,
         )
     ga.archive = front_of(ga.archive, len(ga.archive), ga.rng)  # drop what the refined beat
-    records.append({"refinement_rollouts": ev.count - start})
+    cut = ev.cut - cut
+    echo(
+        f"refinement: {ev.count - start} rollouts, {cut} of them judged in the nominal world alone"
+    )
+    records.append({"refinement_rollouts": ev.count - start, "nominal_only": cut})
     return hand_over(ga, cfg), records
 
 

@@ -15,6 +15,8 @@ from ga_helpers import (
 from codesign.ga import GA, GAConfig
 from codesign.gene import Gene, GeneSpec
 from codesign.refine import constant_patterns, refine_sequences, single_flips
+from codesign.rollouts import EvalConfig, Evaluator
+from codesign.worlds import draw_worlds
 
 pytestmark = pytest.mark.usefixtures("short_tasks")
 
@@ -36,6 +38,32 @@ def test_refinement_never_worsens_and_its_objectives_are_real() -> None:
         again = ev([new], np.random.SeedSequence(9))[0]
     assert np.allclose(again, F)
     assert (new.half == g.half).all()
+
+
+def test_the_climb_is_the_same_when_hopeless_candidates_skip_the_perturbed_worlds() -> None:
+    """With several worlds the evaluator judges a candidate that cannot beat the current
+    sequence by the nominal world alone (`Evaluator.above`): the refinement climbs exactly as
+    it does on every candidate's full objective."""
+    ga, plain = small_ga(seed=4)
+    with plain:
+        run_generations(ga, 2)
+    g, f = ga.archive.genes[0], ga.archive.F[0]
+    cfg = EvalConfig(TASK_NAMES, worlds=draw_worlds(1, 2))
+    with Evaluator(SMALL, cfg) as ev:
+        f = np.array(
+            [
+                ev([Gene(g.half, g.sequences[k : k + 1])], np.random.SeedSequence(0), (t,))[0, 0]
+                for k, t in enumerate(TASK_NAMES)
+            ]
+        )
+        runs = [
+            refine_sequences(g, f, TASK_NAMES, how, 0, rounds=2, restarts=8)
+            for how in (ev, lambda genes, seed, tasks: ev(genes, seed, tasks))
+        ]
+        assert ev.cut > 0
+    (a, fa, na, la), (b, fb, nb, lb) = runs
+    assert np.array_equal(a.sequences, b.sequences) and np.array_equal(fa, fb)
+    assert na == nb and la == lb
 
 
 def test_refinement_restarts_try_random_and_mirrored_sequences_first() -> None:

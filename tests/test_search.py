@@ -345,6 +345,29 @@ def test_robust_objectives_are_the_worst_world_and_a_fall_anywhere_is_a_fall() -
     assert (each[1:] != each[:1]).any()  # the perturbed worlds do change the outcome
 
 
+def test_a_design_that_cannot_beat_the_bar_is_judged_by_the_nominal_world_alone() -> None:
+    """`Evaluator.above`: the objectives of the designs that beat the bar, a bound at most the
+    bar for the others, which ran in the nominal world alone when it showed they cannot."""
+    rng = np.random.default_rng(1)
+    spec = GeneSpec(tasks=TASK_NAMES, n_steps=2)
+    genes = [random_gene(half_graph(SMALL), spec, rng) for _ in range(12)]
+    worlds, seed = draw_worlds(2, 3), np.random.SeedSequence(0)
+    nominal = evaluate_batch(SMALL, genes, EvalConfig(TASK_NAMES))
+    cut = 0
+    with Evaluator(SMALL, EvalConfig(TASK_NAMES, worlds=worlds)) as ev:
+        for k, t in enumerate(TASK_NAMES):
+            one = [Gene(g.half, g.sequences[k : k + 1], g.contraction) for g in genes]
+            full = ev(one, seed, (t,))[:, 0]
+            bar = float(np.median(full))
+            got = ev.above(one, seed, t, bar)[:, 0]
+            beats = full > bar
+            assert beats.any() and not beats.all()
+            np.testing.assert_array_equal(got[beats], full[beats])
+            assert (got[~beats] <= bar).all()
+            cut += int((np.maximum(nominal[:, k], -get_task(t).fall_penalty) <= bar).sum())
+        assert ev.cut == cut > 0
+
+
 def test_resume_after_the_budget_ran_out_changes_nothing(tmp_path: Path) -> None:
     ga, _ = _search(tmp_path / "r", workers=1)
     before = (tmp_path / "r" / "pareto.json").read_text()
