@@ -28,7 +28,7 @@ import numpy as np
 
 from codesign.gene import Gene
 from codesign.half_graph import half_graph
-from codesign.tasks import Task, get_task
+from codesign.tasks import CONTACT_M, Task, get_task, non_leg_nodes, nonleg_clearance
 from codesign.worlds import NOMINAL, EpisodeDraw, place
 from sim import compiled
 from sim.engine import Simulator, Trajectory, Variation, rollout, settled_start, warm_up
@@ -83,11 +83,15 @@ def simulate_task(
     dtype: type = np.float64,
     record_every_s: float | None = None,
     worlds: tuple[EpisodeDraw, ...] | None = None,
+    stop_fallen: bool = False,
 ) -> Trajectory:
     """Roll out B designs (channels (B, E), patterns (B, S, C)) for `seconds` from standing.
     With `worlds` (W of them), every design runs in each: row b * W + w of the trajectory is
     design b in world w (its friction and speed multiplied into `variation`, its start pose
-    turned and moved)."""
+    turned and moved). With `stop_fallen`, a design stops stepping, in all its worlds, at the
+    first row end after a non-leg joint of it touched the ground in one of them: that is a
+    fall whatever follows (the touch counts at every end of the rollout, `fallen_rule`), so
+    its objectives are already decided, though its later frames are not simulated."""
     channels, patterns = np.asarray(channels), np.asarray(patterns, dtype=bool)
     if worlds is not None:
         W = len(worlds)
@@ -112,7 +116,15 @@ def simulate_task(
             [place(p, worlds[i % W].yaw_deg, worlds[i % W].offset_m) for i, p in enumerate(poses)]
         )
     sim.reset(start)
-    return rollout(sim, patterns, seconds, record_every_s=record_every_s)
+    W = 1 if worlds is None else len(worlds)
+
+    def touched(cur: Simulator, rows: np.ndarray) -> np.ndarray:
+        design = rows // W
+        contact = nonleg_clearance(truss, cur.z_min.T.astype(np.float64)) < CONTACT_M
+        return np.isin(design, design[contact])
+
+    settled = touched if stop_fallen and len(non_leg_nodes(truss)) else None
+    return rollout(sim, patterns, seconds, record_every_s=record_every_s, settled=settled)
 
 
 def _variation(
@@ -158,6 +170,7 @@ def evaluate_chunks(
             dtype=np.dtype(cfg.dtype).type,
             record_every_s=RECORD_EVERY_S,
             worlds=cfg.worlds,
+            stop_fallen=True,
         )
         out[:, k] = worst_over_worlds(task, truss, traj, len(cfg.worlds))
     return out

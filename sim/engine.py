@@ -25,8 +25,10 @@ and float32. Without numba the numpy step runs.
 
 from __future__ import annotations
 
+import copy
 import os
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -38,6 +40,24 @@ from sim.truss import Truss, truss_from_dict
 
 _NO_FORCE = np.zeros((1, 1, 1))  # the kernel's external-force argument when there is none
 BACKENDS = ("compiled", "numpy")
+# A Simulator's arrays with the designs on the last axis (besides channels and valves).
+_PER_DESIGN_ARRAYS = (
+    "masses",
+    "_k",
+    "_step_len",
+    "_mu",
+    "_dtm",
+    "_len_off",
+    "_len_on",
+    "x",
+    "v",
+    "_len_prev",
+    "rest",
+    "target",
+    "z_min",
+    "_dn",
+    "_dvt",
+)
 
 
 class SimulationError(TrussError, ValueError):
@@ -215,32 +235,27 @@ class Simulator:
                 f"{compiled.MAX_DEGREE} per joint in numpy's order: use backend='numpy'"
             )
         if self.backend == "compiled":
-            self._kernel_args = (
+            self._topology_args = (
                 # Unsigned indices: numba then reads them without a negative-index check.
                 self._ends[:E].astype(np.uintp),
                 self._ends[E:].astype(np.uintp),
                 np.argsort(self._he_row).astype(np.uintp),  # each half-edge's place by node
                 self._he_row.astype(np.int64),  # the row at each place
                 self._he_bounds,
-                self._k,
-                self._step_len,
-                self._mu,
-                self._dtm[:, 0, :],  # a C-contiguous view: `restart` writes through it
-                np.array(
-                    [
-                        self._c_dt,
-                        self._damp,
-                        self._gdt,
-                        -self._inv_dt,
-                        self._dt,
-                        f(1e-30),
-                        f(1.0),
-                        f(0.0),
-                    ],
-                    dtype=self.dtype,
-                ),
+            )
+            self._consts = np.array(
+                [self._c_dt, self._damp, self._gdt, -self._inv_dt, self._dt]
+                + [f(1e-30), f(1.0), f(0.0)],
+                dtype=self.dtype,
             )
         self.reset()
+
+    @property
+    def _kernel_args(self) -> tuple:
+        """The kernel's arguments after the state: topology, per-design parameters (views,
+        so that `restart` writes through them) and the scalar constants."""
+        per_design = (self._k, self._step_len, self._mu, self._dtm[:, 0, :])
+        return (*self._topology_args, *per_design, self._consts)
 
     def _stability_bound(self, ks: np.ndarray, ms: np.ndarray) -> float:
         """The stable step bound for the stiffest and lightest of multipliers ks, ms (n,)."""
@@ -337,6 +352,29 @@ class Simulator:
         self._dvt[:, :, idx] = 0.0
         d = self.x[self.truss.beams[:, 1]][..., idx] - self.x[self.truss.beams[:, 0]][..., idx]
         self._len_prev[:, idx] = np.sqrt((d * d).sum(axis=1))
+
+    def take(self, which: np.ndarray) -> Simulator:
+        """A simulator of designs `which` (n,) indices alone, in their current state: stepped
+        on, each moves exactly as it would have here (designs never interact, and the time step
+        stays this one's). A rollout drops designs whose outcome is settled this way."""
+        idx = np.asarray(which, dtype=np.int64).reshape(-1)
+        if len(idx) and (idx.min() < 0 or idx.max() >= self.B):
+            raise SimulationError(f"take: designs must be indices in 0..{self.B - 1}")
+        out = copy.copy(self)
+        out.B = len(idx)
+        out.channels, out.valves = self.channels[idx], self.valves[idx]
+        out._cols = np.arange(out.B)
+        for name in _PER_DESIGN_ARRAYS:
+            setattr(out, name, np.ascontiguousarray(getattr(self, name)[..., idx]))
+        ext = self.external_force
+        if ext is not None and np.ndim(ext) and np.shape(ext)[-1] == self.B:
+            out.external_force = np.ascontiguousarray(np.asarray(ext)[..., idx])
+        if self.backend == "numpy":
+            out._buf = {k: np.zeros((*b.shape[:-1], out.B), b.dtype) for k, b in self._buf.items()}
+            out._buf["vb"][0] = out._dn
+            out._buf["vt"][:] = out._dvt
+            out._dn, out._dvt = out._buf["vb"][0], out._buf["vt"]
+        return out
 
     def set_valves(self, valves: np.ndarray) -> None:
         """Command valve states (B, C) bool (or (C,) for all designs); beams then move toward
@@ -571,11 +609,18 @@ def rollout(
     seconds: float,
     step_seconds: float | None = None,
     record_every_s: float | None = None,
+    settled: Callable[[Simulator, np.ndarray], np.ndarray] | None = None,
 ) -> Trajectory:
     """Play valve patterns (B, S, C) bool, looping, for `seconds` from the simulator's current
     state; each pattern row is held for `step_seconds` (default: the truss's). Records the state
     every `record_every_s` (default: once per pattern row) and at the start. The trajectory's
-    `cycle_s` is the pattern's period, rows x `step_seconds`."""
+    `cycle_s` is the pattern's period, rows x `step_seconds`.
+
+    `settled(sim, rows)`, asked at every row end before the last with the designs still
+    stepping (`rows`: their indices in the batch), names those (bool per design) whose outcome
+    is already decided, such as a fall: they stop there, and their frames, valves and `z_min`
+    stay as they were; the others step on, exactly as they would have, in a `Simulator.take`
+    copy (so `sim` itself stays where the first designs stopped)."""
     pat = np.asarray(patterns, dtype=bool)
     if pat.ndim == 2:
         pat = np.broadcast_to(pat, (sim.B, *pat.shape))
@@ -589,24 +634,39 @@ def rollout(
     sub = max(1, round(rec_s / sim.dt))
     per_row = max(1, round(step_s / sim.dt))
     total = round(seconds / sim.dt)
-    times, frames, valves = [0.0], [sim.positions], [sim.valves.copy()]
     sim.z_min[:] = sim.x[:, 2]
+    # Every design's latest state; `cur` steps the designs `rows` of it. Frames keep the
+    # memory layout of `Simulator.positions` (numpy's reductions over them, in the measures,
+    # add in an order that follows it).
+    pos, vals, z_min = sim.positions, sim.valves.copy(), sim.z_min.T.astype(np.float64)
+    cur, rows = sim, np.arange(sim.B)
+    times, frames, valves = [0.0], [pos.copy(order="K")], [vals.copy()]
     done = 0
     while done < total:
         row = (done // per_row) % pat.shape[1]
-        sim.set_valves(pat[:, row])
+        cur.set_valves(pat[rows, row])
         n = min(sub - done % sub, per_row - done % per_row, total - done)
-        sim.advance(n)
+        cur.advance(n)
         done += n
-        if done % sub == 0 or done == total:
+        frame = done % sub == 0 or done == total
+        stops = settled is not None and done % per_row == 0 and done < total and cur.B > 0
+        if frame or stops:
+            pos[rows], vals[rows], z_min[rows] = cur.positions, cur.valves, cur.z_min.T
+        if frame:
             times.append(done * sim.dt)
-            frames.append(sim.positions)
-            valves.append(sim.valves.copy())
+            frames.append(pos.copy(order="K"))
+            valves.append(vals.copy())
+        if stops:
+            stop = np.asarray(settled(cur, rows), dtype=bool)
+            if stop.any():
+                keep = np.flatnonzero(~stop)
+                cur, rows = cur.take(keep), rows[keep]
+    z_min[rows] = cur.z_min.T
     return Trajectory(
         times=np.array(times),
         positions=np.stack(frames),
         valves=np.stack(valves),
-        z_min=sim.z_min.T.astype(np.float64),
+        z_min=z_min,
         cycle_s=float(pat.shape[1] * step_s),
         step_s=float(step_s),
     )

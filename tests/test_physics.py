@@ -209,6 +209,48 @@ def test_a_restarted_design_moves_exactly_as_a_new_simulator_of_its_own(dtype):
         shared.restart([1], start)
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_designs_a_rollout_settles_stop_and_the_others_step_on_unchanged(dtype):
+    """`rollout(settled=...)`: the designs named at a row end keep their state from there on
+    (frames, valves, z_min); the others move bit for bit as in the full rollout, in the
+    `Simulator.take` copy that steps them (with variations, on both backends)."""
+    from sim.engine import Variation
+
+    rng = np.random.default_rng(5)
+    B = 20  # a block of designs, then after the first stop fewer than the kernel's block
+    ch = np.where(SMALL.passive, -1, rng.integers(0, SMALL.n_channels, (B, SMALL.n_beams)))
+    pat = rng.random((B, 3, SMALL.n_channels)) < 0.5
+    var = Variation(friction=rng.uniform(0.7, 1.3, B), speed=rng.uniform(0.8, 1.2, B))
+    start = settled_start(SMALL)
+    asked = []
+
+    def settled(cur, rows):
+        asked.append(rows.copy())
+        return np.isin(rows, [3, 4, 17]) if len(asked) == 1 else rows % 2 == 0
+
+    traj = {}
+    for how in (None, settled):
+        sim = Simulator(SMALL, ch, variation=var, dtype=dtype)
+        sim.reset(start)
+        traj[how] = rollout(sim, pat, 3.0, step_seconds=1.0, record_every_s=0.5, settled=how)
+    full, cut = traj[None], traj[settled]
+    assert len(asked) == 2 and len(asked[1]) == B - 3  # asked at 1 s and 2 s, not at the end
+    first, second = [3, 4, 17], [b for b in asked[1] if b % 2 == 0]
+    going = [b for b in range(B) if b not in first + second]
+    np.testing.assert_array_equal(cut.times, full.times)
+    np.testing.assert_array_equal(cut.positions[:, going], full.positions[:, going])
+    np.testing.assert_array_equal(cut.valves[:, going], full.valves[:, going])
+    np.testing.assert_array_equal(cut.z_min[going], full.z_min[going])
+    for stopped, frame in ((first, 2), (second, 4)):  # frames every 0.5 s: 1 s is frame 2
+        np.testing.assert_array_equal(
+            cut.positions[: frame + 1, stopped], full.positions[: frame + 1, stopped]
+        )
+        assert (cut.positions[frame:, stopped] == cut.positions[frame, stopped]).all()
+    assert not np.array_equal(full.positions[-1, first], full.positions[2, first])
+    with pytest.raises(SimulationError, match="take"):
+        Simulator(SMALL, ch).take([B])
+
+
 def random_table_gait(seed: int = 3):
     """A random channel map and a random 4-step pattern on the table (it walks ~0.3 m in 24 s)."""
     rng = np.random.default_rng(seed)

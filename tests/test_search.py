@@ -345,6 +345,37 @@ def test_robust_objectives_are_the_worst_world_and_a_fall_anywhere_is_a_fall() -
     assert (each[1:] != each[:1]).any()  # the perturbed worlds do change the outcome
 
 
+@pytest.mark.parametrize("task", ["forward", "turn_left"])
+def test_designs_that_touch_the_ground_stop_early_and_score_as_before(task: str) -> None:
+    """The search's rollouts stop a design, in all its worlds, once a non-leg joint of it
+    touched the ground in one (`simulate_task(stop_fallen=True)`): its objective is the fall
+    penalty either way, and every other design's is the same bit for bit."""
+    from codesign.rollouts import design_arrays, simulate_task, worst_over_worlds
+
+    table = load_truss("examples/table.json")
+    rng = np.random.default_rng(0)
+    spec = GeneSpec(tasks=(task,))
+    genes = [random_gene(half_graph(table), spec, rng) for _ in range(12)]
+    channels, _ = design_arrays(table, genes)
+    patterns = np.stack([g.sequences[0] for g in genes])
+    worlds, t = draw_worlds(1, 2), get_task(task)
+    got = {}
+    for stop in (False, True):
+        traj = simulate_task(
+            table,
+            channels,
+            patterns,
+            t.seconds,
+            record_every_s=0.25,
+            worlds=worlds,
+            stop_fallen=stop,
+        )
+        got[stop] = (worst_over_worlds(t, table, traj, len(worlds)), traj)
+    np.testing.assert_array_equal(got[True][0], got[False][0])
+    frozen = (got[True][1].positions[-1] == got[True][1].positions[-2]).all(axis=(1, 2))
+    assert frozen.any() and (got[True][0].repeat(len(worlds))[frozen] == -t.fall_penalty).all()
+
+
 def test_a_design_that_cannot_beat_the_bar_is_judged_by_the_nominal_world_alone() -> None:
     """`Evaluator.above`: the objectives of the designs that beat the bar, a bound at most the
     bar for the others, which ran in the nominal world alone when it showed they cannot."""
