@@ -90,17 +90,20 @@ def run() -> list[dict]:
             )
     (a, fa, na, la), (b, fb, nb, lb) = out
     same = np.array_equal(a.sequences, b.sequences) and np.array_equal(fa, fb) and la == lb
-    rows.append(
-        {
-            "name": "refine: nominal first speed-up",
-            "value": rows[0]["value"] / rows[1]["value"],
-            "unit": "x",
-            "detail": "same climb" if same else "CLIMBS DIFFER",
-        }
-    )
-    if not same:
-        raise AssertionError("the refinement climbed differently with the nominal world first")
+    rows.append(speed_up(rows, "refine: nominal first", same, "climb"))
     return rows + fall_rows(truss, tasks, draw_worlds(0, cfg.worlds))
+
+
+def speed_up(rows: list[dict], name: str, same: bool, what: str) -> dict:
+    """The row of the first way's time over the second's; refuses results that differ."""
+    if not same:
+        raise AssertionError(f"{name}: the two ways gave different {what}s")
+    return {
+        "name": f"{name} speed-up",
+        "value": rows[-2]["value"] / rows[-1]["value"],
+        "unit": "x",
+        "detail": f"same {what}",
+    }
 
 
 def fall_rows(truss: Truss, tasks: tuple[str, ...], worlds) -> list[dict]:
@@ -138,15 +141,7 @@ def fall_rows(truss: Truss, tasks: tuple[str, ...], worlds) -> list[dict]:
                 "detail": f"{fell} of {got[-1].size} rollouts fall",
             }
         )
-    same = np.array_equal(got[0], got[1])
     rows.append(
-        {
-            "name": "random designs: stop-at-a-touch speed-up",
-            "value": rows[0]["value"] / rows[1]["value"],
-            "unit": "x",
-            "detail": "same objectives" if same else "OBJECTIVES DIFFER",
-        }
+        speed_up(rows, "random designs: stop at a touch", np.array_equal(*got), "objective")
     )
-    if not same:
-        raise AssertionError("stopping designs that touched the ground changed an objective")
     return rows
