@@ -8,7 +8,15 @@ import platform
 import sys
 import traceback
 
-MODULES = ["sim_bench", "ga_bench", "skip_bench", "cluster_bench", "rl_bench", "host_bench", "firmware_bench"]
+MODULES = [
+    "sim_bench",
+    "ga_bench",
+    "skip_bench",
+    "cluster_bench",
+    "rl_bench",
+    "host_bench",
+    "firmware_bench",
+]
 
 
 def machine() -> str:
