@@ -55,7 +55,7 @@ from codesign.ga import GA, GAConfig, front_of, pick, pick_order
 from codesign.gene import Gene, GeneSpec
 from codesign.half_graph import half_graph
 from codesign.heldout import played_in
-from codesign.refine import refine_sequences, screen_held
+from codesign.refine import judge, refine_sequences, screen_held
 from codesign.rollouts import EvalConfig, replay, sequence_seconds
 from codesign.tasks import fell, get_task, show_objective
 from codesign.worlds import NOMINAL, EpisodeDraw, draw_worlds
@@ -221,12 +221,11 @@ class Counting:
         return self.evaluate(genes, seed, tasks)
 
     def above(self, genes, seed, task, bar):
-        """`Evaluator.above` where the evaluator has it, else every objective; each design
-        counts as one rollout either way, so that the budget (and with it the run) does not
-        depend on how cheaply a design was judged."""
+        """`refine.judge` on the evaluator, as (N, 1); each design counts as one rollout
+        however cheaply it was judged, so that the budget (and with it the run) does not
+        depend on the saving."""
         self.count += len(genes)
-        above = getattr(self.evaluate, "above", None)
-        return above(genes, seed, task, bar) if above else self.evaluate(genes, seed, (task,))
+        return judge(self.evaluate, genes, seed, task, bar)[:, None]
 
     @property
     def cut(self) -> int:
