@@ -3,7 +3,8 @@ how it does in worlds it never saw?
 
     python -m bench.worlds_choice RUN_DIR [K...]
 
-Takes the final front of an `evolve` run (pareto.json), plays every member's sequences in
+Takes the final front of an `evolve` run (pareto.json; of each start, in the start1, start2 ...
+folders of a run with several starts), plays every member's sequences in
 the nominal world, in the first max(K) worlds of the run's own stream
 (`worlds.draw_worlds`) and in the 50 held-out worlds of `evaluate` (`codesign.heldout`), in
 one simulator call per task. For each K (default 0 1 2 4 8) and task it counts the members
@@ -38,6 +39,14 @@ def main(argv: list[str]) -> int:
         return 2
     run = Path(argv[0])
     ks = [int(k) for k in argv[1:]] or [0, 1, 2, 4, 8]
+    starts = sorted(run.glob("start[0-9]*"), key=lambda p: int(p.name[5:]))
+    for folder in starts or [run]:
+        show_front(folder, ks)
+    return 0
+
+
+def show_front(run: Path, ks: list[int]) -> None:
+    """The passed/held table of one start's final front (module docstring)."""
     truss = load_truss(run / "truss.json")
     pareto = read_json(run / "pareto.json")
     seed = read_json(run / "checkpoint.json")["seed"]
@@ -81,7 +90,6 @@ def main(argv: list[str]) -> int:
             holds = met[stop, rows].mean(axis=1) >= SHARE
             cells.append(f"{int(passed.sum()):>9d}/{int((passed & holds).sum()):<4d}")
         print(f"{t:10s} " + "  ".join(f"{c:>18s}" for c in cells), flush=True)
-    return 0
 
 
 if __name__ == "__main__":
