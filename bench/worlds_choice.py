@@ -39,7 +39,8 @@ def main(argv: list[str]) -> int:
         return 2
     run = Path(argv[0])
     ks = [int(k) for k in argv[1:]] or [0, 1, 2, 4, 8]
-    starts = sorted(run.glob("start[0-9]*"), key=lambda p: int(p.name[5:]))
+    starts = [p for p in run.glob("start*") if p.is_dir() and p.name[5:].isdigit()]
+    starts.sort(key=lambda p: int(p.name[5:]))
     for folder in starts or [run]:
         show_front(folder, ks)
     return 0
