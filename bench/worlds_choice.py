@@ -25,7 +25,7 @@ import numpy as np
 from codesign.heldout import held_out_worlds
 from codesign.rollouts import RECORD_EVERY_S, simulate_task, stop_frames
 from codesign.tasks import get_task
-from codesign.worlds import draw_worlds
+from codesign.worlds import EVAL_WORLDS, draw_worlds
 from export.design_files import channel_map
 from sim.jsonio import read_json
 from sim.truss import load_truss
@@ -48,20 +48,27 @@ def main(argv: list[str]) -> int:
 
 def show_front(run: Path, ks: list[int]) -> None:
     """The passed/held table of one start's final front (module docstring)."""
+    n, counts = passed_held(run, ks)
+    print(f"{run}: {n} front members, worlds: nominal + {max(ks)} own + {EVAL_WORLDS} held out")
+    print(f"{'task':10s} " + "  ".join(f"K={k}: passed/held" for k in ks))
+    for t, cells in counts.items():
+        row = "  ".join(f"{f'{p:>9d}/{h:<4d}':>18s}" for p, h in cells)
+        print(f"{t:10s} {row}", flush=True)
+
+
+def passed_held(run: Path, ks: list[int]) -> tuple[int, dict[str, list[tuple[int, int]]]]:
+    """(front members, {task: [(passed, held) for each K in ks]}) of the start in `run`."""
     truss = load_truss(run / "truss.json")
     pareto = read_json(run / "pareto.json")
     seed = read_json(run / "checkpoint.json")["seed"]
     members = pareto["members"]
     own = draw_worlds(seed, max(ks))  # nominal first
-    held = held_out_worlds()
-    worlds = (*own, *held)
-    W = len(worlds)
-    chans = np.stack([channel_map(truss, np.array(m["channels"])).channels for m in members])
-    print(
-        f"{run}: {len(members)} front members, worlds: nominal + {max(ks)} own + "
-        f"{len(held)} held out"
-    )
-    print(f"{'task':10s} " + "  ".join(f"K={k}: passed/held" for k in ks))
+    worlds = (*own, *held_out_worlds())
+    W, n = len(worlds), len(members)
+    maps = [channel_map(truss, np.array(m["channels"]), m.get("contraction")) for m in members]
+    chans = np.stack([c.channels for c in maps])
+    con = None if maps[0].contraction is None else np.stack([c.contraction for c in maps])
+    counts = {}
     for t in pareto["tasks"]:
         task = get_task(t)
         pats = np.stack([np.array(m["sequences"][t], dtype=bool) for m in members])
@@ -70,27 +77,27 @@ def show_front(run: Path, ks: list[int]) -> None:
             chans,
             pats,
             task.seconds,
+            con,
             dtype=np.float64,
             record_every_s=RECORD_EVERY_S,
             worlds=worlds,
         )
         # at every stop of the task (the last frame alone unless it stops): (stops, members, W)
         ms = task.measure_at(truss, traj, [int(f) for f in stop_frames(task, traj)])
-        n = len(members)
         obj = np.stack(
             [np.where(m["fallen"], -task.fall_penalty, m["score"]).reshape(n, W) for m in ms]
         )
         met = np.stack([task.met(m).reshape(n, W)[:, len(own) :] for m in ms])
         floor = task.floor_for(truss)
-        cells = []
+        counts[t] = []
         for k in ks:
             worst = obj[:, :, : k + 1].min(axis=2)  # (stops, members)
             stop = worst.argmax(axis=0)  # each member's stop, as the search would save it
             rows = np.arange(n)
             passed = worst[stop, rows] >= floor
             holds = met[stop, rows].mean(axis=1) >= SHARE
-            cells.append(f"{int(passed.sum()):>9d}/{int((passed & holds).sum()):<4d}")
-        print(f"{t:10s} " + "  ".join(f"{c:>18s}" for c in cells), flush=True)
+            counts[t].append((int(passed.sum()), int((passed & holds).sum())))
+    return n, counts
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ The budget counts task rollouts: one design doing one task, in every world of th
 nominal one and `SearchConfig.worlds` perturbed ones, `codesign.worlds.draw_worlds`, fixed per
 run and drawn from its seed). Rollouts the GA remembers (`GA` reuse) cost nothing. The GA
 runs its generations until its share of the budget (`ga_share`) is spent (checked when a
-generation ends, once the front has a member) or its generations are done; the refinement
+generation ends; a share spent in the specialist phase closes it with the best specialists
+so far as the front) or its generations are done; the refinement
 then gets `(1 - ga_share) / ga_share` rollouts for every one the GA spent, so a small GA gets
 a small refinement. Every stop is checked between two evaluation batches, by count, so the
 same seed gives the same design on any machine, under any load, with any worker count.
@@ -462,12 +463,20 @@ def run_ga(
 ) -> str:
     """Run the GA's generations within its share of the budget, appending to
     out/history.jsonl and checkpointing every generation; returns "" when its share or its
-    generations are done, "max-minutes" when the safety stop cut it. KeyboardInterrupt
-    propagates (the last checkpoint is intact)."""
+    generations are done, "max-minutes" when the safety stop cut it. A share spent before the
+    specialist phase ends closes the phase (`GA.end_specialists_early`), as the safety stop
+    does, so a small budget stays small. KeyboardInterrupt propagates (the last checkpoint is
+    intact)."""
     hist, ckpt = out / "history.jsonl", out / "checkpoint.json"
     cap = None if cfg.generations is None else ga.total_generations
     while ga.generation < ga.total_generations:
-        if ga.rollouts >= cfg.ga_budget and len(ga.archive):
+        if ga.rollouts >= cfg.ga_budget:
+            if not len(ga.archive):  # the share ran out before the first front: close the phase
+                n = ga.end_specialists_early()
+                echo(
+                    f"the GA's share ran out in the specialist phase: its {n} best designs "
+                    "so far, simulated on every task, are the front"
+                )
             return ""
         if stops.timed_out():
             return "max-minutes"

@@ -3,15 +3,22 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from ga_helpers import SMALL, SMALL_PATH
 
 from bench.ga_vs_random import compare
 from bench.held_postures import held_objectives
+from bench.worlds_choice import main, passed_held
 from codesign.gene import Gene
 from codesign.refine import constant_patterns
+from codesign.rollouts import Evaluator, replay
+from codesign.search import SearchConfig, run_search
+from codesign.tasks import TASKS, get_task, register_task, turn_task
+from sim.jsonio import read_json
 
 
 def test_ga_vs_random_reads_the_random_run_at_as_many_designs(tmp_path: Path) -> None:
@@ -72,3 +79,38 @@ def test_walk_cycles_loops_the_gait_past_the_sequences_seconds() -> None:
     # A walk, not a gait that stands once the sequence's 24 s are over (which showed +0.003 m
     # in cycle 3 and nothing after); this one advances 0.38, 0.30, 0.30 and 0.16 m.
     assert (steps > 0.25 * steps[0]).all()
+
+
+def test_worlds_choice_counts_what_the_front_reaches_in_each_start(tmp_path: Path, capsys) -> None:
+    """On a two-start run of the small truss: with K = 0 a member passes where its float64
+    nominal replay reaches the floor; more worlds only take members away; held <= passed."""
+    fwd = get_task("forward")  # 3 s, with a floor the small truss's first designs reach
+    register_task(replace(fwd, name="_wc_forward", seconds=3.0, floor=lambda truss: 0.01))
+    register_task(turn_task(90.0, name="_wc_turn", seconds=3.0))
+    tasks = ("_wc_forward", "_wc_turn")
+    cfg = SearchConfig(
+        tasks=tasks, population=6, loop_generations=2, n_steps=2, budget=120, worlds=2
+    )
+    try:
+        with Evaluator(SMALL, cfg.eval_config(1), workers=1) as ev:
+            run_search(SMALL, SMALL_PATH, cfg, 1, ev, tmp_path, rrd=False, echo=lambda s: None)
+        passing = 0
+        for start in ("start1", "start2"):
+            n, counts = passed_held(tmp_path / start, [0, 2])
+            members = read_json(tmp_path / start / "pareto.json")["members"]
+            assert n == len(members) >= 1 and set(counts) == set(tasks)
+            for (p0, h0), (p2, h2) in counts.values():
+                assert p2 <= p0 and h0 <= p0 and h2 <= p2
+            nominal = [  # forward has no stops: its objective is the last frame's
+                replay(SMALL, np.array(m["channels"]), m["sequences"][tasks[0]], tasks[0])[1]
+                for m in members
+            ]
+            passing += counts[tasks[0]][0][0]
+            assert counts[tasks[0]][0][0] == sum(r["objective"] >= 0.01 for r in nominal)
+        assert passing >= 1
+        assert main([str(tmp_path), "0", "2"]) == 0
+    finally:
+        for t in tasks:
+            TASKS.pop(t, None)
+    out = capsys.readouterr().out
+    assert "start1: " in out and "start2: " in out and "K=2: passed/held" in out

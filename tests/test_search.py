@@ -173,7 +173,7 @@ def test_the_triage_screens_the_rest_of_the_front_scarcest_posture_first() -> No
 
 
 def _search(
-    out: Path, workers: int, budget: int = 400, resume: bool = False, **kw
+    out: Path, workers: int, budget: int = 400, resume: bool = False, echo=None, **kw
 ) -> tuple[GA, object]:
     cfg = SearchConfig(
         tasks=TASK_NAMES,
@@ -189,7 +189,7 @@ def _search(
     out.mkdir(parents=True, exist_ok=True)
     with Evaluator(SMALL, cfg.eval_config(3), workers=workers) as ev:
         return run_search(
-            SMALL, SMALL_PATH, cfg, 3, ev, out, resume, rrd=False, echo=lambda s: None
+            SMALL, SMALL_PATH, cfg, 3, ev, out, resume, rrd=False, echo=echo or (lambda s: None)
         )
 
 
@@ -261,6 +261,22 @@ def test_a_small_budget_keeps_the_specialists_within_it(tmp_path: Path) -> None:
         json.loads(ln) for ln in (tmp_path / "small" / "history.jsonl").read_text().splitlines()
     ]
     assert hist[-1]["rollouts"] < 60 + 6 * 3  # its share, at most one generation past it
+
+
+def test_a_budget_spent_in_the_specialist_phase_ends_the_ga_there(tmp_path: Path) -> None:
+    """20 specialist generations per task cost more than the GA's share of 100 rollouts (60):
+    the GA stops at the first generation end past it, its specialists so far form the front,
+    and the refinement gets its share of what the GA spent, so the run stays near 100."""
+    lines: list[str] = []
+    cfg_kw = {"budget": 100, "specialist_generations": 20, "starts": ("apart",)}
+    ga, outcome = _search(tmp_path / "s", workers=1, echo=lines.append, **cfg_kw)
+    hist = [json.loads(ln) for ln in (tmp_path / "s" / "history.jsonl").read_text().splitlines()]
+    assert all(h["phase"].startswith("specialist") for h in hist)
+    assert hist[-1]["rollouts"] >= 60 > hist[-2]["rollouts"]
+    assert any("share ran out in the specialist phase" in ln for ln in lines)
+    assert not outcome.stopped and outcome.measures is not None and len(ga.archive) >= 1
+    pareto = json.loads((tmp_path / "s" / "pareto.json").read_text())
+    assert pareto["rollouts"] <= 1.1 * 100  # the budget, give or take the generation past it
 
 
 def test_a_safety_stop_in_the_specialist_phase_still_writes_a_design(
