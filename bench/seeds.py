@@ -5,9 +5,11 @@ nominal replay and over held-out worlds.
 
 Runs `truss-codesign evolve TRUSS --seed S --out OUT/seedS` for every seed whose folder holds
 no pareto.json yet (seeds 0-7 by default), timing each, then prints one row per seed: wall
-time, rollouts, each task's nominal replay (met or missed against `Task.goal`) and, over
-the 50 held-out worlds of `truss-codesign evaluate` (`codesign.heldout`), the falls and the
-share of worlds that meet each goal, and forward's mean travel against its nominal one.
+time, rollouts, each task's nominal replay (as `truss-codesign simulate` plays it: a turn up
+to its stop; met or missed against `Task.goal`) and, over the 50 held-out worlds of
+`truss-codesign evaluate`, played as it plays them (a turn on to its time limit, its last row
+held: `codesign.heldout`), the falls and the share of worlds that meet each goal, and
+forward's mean travel against its nominal one.
 OUT/seeds.json keeps the figures. With `--level L` the walking tasks keep the tabletop within
 L degrees instead of the default (`bench.level_tradeoff`), in the search and in the figures.
 """
@@ -24,6 +26,7 @@ import numpy as np
 
 from bench.level_tradeoff import use_level
 from codesign.heldout import held_out
+from codesign.tasks import get_task
 from export.design_files import load_design_channels, load_sequences
 from sim.jsonio import atomic_write_json, read_json
 
@@ -62,9 +65,13 @@ def summarize(folder: Path) -> dict:
     replay = pareto["chosen_replay"]
     rows = {}
     for h in held_out(truss, cmap, seqs):
+        nominal = replay[h.task]  # as `simulate` replays it: a turn up to its stop
         rows[h.task] = {
-            "nominal_met": h.nominal_met,
-            "nominal_objective": h.nominal_objective,
+            "nominal_met": bool(
+                get_task(h.task).met({k: np.array([v]) for k, v in nominal.items()})[0]
+            ),
+            "nominal_objective": nominal["objective"],
+            "deployed_nominal_met": h.nominal_met,
             "held_out_falls": h.falls,
             "held_out_met": h.met / h.worlds,
             "forward_mean_m": None if np.isnan(h.forward_mean_m) else h.forward_mean_m,

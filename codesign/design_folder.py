@@ -62,7 +62,7 @@ def env_config(design: Design, task: Task, randomize: bool, **overrides: Any) ->
     seq = design.sequence(task.name)
     base = dict(
         control_period_s=seq.step_seconds,
-        episode_seconds=task.time_limit_s if task.stops else seq.seconds,
+        episode_seconds=task.played_seconds(seq.seconds),
         randomize=randomize,
     )
     return EnvConfig(**{**base, **overrides})
@@ -73,11 +73,8 @@ def open_loop_actions(seq: Sequence, n_steps: int, period: float | None = None) 
     `seconds` and then holding the last row played (a turn's sequence stops before its
     policy's episode ends), at a control period that divides the sequence's step (default:
     the step itself)."""
-    period = period or seq.step_seconds
-    per_row = rows_per_step(period, seq.step_seconds)
-    played = seq.played_steps(period)
-    rows = (np.minimum(np.arange(n_steps), played - 1) // per_row) % len(seq.pattern)
-    return encode_valves(seq.pattern[rows])
+    per_row = rows_per_step(period or seq.step_seconds, seq.step_seconds)
+    return encode_valves(seq.pattern[seq.rows_played(n_steps, per_row)])
 
 
 def rows_per_step(period: float, step_seconds: float) -> int:

@@ -3,8 +3,8 @@ never saw.
 
 The worlds are those of `truss-codesign evaluate` (`codesign.worlds.EVALUATION_RANGES`, one
 generator per episode spawned from `seed` (`worlds.EVAL_SEED` by default), as `policy_eval.run_episodes` draws
-them), so the figures here and the evaluate command's open-loop column describe the same
-worlds. A search draws its own worlds from another stream (`worlds.draw_worlds`), never these.
+them), and `held_out` plays each sequence as `evaluate` does, so its figures are the evaluate
+command's open-loop column. A search draws its own worlds from another stream (`worlds.draw_worlds`), never these.
 """
 
 from __future__ import annotations
@@ -54,9 +54,10 @@ def held_out(
     n: int = EVAL_WORLDS,
     seed: int = EVAL_SEED,
 ) -> list[HeldOut]:
-    """Each task of `sequences` played open loop in the nominal world and in n held-out
-    worlds, all in one simulator call per task (float64)."""
-    return played_in(truss, cmap, sequences, held_out_worlds(n, seed))
+    """Each task of `sequences` played open loop as deployed, in the nominal world and in n
+    held-out worlds, all in one simulator call per task (float64): `evaluate`'s open-loop
+    figures."""
+    return played_in(truss, cmap, sequences, held_out_worlds(n, seed), deployed=True)
 
 
 def played_in(
@@ -64,19 +65,27 @@ def played_in(
     cmap: ChannelMap,
     sequences: dict[str, Sequence],
     worlds: tuple[EpisodeDraw, ...],
+    deployed: bool = False,
 ) -> list[HeldOut]:
     """Each task of `sequences` played open loop in the nominal world and in `worlds` (the
-    perturbed ones), all in one simulator call per task (float64)."""
+    perturbed ones), all in one simulator call per task (float64). A task that stops (the
+    turn) ends at its sequence's stop, as the search scores it, or with `deployed` plays on
+    to its time limit holding the last row, as `evaluate` and the host play it: in a slow
+    world a held row's strokes go on after the stop (`Task.played_seconds`)."""
     n = len(worlds)
     out = []
     con = None if cmap.contraction is None else cmap.contraction[None]
     for name, seq in sequences.items():
         task = get_task(name)
+        seconds = task.played_seconds(seq.seconds) if deployed else seq.seconds
+        pattern = seq.pattern
+        if seconds > seq.seconds:  # the stop, then its row held
+            pattern = pattern[seq.rows_played(int(np.ceil(seconds / seq.step_seconds - 1e-9)))]
         traj = simulate_task(
             truss,
             cmap.channels[None],
-            seq.pattern[None],
-            seq.seconds,
+            pattern[None],
+            seconds,
             con,
             dtype=np.float64,
             record_every_s=RECORD_EVERY_S,

@@ -277,6 +277,12 @@ class Task:
         world slower than the nominal one it can keep going to the target."""
         return max(self.limit_s, self.seconds)
 
+    def played_seconds(self, sequence_seconds: float) -> float:
+        """How long a sequence of this task plays when deployed (`evaluate`, the host, a
+        policy's episode): a task that stops plays its whole time limit, holding the last
+        row after the stop; any other its sequence's seconds."""
+        return self.time_limit_s if self.stops else sequence_seconds
+
     def met(self, m: Measures) -> np.ndarray:
         """Which designs (B,) of measures `m` reach the goal without falling (all that did
         not fall when the task states no target)."""

@@ -68,6 +68,12 @@ class Sequence:
         end the search scored, which need not end a loop)."""
         return max(1, round(self.seconds / (period or self.step_seconds)))
 
+    def rows_played(self, n_steps: int, per_row: int = 1) -> np.ndarray:
+        """The pattern row (n_steps,) a player plays at each control step, `per_row` steps to
+        a row: the rows looped for the sequence's seconds, then the last one played held."""
+        played = self.played_steps(self.step_seconds / per_row)
+        return (np.minimum(np.arange(n_steps), played - 1) // per_row) % len(self.pattern)
+
 
 def _fail(where: str, msg: str) -> None:
     raise FileFormatError(f"{where}: {msg}")

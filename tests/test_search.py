@@ -506,11 +506,15 @@ def test_a_saved_turn_plays_until_the_stop_the_search_scored() -> None:
         TASKS.pop("_se_nudge", None)
 
 
-def test_held_out_worlds_are_evaluates_and_the_nominal_one_is_the_replay() -> None:
-    from codesign.heldout import held_out, held_out_worlds
+def test_held_out_plays_as_evaluate_and_the_search_scores_up_to_the_stop() -> None:
+    """`held_out` is evaluate's open-loop column (the turn to its 60 s limit, its last row
+    held after the stop); `played_in` as the search scores is the replay up to the stop."""
+    from codesign.design_folder import Design, env_config
+    from codesign.heldout import held_out, held_out_worlds, played_in
+    from codesign.policy_eval import run_episodes
     from codesign.rollouts import replay
     from codesign.search import design_files
-    from codesign.worlds import EVALUATION_RANGES, draw_episode
+    from codesign.worlds import EVAL_SEED, EVALUATION_RANGES, draw_episode
 
     # The evaluate command's draws: one generator per episode spawned from the seed.
     spawned = np.random.SeedSequence(2026).spawn(3)
@@ -521,13 +525,20 @@ def test_held_out_worlds_are_evaluates_and_the_nominal_one_is_the_replay() -> No
         half_graph(SMALL), GeneSpec(tasks=TASK_NAMES, n_steps=2), np.random.default_rng(8)
     )
     cmap, seqs = design_files(SMALL, gene, TASK_NAMES)
+    design = Design(Path("small"), SMALL, cmap, {}, seqs)
     rows = held_out(SMALL, cmap, seqs, n=6)
+    searched = played_in(SMALL, cmap, seqs, held_out_worlds(6))
     assert [r.task for r in rows] == list(TASK_NAMES)
-    for r in rows:
-        assert r.worlds == 6 and 0 <= r.falls <= 6 and 0 <= r.met <= 6
-        assert (
-            r.nominal_objective
-            == replay(SMALL, cmap.channels, seqs[r.task].pattern, r.task, seqs[r.task].seconds)[1][
-                "objective"
-            ]
-        )
+    for r, q in zip(rows, searched, strict=True):
+        task = get_task(r.task)
+        nominal = run_episodes(design, task, env_config(design, task, False), 1, EVAL_SEED, None)
+        cfg = env_config(design, task, True, ranges=EVALUATION_RANGES)
+        perturbed = run_episodes(design, task, cfg, 6, EVAL_SEED, None)[0]
+        assert r.nominal_objective == pytest.approx(nominal[0]["objective"][0], abs=1e-9)
+        assert r.met == int(task.met(perturbed).sum()) and r.falls == perturbed["fallen"].sum()
+        seq = seqs[r.task]
+        at_stop = replay(SMALL, cmap.channels, seq.pattern, r.task, seq.seconds)[1]["objective"]
+        assert q.nominal_objective == at_stop
+    # The turn stops at 3 s of its 60 s limit: what its held row does after that counts.
+    assert get_task("_se_turn").played_seconds(3.0) == 60.0
+    assert rows[1].nominal_objective != searched[1].nominal_objective
