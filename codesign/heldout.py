@@ -3,8 +3,9 @@ never saw.
 
 The worlds are those of `truss-codesign evaluate` (`codesign.worlds.EVALUATION_RANGES`, one
 generator per episode spawned from `seed` (`worlds.EVAL_SEED` by default), as `policy_eval.run_episodes` draws
-them), and `held_out` plays each sequence as `evaluate` does, so its figures are the evaluate
-command's open-loop column. A search draws its own worlds from another stream (`worlds.draw_worlds`), never these.
+them), and `held_out` plays each sequence as `evaluate` does, so its figures are the
+evaluate command's open-loop column. A search draws its own worlds from another stream
+(`worlds.draw_worlds`), never these.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ def played_in(
     """Each task of `sequences` played open loop in the nominal world and in `worlds` (the
     perturbed ones), all in one simulator call per task (float64). A task that stops (the
     turn) ends at its sequence's stop, as the search scores it, or with `deployed` plays on
-    to its time limit holding the last row, as `evaluate` and the host play it: in a slow
+    to its time limit holding the last row, as `evaluate` and a policy's episode play it: in a slow
     world a held row's strokes go on after the stop (`Task.played_seconds`)."""
     n = len(worlds)
     out = []

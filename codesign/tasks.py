@@ -278,9 +278,9 @@ class Task:
         return max(self.limit_s, self.seconds)
 
     def played_seconds(self, sequence_seconds: float) -> float:
-        """How long a sequence of this task plays when deployed (`evaluate`, the host, a
-        policy's episode): a task that stops plays its whole time limit, holding the last
-        row after the stop; any other its sequence's seconds."""
+        """How long a sequence of this task plays in `evaluate`'s open loop and a policy's
+        episode: a task that stops plays its whole time limit, holding the last row after the
+        stop; any other its sequence's seconds."""
         return self.time_limit_s if self.stops else sequence_seconds
 
     def met(self, m: Measures) -> np.ndarray:
