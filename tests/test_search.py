@@ -509,6 +509,7 @@ def test_a_saved_turn_plays_until_the_stop_the_search_scored() -> None:
 def test_held_out_plays_as_evaluate_and_the_search_scores_up_to_the_stop() -> None:
     """`held_out` is evaluate's open-loop column (the turn to its 60 s limit, its last row
     held after the stop); `played_in` as the search scores is the replay up to the stop."""
+    pytest.importorskip("torch")  # evaluate's player (`codesign.policy_eval`)
     from codesign.design_folder import Design, env_config
     from codesign.heldout import held_out, held_out_worlds, played_in
     from codesign.policy_eval import run_episodes
@@ -530,6 +531,7 @@ def test_held_out_plays_as_evaluate_and_the_search_scores_up_to_the_stop() -> No
     searched = played_in(SMALL, cmap, seqs, held_out_worlds(6))
     assert [r.task for r in rows] == list(TASK_NAMES)
     for r, q in zip(rows, searched, strict=True):
+        assert r.worlds == 6 and 0 <= r.falls <= 6 and 0 <= r.met <= 6
         task = get_task(r.task)
         nominal = run_episodes(design, task, env_config(design, task, False), 1, EVAL_SEED, None)
         cfg = env_config(design, task, True, ranges=EVALUATION_RANGES)
